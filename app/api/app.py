@@ -1,0 +1,56 @@
+"""The ASGI application: ``create_app(settings)`` builds one, with its own database and
+(optionally) an in-process worker thread."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+
+from app import __version__
+from app.api import problems
+from app.api.routes import alarms, diffs, health, objects, sessions, sites
+from app.db.database import Database
+from app.settings import Settings
+from app.worker import Worker
+
+log = logging.getLogger(__name__)
+
+DESCRIPTION = """Long-term object maps for home and service robots: upload patrols, ask
+what changed. Errors are RFC 9457 problem documents (`application/problem+json`)."""
+
+
+def create_app(settings: Settings | None = None, database: Database | None = None) -> FastAPI:
+    settings = settings or Settings()
+    owns_database = database is None
+    database = database or Database.connect(settings.resolved_database_url)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        settings.upload_dir.mkdir(parents=True, exist_ok=True)
+        settings.bundle_dir.mkdir(parents=True, exist_ok=True)
+        worker = None
+        if settings.in_process_worker:
+            worker = Worker(database, settings)
+            app.state.worker = worker
+            worker.start_thread()
+        try:
+            yield
+        finally:
+            if worker is not None:
+                worker.stop()
+            if owns_database:
+                database.dispose()
+
+    app = FastAPI(
+        title="objmap", version=__version__, description=DESCRIPTION, lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.database = database
+    app.state.worker = None
+    problems.install(app)
+    for module in (health, sites, sessions, objects, diffs, alarms):
+        app.include_router(module.router)
+    return app

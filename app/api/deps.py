@@ -1,0 +1,102 @@
+"""Request dependencies: the database, the caller, and the site it may see."""
+
+from __future__ import annotations
+
+import hmac
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Annotated
+
+from fastapi import Depends, Path, Request
+from sqlalchemy.orm import Session
+
+from app.db import sites
+from app.db.database import Database
+from app.db.models import Site
+from app.errors import Problem, not_found
+from app.settings import Settings
+
+SLUG = re.compile(r"^[a-z0-9-]{1,63}$")
+SITE_PATH = Path(description="site slug: lowercase letters, digits and '-', 1 to 63 characters",
+                 pattern=SLUG.pattern, min_length=1, max_length=63)
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings  # type: ignore[no-any-return]
+
+
+def get_database(request: Request) -> Database:
+    return request.app.state.database  # type: ignore[no-any-return]
+
+
+def read_db(database: Annotated[Database, Depends(get_database)]) -> Iterator[Session]:
+    with database.reading() as db:
+        yield db
+
+
+def write_db(database: Annotated[Database, Depends(get_database)]) -> Iterator[Session]:
+    """One transaction per request, committed at the edge when the handler returns."""
+    with database.writing() as db:
+        yield db
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+DatabaseDep = Annotated[Database, Depends(get_database)]
+ReadDB = Annotated[Session, Depends(read_db)]
+WriteDB = Annotated[Session, Depends(write_db)]
+
+
+@dataclass(frozen=True)
+class Principal:
+    """Who is calling: the administrator, or the holder of one site's token."""
+
+    admin: bool
+    site_id: str | None
+
+    def may_see(self, site_id: str) -> bool:
+        return self.admin or self.site_id == site_id
+
+
+def _unauthorized(detail: str) -> Problem:
+    return Problem(401, "unauthorized", "Unauthorized", detail,
+                   headers={"WWW-Authenticate": 'Bearer realm="objmap"'})
+
+
+def principal(request: Request, settings: SettingsDep, database: DatabaseDep) -> Principal:
+    header = request.headers.get("authorization", "")
+    scheme, _, token = header.partition(" ")
+    if scheme.lower() != "bearer" or not token.strip():
+        raise _unauthorized("send Authorization: Bearer <token>")
+    token = token.strip()
+    admin = settings.admin_token
+    if admin and hmac.compare_digest(token.encode(), admin.encode()):
+        return Principal(True, None)
+    with database.reading() as db:
+        site_id = sites.site_of_token(db, token)
+    if site_id is None:
+        raise _unauthorized("the token is not valid")
+    return Principal(False, site_id)
+
+
+PrincipalDep = Annotated[Principal, Depends(principal)]
+
+
+def require_admin(who: PrincipalDep) -> Principal:
+    if not who.admin:
+        raise Problem(403, "forbidden", "Forbidden", "this needs the administrator token")
+    return who
+
+
+AdminDep = Annotated[Principal, Depends(require_admin)]
+
+
+def visible_site(db: Session, who: Principal, site_id: str) -> Site:
+    """The site, if it exists and the caller may see it; otherwise 404 (never 403)."""
+    site = sites.get(db, site_id) if who.may_see(site_id) else None
+    if site is None:
+        raise not_found(f"site {site_id!r}")
+    return site
+
+
+SiteSlug = Annotated[str, SITE_PATH]

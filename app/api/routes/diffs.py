@@ -1,0 +1,39 @@
+"""Diffs and changes since a time."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Query
+
+from app.api.deps import PrincipalDep, ReadDB, SettingsDep, SiteSlug, visible_site
+from app.api.responses import JSON
+from app.api.schemas import PROBLEMS, DiffOut
+from app.db.ids import utcnow
+from app.services.diffs import changes_since, diff_between, finished_session
+from app.services.when import parse_since
+
+router = APIRouter(prefix="/api/v1", tags=["diffs"], responses=PROBLEMS)
+
+
+@router.get("/sites/{site}/diff", response_model=DiffOut,
+            summary="Changes from the map after one session to the map after another")
+def get_diff(
+    site: SiteSlug, db: ReadDB, who: PrincipalDep,
+    from_: str = Query(alias="from", min_length=1, max_length=64),
+    to: str = Query(min_length=1, max_length=64),
+) -> JSON:
+    record = visible_site(db, who, site)
+    before = finished_session(db, record, from_, "from")
+    after = finished_session(db, record, to, "to")
+    return JSON(diff_between(db, record, before, after))
+
+
+@router.get("/sites/{site}/changes", response_model=DiffOut,
+            summary="Changes since a time: RFC 3339, an ISO 8601 duration, or 'yesterday'")
+def get_changes(
+    site: SiteSlug, db: ReadDB, who: PrincipalDep, settings: SettingsDep,
+    since: str = Query(min_length=1, max_length=64, examples=["yesterday", "P1D",
+                                                              "2026-12-13T07:30:00Z"]),
+) -> JSON:
+    record = visible_site(db, who, site)
+    when = parse_since(since, utcnow(), settings.zone)
+    return JSON(changes_since(db, record, when))

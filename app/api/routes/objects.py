@@ -1,0 +1,62 @@
+"""The map: objects, one object's history, movability, the pose graph."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Query
+
+from app.api.deps import PrincipalDep, ReadDB, SiteSlug, visible_site
+from app.api.responses import JSON
+from app.api.schemas import PROBLEMS, GraphOut, MovabilityOut, ObjectDetail, ObjectOut
+from app.db import results
+from app.errors import not_found
+from app.services import maps
+
+router = APIRouter(prefix="/api/v1", tags=["map"], responses=PROBLEMS)
+
+
+@router.get("/sites/{site}/objects", response_model=list[ObjectOut],
+            summary="The persistent objects after the latest finished session")
+def list_objects(
+    site: SiteSlug, db: ReadDB, who: PrincipalDep,
+    present: bool | None = Query(None, description="only objects believed (not) at their place"),
+    label: str | None = Query(None, max_length=64),
+) -> JSON:
+    visible_site(db, who, site)
+    return JSON(maps.objects(db, site, present=present, label=label))
+
+
+@router.get("/sites/{site}/objects/{object_id}", response_model=ObjectDetail,
+            summary="One object, with its state, probability and place in every session")
+def get_object(site: SiteSlug, object_id: str, db: ReadDB, who: PrincipalDep) -> JSON:
+    visible_site(db, who, site)
+    doc = maps.object_detail(db, site, object_id)
+    if doc is None:
+        raise not_found(f"object {object_id!r}")
+    return JSON(doc)
+
+
+@router.get("/sites/{site}/movability", response_model=list[MovabilityOut],
+            summary="Movability per class after the latest session (seed 003 eq. 6)")
+def get_movability(site: SiteSlug, db: ReadDB, who: PrincipalDep) -> JSON:
+    visible_site(db, who, site)
+    latest = results.latest_session_id(db, site)
+    rows = results.latest_movability(db, latest) if latest else []
+    return JSON([{"label": m.label, "movability": round(m.movability, 4), "objects": m.objects}
+                 for m in rows])
+
+
+@router.get("/sites/{site}/movability/history",
+            summary="Movability per class after every session")
+def get_movability_history(site: SiteSlug, db: ReadDB, who: PrincipalDep) -> JSON:
+    visible_site(db, who, site)
+    return JSON(maps.movability_history(db, site))
+
+
+@router.get("/sites/{site}/graph", response_model=GraphOut,
+            summary="The object-based pose graph: poses, objects and their edges")
+def get_graph(
+    site: SiteSlug, db: ReadDB, who: PrincipalDep,
+    session: str | None = Query(None, description="only this session's poses"),
+) -> JSON:
+    visible_site(db, who, site)
+    return JSON(maps.pose_graph(db, site, session))

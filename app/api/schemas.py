@@ -1,0 +1,159 @@
+"""Request bodies and documented response shapes (the OpenAPI of CONTRACT.md)."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import AwareDatetime, BaseModel, ConfigDict, Field
+
+
+class Doc(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+
+class SiteIn(BaseModel):
+    name: str = Field(min_length=1, max_length=200)
+    move_threshold: float | None = Field(None, gt=0, le=10, allow_inf_nan=False)
+
+
+class SiteOut(Doc):
+    id: str
+    name: str
+    move_threshold: float
+    created_at: str
+
+
+class TokenIn(BaseModel):
+    name: str = Field("robot", min_length=1, max_length=200)
+
+
+class TokenOut(Doc):
+    id: str
+    name: str
+    prefix: str
+    created_at: str
+    revoked_at: str | None = None
+    token: str | None = Field(None, description="the secret; shown only when created")
+
+
+class SessionOut(Doc):
+    id: str
+    name: str
+    started_at: str
+    ended_at: str
+    status: Literal["queued", "processed", "failed"]
+
+
+class JobOut(Doc):
+    id: str
+    status: Literal["queued", "running", "succeeded", "failed"]
+    progress: float
+    session_id: str | None
+    error: str | None
+
+
+class UploadOut(Doc):
+    session: SessionOut
+    job: JobOut
+
+
+class BoxOut(Doc):
+    position: list[float]
+    size: list[float]
+    yaw: float
+
+
+class ObjectOut(Doc):
+    id: str
+    label: str
+    position: list[float]
+    size: list[float]
+    yaw: float
+    probability: float
+    state: Literal["active", "inactive", "unknown"]
+
+
+class ObjectHistoryEntry(Doc):
+    session: dict[str, Any]
+    state: Literal["active", "inactive", "unknown"]
+    probability: float
+    position: list[float]
+
+
+class ObjectDetail(ObjectOut):
+    history: list[ObjectHistoryEntry]
+
+
+class MovabilityOut(Doc):
+    label: str
+    movability: float
+    objects: int
+
+
+class SessionRef(Doc):
+    id: str
+    name: str
+    started_at: str
+
+
+class ChangeOut(Doc):
+    type: Literal["new", "missing", "moved", "unobserved"]
+    object_id: str
+    label: str
+    before: BoxOut | None
+    after: BoxOut | None
+    probability: float
+
+
+class DiffOut(Doc):
+    site: str
+    from_: SessionRef | None = Field(alias="from")
+    to: SessionRef
+    changes: list[ChangeOut]
+    counts: dict[str, int]
+
+
+class AlarmIn(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+    fired_at: AwareDatetime
+    source: str | None = Field(None, max_length=200)
+    kind: str | None = Field(None, max_length=200)
+    details: dict[str, Any] | None = None
+    event_id: str | None = Field(None, max_length=200,
+                                 description="the caller's id; repeats are idempotent")
+
+
+class AlarmOut(Doc):
+    id: str
+    status: Literal["waiting", "answered"]
+    fired_at: str
+    reference_session: SessionRef | None
+    answer: DiffOut | None = None
+
+
+class AlarmCreated(Doc):
+    alarm: AlarmOut
+
+
+class GraphOut(Doc):
+    site: str
+    poses: list[dict[str, Any]]
+    objects: list[dict[str, Any]]
+    pose_pose_edges: list[list[int]]
+    pose_object_edges: list[dict[str, Any]]
+
+
+class ProblemOut(Doc):
+    type: str
+    title: str
+    status: int
+    detail: str
+    instance: str | None = None
+    errors: list[dict[str, str]] | None = None
+
+
+PROBLEMS: dict[int | str, dict[str, Any]] = {
+    code: {"model": ProblemOut, "content": {"application/problem+json": {}}}
+    for code in (400, 401, 404, 409, 413, 415, 422)
+}

@@ -1,0 +1,252 @@
+"""Tables. Sessions, frames and detections are the log; everything else is derived from it
+by the worker and can be rebuilt (DESIGN.md principle 1)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    Boolean,
+
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    LargeBinary,
+    MetaData,
+    String,
+    Text,
+    UniqueConstraint,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+
+from app.db.types import UTCDateTime
+
+NAMING = {
+    "ix": "ix_%(column_0_label)s",
+    "uq": "uq_%(table_name)s_%(column_0_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+
+class Base(DeclarativeBase):
+    metadata = MetaData(naming_convention=NAMING)
+    type_annotation_map = {dict[str, Any]: JSON, datetime: UTCDateTime()}
+
+
+class Site(Base):
+    __tablename__ = "sites"
+
+    id: Mapped[str] = mapped_column(String(63), primary_key=True)
+    name: Mapped[str] = mapped_column(String(200))
+    move_threshold: Mapped[float] = mapped_column(Float)
+    created_at: Mapped[datetime]
+
+
+class SiteToken(Base):
+    __tablename__ = "site_tokens"
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    site_id: Mapped[str] = mapped_column(ForeignKey("sites.id", ondelete="CASCADE"), index=True)
+    name: Mapped[str] = mapped_column(String(200))
+    token_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    prefix: Mapped[str] = mapped_column(String(16))
+    created_at: Mapped[datetime]
+    revoked_at: Mapped[datetime | None]
+
+
+class SessionRecord(Base):
+    """An uploaded session: an immutable fact of the log."""
+
+    __tablename__ = "sessions"
+    __table_args__ = (
+        UniqueConstraint("site_id", "idempotency_key"),
+        Index("ix_sessions_site_started", "site_id", "started_at", "id"),
+    )
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    site_id: Mapped[str] = mapped_column(ForeignKey("sites.id", ondelete="CASCADE"))
+    name: Mapped[str] = mapped_column(String(200))
+    robot: Mapped[str] = mapped_column(String(200))
+    started_at: Mapped[datetime]
+    ended_at: Mapped[datetime]
+    uploaded_at: Mapped[datetime]
+    status: Mapped[str] = mapped_column(String(16))
+    error: Mapped[str | None] = mapped_column(Text)
+    idempotency_key: Mapped[str | None] = mapped_column(String(200))
+    content_sha256: Mapped[str] = mapped_column(String(64), index=True)
+    source: Mapped[str] = mapped_column(String(16))
+    cameras: Mapped[dict[str, Any]]
+    n_frames: Mapped[int] = mapped_column(Integer)
+    n_detections: Mapped[int] = mapped_column(Integer)
+
+
+class FrameRecord(Base):
+    __tablename__ = "frames"
+
+    session_id: Mapped[str] = mapped_column(
+        ForeignKey("sessions.id", ondelete="CASCADE"), primary_key=True
+    )
+    idx: Mapped[int] = mapped_column(Integer, primary_key=True)
+    t: Mapped[float] = mapped_column(Float)
+    camera: Mapped[str] = mapped_column(String(64))
+    px: Mapped[float] = mapped_column(Float)
+    py: Mapped[float] = mapped_column(Float)
+    pz: Mapped[float] = mapped_column(Float)
+    qx: Mapped[float] = mapped_column(Float)
+    qy: Mapped[float] = mapped_column(Float)
+    qz: Mapped[float] = mapped_column(Float)
+    qw: Mapped[float] = mapped_column(Float)
+    rgb: Mapped[str | None] = mapped_column(String(512))
+    depth: Mapped[str | None] = mapped_column(String(512))
+    detected: Mapped[bool] = mapped_column(Boolean)
+
+
+class DetectionRecord(Base):
+    __tablename__ = "detections"
+
+    session_id: Mapped[str] = mapped_column(
+        ForeignKey("sessions.id", ondelete="CASCADE"), primary_key=True
+    )
+    idx: Mapped[int] = mapped_column(Integer, primary_key=True)
+    frame_idx: Mapped[int] = mapped_column(Integer)
+    label: Mapped[str] = mapped_column(String(64))
+    raw_label: Mapped[str] = mapped_column(String(64))
+    confidence: Mapped[float] = mapped_column(Float)
+    u_min: Mapped[float | None] = mapped_column(Float)
+    v_min: Mapped[float | None] = mapped_column(Float)
+    u_max: Mapped[float | None] = mapped_column(Float)
+    v_max: Mapped[float | None] = mapped_column(Float)
+    cx: Mapped[float | None] = mapped_column(Float)
+    cy: Mapped[float | None] = mapped_column(Float)
+    cz: Mapped[float | None] = mapped_column(Float)
+    sx: Mapped[float | None] = mapped_column(Float)
+    sy: Mapped[float | None] = mapped_column(Float)
+    sz: Mapped[float | None] = mapped_column(Float)
+    yaw: Mapped[float | None] = mapped_column(Float)
+
+
+class SessionResult(Base):
+    """The map after a session (derived): a columnar snapshot, so a diff is a lookup."""
+
+    __tablename__ = "session_results"
+
+    session_id: Mapped[str] = mapped_column(
+        ForeignKey("sessions.id", ondelete="CASCADE"), primary_key=True
+    )
+    site_id: Mapped[str] = mapped_column(ForeignKey("sites.id", ondelete="CASCADE"))
+    seq: Mapped[int] = mapped_column(Integer)
+    snapshot: Mapped[bytes] = mapped_column(LargeBinary)
+    observers: Mapped[bytes] = mapped_column(LargeBinary)
+    detection_objects: Mapped[bytes] = mapped_column(LargeBinary)
+    counts: Mapped[dict[str, Any]]
+    processed_at: Mapped[datetime]
+
+    __table_args__ = (Index("ix_session_results_site_seq", "site_id", "seq"),)
+
+
+class ObjectRecord(Base):
+    """A persistent object of a site's map (derived)."""
+
+    __tablename__ = "objects"
+
+    site_id: Mapped[str] = mapped_column(
+        ForeignKey("sites.id", ondelete="CASCADE"), primary_key=True
+    )
+    number: Mapped[int] = mapped_column(Integer, primary_key=True)
+    label: Mapped[str] = mapped_column(String(64))
+    first_session_id: Mapped[str] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"))
+
+
+class ObjectStateRecord(Base):
+    """An object's state in a session where it was observed or created (derived).
+
+    Sessions in which an object is ``unknown`` have no row: its state carries over.
+    """
+
+    __tablename__ = "object_states"
+    __table_args__ = (Index("ix_object_states_site_object", "site_id", "object_number"),)
+
+    session_id: Mapped[str] = mapped_column(
+        ForeignKey("sessions.id", ondelete="CASCADE"), primary_key=True
+    )
+    object_number: Mapped[int] = mapped_column(Integer, primary_key=True)
+    site_id: Mapped[str] = mapped_column(ForeignKey("sites.id", ondelete="CASCADE"))
+    state: Mapped[str] = mapped_column(String(16))
+    probability: Mapped[float] = mapped_column(Float)
+    present: Mapped[bool] = mapped_column(Boolean)
+    moved: Mapped[bool] = mapped_column(Boolean)
+    x: Mapped[float] = mapped_column(Float)
+    y: Mapped[float] = mapped_column(Float)
+    z: Mapped[float] = mapped_column(Float)
+    sx: Mapped[float] = mapped_column(Float)
+    sy: Mapped[float] = mapped_column(Float)
+    sz: Mapped[float] = mapped_column(Float)
+    yaw: Mapped[float] = mapped_column(Float)
+    hits: Mapped[int] = mapped_column(Integer)
+    expected: Mapped[int] = mapped_column(Integer)
+
+
+class MovabilityRecord(Base):
+    """Class movability after a session (seed 003 eq. 6), its history (derived)."""
+
+    __tablename__ = "movability"
+
+    session_id: Mapped[str] = mapped_column(
+        ForeignKey("sessions.id", ondelete="CASCADE"), primary_key=True
+    )
+    label: Mapped[str] = mapped_column(String(64), primary_key=True)
+    site_id: Mapped[str] = mapped_column(ForeignKey("sites.id", ondelete="CASCADE"), index=True)
+    movability: Mapped[float] = mapped_column(Float)
+    objects: Mapped[int] = mapped_column(Integer)
+
+
+class Job(Base):
+    """Work for the worker; lives in the same database so a crash loses nothing."""
+
+    __tablename__ = "jobs"
+    __table_args__ = (Index("ix_jobs_status_created", "status", "created_at"),)
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    site_id: Mapped[str] = mapped_column(ForeignKey("sites.id", ondelete="CASCADE"), index=True)
+    session_id: Mapped[str | None] = mapped_column(
+        ForeignKey("sessions.id", ondelete="CASCADE"), index=True
+    )
+    kind: Mapped[str] = mapped_column(String(32))
+    status: Mapped[str] = mapped_column(String(16))
+    progress: Mapped[float] = mapped_column(Float)
+    error: Mapped[str | None] = mapped_column(Text)
+    attempts: Mapped[int] = mapped_column(Integer)
+    worker_id: Mapped[str | None] = mapped_column(String(64))
+    created_at: Mapped[datetime]
+    started_at: Mapped[datetime | None]
+    heartbeat_at: Mapped[datetime | None]
+    finished_at: Mapped[datetime | None]
+    result: Mapped[dict[str, Any] | None]
+
+
+class Alarm(Base):
+    __tablename__ = "alarms"
+    __table_args__ = (UniqueConstraint("site_id", "idempotency_key"),)
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    site_id: Mapped[str] = mapped_column(ForeignKey("sites.id", ondelete="CASCADE"), index=True)
+    fired_at: Mapped[datetime]
+    source: Mapped[str | None] = mapped_column(String(200))
+    kind: Mapped[str | None] = mapped_column(String(200))
+    details: Mapped[dict[str, Any] | None]
+    status: Mapped[str] = mapped_column(String(16))
+    idempotency_key: Mapped[str | None] = mapped_column(String(200))
+    reference_session_id: Mapped[str | None] = mapped_column(
+        ForeignKey("sessions.id", ondelete="SET NULL")
+    )
+    answer_session_id: Mapped[str | None] = mapped_column(
+        ForeignKey("sessions.id", ondelete="SET NULL")
+    )
+    answer: Mapped[dict[str, Any] | None]
+    created_at: Mapped[datetime]
+    answered_at: Mapped[datetime | None]

@@ -1,0 +1,150 @@
+"""Derived map results per session: snapshots, object history, movability history."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from sqlalchemy import delete, insert, select
+from sqlalchemy.orm import Session
+
+from app.db import snapshots
+from app.db.ids import utcnow
+from app.db.models import (
+    MovabilityRecord,
+    ObjectRecord,
+    ObjectStateRecord,
+    SessionRecord,
+    SessionResult,
+)
+from app.domain.map_state import STATE_NAMES, MapState, ObjectState
+from app.domain.movability import ClassMovability
+
+
+def seqs(db: Session, site_id: str) -> dict[str, int]:
+    """session id → its position in the applied order, for every processed session."""
+    rows = db.execute(
+        select(SessionResult.session_id, SessionResult.seq).where(SessionResult.site_id == site_id)
+    )
+    return {sid: seq for sid, seq in rows}
+
+
+def snapshot(db: Session, session_id: str, with_observers: bool = False) -> MapState | None:
+    columns = [SessionResult.snapshot]
+    if with_observers:
+        columns.append(SessionResult.observers)
+    row = db.execute(select(*columns).where(SessionResult.session_id == session_id)).first()
+    if row is None:
+        return None
+    return snapshots.load(row[0], row[1] if with_observers else None)
+
+
+def latest_session_id(db: Session, site_id: str) -> str | None:
+    return db.scalar(
+        select(SessionResult.session_id)
+        .where(SessionResult.site_id == site_id)
+        .order_by(SessionResult.seq.desc())
+        .limit(1)
+    )
+
+
+def counts(db: Session, session_id: str) -> dict[str, Any] | None:
+    return db.scalar(select(SessionResult.counts).where(SessionResult.session_id == session_id))
+
+
+def delete_from(db: Session, site_id: str, session_ids: list[str]) -> None:
+    """Forget everything derived from these sessions (they are about to be replayed)."""
+    if not session_ids:
+        return
+    for table in (ObjectStateRecord, MovabilityRecord, SessionResult):
+        db.execute(delete(table).where(table.session_id.in_(session_ids)))
+    db.execute(delete(ObjectRecord).where(
+        ObjectRecord.site_id == site_id, ObjectRecord.first_session_id.in_(session_ids)
+    ))
+
+
+def store(
+    db: Session,
+    *,
+    site_id: str,
+    session_id: str,
+    seq: int,
+    state: MapState,
+    previous: MapState,
+    detection_objects: np.ndarray,
+    movability: list[ClassMovability],
+    diff_counts: dict[str, Any],
+) -> None:
+    """Write the map after one session: snapshot, new objects, observed states, movability."""
+    light, observers = snapshots.dump(state)
+    db.execute(insert(SessionResult), [{
+        "session_id": session_id, "site_id": site_id, "seq": seq, "snapshot": light,
+        "observers": observers, "detection_objects": snapshots.dump_array(detection_objects),
+        "counts": diff_counts, "processed_at": utcnow(),
+    }])
+    new_rows = np.flatnonzero(state.number >= previous.next_number)
+    if new_rows.size:
+        db.execute(insert(ObjectRecord), [
+            {"site_id": site_id, "number": int(state.number[i]), "label": str(state.label[i]),
+             "first_session_id": session_id}
+            for i in new_rows.tolist()
+        ])
+    observed = np.flatnonzero(state.state != ObjectState.UNKNOWN)
+    if observed.size:
+        pos, size = state.position[observed].tolist(), state.size[observed].tolist()
+        db.execute(insert(ObjectStateRecord), [
+            {
+                "session_id": session_id, "object_number": int(state.number[i]),
+                "site_id": site_id, "state": STATE_NAMES[int(state.state[i])],
+                "probability": float(state.probability[i]), "present": bool(state.present[i]),
+                "moved": bool(state.moved[i]),
+                "x": pos[k][0], "y": pos[k][1], "z": pos[k][2],
+                "sx": size[k][0], "sy": size[k][1], "sz": size[k][2],
+                "yaw": float(state.yaw[i]), "hits": int(state.hits[i]),
+                "expected": int(state.expected[i]),
+            }
+            for k, i in enumerate(observed.tolist())
+        ])
+    if movability:
+        db.execute(insert(MovabilityRecord), [
+            {"session_id": session_id, "label": m.label, "site_id": site_id,
+             "movability": m.movability, "objects": m.objects}
+            for m in movability
+        ])
+
+
+def object_history(db: Session, site_id: str, number: int) -> list[tuple[str, ObjectStateRecord]]:
+    """(session id, state row) for each session where the object was observed or created."""
+    rows = db.execute(
+        select(ObjectStateRecord.session_id, ObjectStateRecord)
+        .where(ObjectStateRecord.site_id == site_id, ObjectStateRecord.object_number == number)
+    ).all()
+    return [(sid, rec) for sid, rec in rows]
+
+
+def object_record(db: Session, site_id: str, number: int) -> ObjectRecord | None:
+    return db.get(ObjectRecord, (site_id, number))
+
+
+def movability_history(db: Session, site_id: str) -> list[tuple[SessionRecord, MovabilityRecord]]:
+    rows = db.execute(
+        select(SessionRecord, MovabilityRecord)
+        .join(MovabilityRecord, MovabilityRecord.session_id == SessionRecord.id)
+        .where(MovabilityRecord.site_id == site_id)
+        .order_by(SessionRecord.started_at, SessionRecord.id, MovabilityRecord.label)
+    ).all()
+    return [(s, m) for s, m in rows]
+
+
+def latest_movability(db: Session, session_id: str) -> list[MovabilityRecord]:
+    return list(db.scalars(
+        select(MovabilityRecord).where(MovabilityRecord.session_id == session_id)
+        .order_by(MovabilityRecord.label)
+    ))
+
+
+def detection_objects(db: Session, session_id: str) -> np.ndarray | None:
+    blob = db.scalar(
+        select(SessionResult.detection_objects).where(SessionResult.session_id == session_id)
+    )
+    return None if blob is None else snapshots.load_array(blob)

@@ -1,0 +1,170 @@
+"""Changes between the map after one session and the map after another (CONTRACT.md "Diffs").
+
+For an object present after ``before`` (last seen at its place, not missed since):
+
+* active in ``after``: ``moved`` when its place changed by more than the move threshold,
+  otherwise unchanged;
+* not seen in ``after`` but its place was observed there (inactive): ``missing``;
+* its place not observed in ``after`` (unknown): ``unobserved`` — never ``missing``.
+
+An object active in ``after`` that was not present after ``before`` is ``new``. A missing
+object and a new one of another label at the same place are a replacement, linked by
+``replaces`` / ``replaced_by``. The comparison is a lookup over two stored map states: no
+session is replayed, so its cost does not depend on how far apart the sessions are.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from app.domain.map_state import MapState, ObjectState
+
+FloatArray = NDArray[np.float64]
+
+CHANGE_TYPES = ("new", "missing", "moved", "unobserved")
+
+
+@dataclass(frozen=True)
+class Box:
+    """An object's box in the map frame."""
+
+    position: tuple[float, float, float]
+    size: tuple[float, float, float]
+    yaw: float
+
+
+@dataclass(frozen=True)
+class Change:
+    """One change of the diff document."""
+
+    type: str
+    number: int
+    label: str
+    before: Box | None
+    after: Box | None
+    probability: float
+    distance: float | None = None
+    replaces: int | None = None
+    replaced_by: int | None = None
+
+
+@dataclass(frozen=True)
+class Diff:
+    """The changes, and how many objects fell in each class (contract ``counts``)."""
+
+    changes: tuple[Change, ...]
+    counts: dict[str, int]
+
+
+def _box(state: MapState, i: int) -> Box:
+    p, s = state.position[i], state.size[i]
+    return Box(
+        (float(p[0]), float(p[1]), float(p[2])),
+        (float(s[0]), float(s[1]), float(s[2])),
+        float(state.yaw[i]),
+    )
+
+
+def diff(
+    before: MapState,
+    after: MapState,
+    move_threshold: float = 0.3,
+    replace_radius: float = 0.5,
+) -> Diff:
+    """The contract's diff from the map ``before`` to the map ``after``."""
+    present_before = before.present
+    idx_after = np.searchsorted(after.number, before.number)
+    idx_after = np.clip(idx_after, 0, max(len(after) - 1, 0))
+    in_after = (
+        (after.number[idx_after] == before.number) if len(after) else np.zeros(len(before), bool)
+    )
+    state_after = np.full(len(before), ObjectState.UNKNOWN, dtype=np.int8)
+    state_after[in_after] = after.state[idx_after[in_after]]
+    displacement = np.full(len(before), np.inf)
+    displacement[in_after] = np.linalg.norm(
+        after.position[idx_after[in_after]] - before.position[in_after], axis=1
+    )
+    active = present_before & in_after & (state_after == ObjectState.ACTIVE)
+    moved = active & (displacement > move_threshold)
+    unchanged = active & ~moved
+    missing = present_before & in_after & (state_after == ObjectState.INACTIVE)
+    missing |= present_before & ~in_after
+    unobserved = present_before & ~active & ~missing
+
+    idx_before = np.searchsorted(before.number, after.number)
+    idx_before = np.clip(idx_before, 0, max(len(before) - 1, 0))
+    known_before = (
+        (before.number[idx_before] == after.number) & before.present[idx_before]
+        if len(before) else np.zeros(len(after), bool)
+    )
+    new = (after.state == ObjectState.ACTIVE) & after.present & ~known_before
+
+    changes: list[Change] = []
+    for i in np.flatnonzero(missing):
+        changes.append(Change(
+            "missing", int(before.number[i]), str(before.label[i]), _box(before, i), None,
+            float(after.probability[idx_after[i]] if in_after[i] else before.probability[i]),
+        ))
+    for i in np.flatnonzero(unobserved):
+        changes.append(Change(
+            "unobserved", int(before.number[i]), str(before.label[i]), _box(before, i), None,
+            float(before.probability[i]),
+        ))
+    for i in np.flatnonzero(moved):
+        j = int(idx_after[i])
+        changes.append(Change(
+            "moved", int(before.number[i]), str(before.label[i]), _box(before, i),
+            _box(after, j), float(after.probability[j]), float(displacement[i]),
+        ))
+    for j in np.flatnonzero(new):
+        changes.append(Change(
+            "new", int(after.number[j]), str(after.label[j]), None, _box(after, j),
+            float(after.probability[j]),
+        ))
+    changes = _link_replacements(changes, replace_radius)
+    counts = {
+        "new": int(new.sum()),
+        "missing": int(missing.sum()),
+        "moved": int(moved.sum()),
+        "unobserved": int(unobserved.sum()),
+        "unchanged": int(unchanged.sum()),
+    }
+    return Diff(tuple(changes), counts)
+
+
+def _link_replacements(changes: list[Change], radius: float) -> list[Change]:
+    """Pair each missing object with the nearest new one of another label within ``radius``."""
+    gone = [c for c in changes if c.type == "missing"]
+    came = [c for c in changes if c.type == "new"]
+    if not gone or not came:
+        return changes
+    a = np.array([c.before.position for c in gone if c.before is not None])
+    b = np.array([c.after.position for c in came if c.after is not None])
+    dist = np.linalg.norm(a[:, None] - b[None], axis=2)
+    same = np.array([[g.label == n.label for n in came] for g in gone])
+    dist[same | (dist > radius)] = np.inf
+    links: dict[int, int] = {}
+    taken: set[int] = set()
+    for flat in np.argsort(dist, axis=None):
+        gi, ni = np.unravel_index(flat, dist.shape)
+        if not np.isfinite(dist[gi, ni]):
+            break
+        if int(gi) in links or int(ni) in taken:
+            continue
+        links[int(gi)] = int(ni)
+        taken.add(int(ni))
+    if not links:
+        return changes
+    replaced_by = {gone[g].number: came[n].number for g, n in links.items()}
+    replaces = {v: k for k, v in replaced_by.items()}
+    out = []
+    for c in changes:
+        if c.type == "missing" and c.number in replaced_by:
+            c = Change(**{**c.__dict__, "replaced_by": replaced_by[c.number]})
+        elif c.type == "new" and c.number in replaces:
+            c = Change(**{**c.__dict__, "replaces": replaces[c.number]})
+        out.append(c)
+    return out

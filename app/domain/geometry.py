@@ -1,0 +1,131 @@
+"""Rigid transforms and pinhole projection.
+
+Frames are named in the pytransform3d style: ``camera2map`` maps points from the camera
+(optical: x right, y down, z forward) to the map frame (REP 103: z up).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+QUATERNION_TOLERANCE = 1e-3
+
+
+class GeometryError(ValueError):
+    """A transform or quaternion that cannot be used."""
+
+
+def quaternion_norm_error(quaternion_xyzw: FloatArray) -> FloatArray:
+    """|‖q‖ − 1| for one quaternion (4,) or many (N, 4)."""
+    q = np.asarray(quaternion_xyzw, dtype=np.float64)
+    return np.abs(np.linalg.norm(q, axis=-1) - 1.0)
+
+
+def rotations_from_quaternions(quaternion_xyzw: FloatArray) -> FloatArray:
+    """Rotation matrices (N, 3, 3) from quaternions (N, 4) in ROS/TUM order x, y, z, w.
+
+    The quaternions are normalised first; callers reject those off by more than
+    ``QUATERNION_TOLERANCE`` before they get here.
+    """
+    q = np.atleast_2d(np.asarray(quaternion_xyzw, dtype=np.float64))
+    if q.shape[-1] != 4:
+        raise GeometryError(f"expected quaternions of shape (N, 4), got {q.shape}")
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    x, y, z, w = q.T
+    r = np.empty((q.shape[0], 3, 3))
+    r[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    r[:, 0, 1] = 2 * (x * y - z * w)
+    r[:, 0, 2] = 2 * (x * z + y * w)
+    r[:, 1, 0] = 2 * (x * y + z * w)
+    r[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    r[:, 1, 2] = 2 * (y * z - x * w)
+    r[:, 2, 0] = 2 * (x * z - y * w)
+    r[:, 2, 1] = 2 * (y * z + x * w)
+    r[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return r
+
+
+def quaternions_from_rotations(rotations: FloatArray) -> FloatArray:
+    """Quaternions (N, 4) x, y, z, w with w >= 0 from rotation matrices (N, 3, 3)."""
+    r = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
+    out = np.empty((r.shape[0], 4))
+    for i, m in enumerate(r):
+        trace = m[0, 0] + m[1, 1] + m[2, 2]
+        if trace > 0:
+            s = 2.0 * np.sqrt(trace + 1.0)
+            out[i] = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s,
+                      (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+        else:
+            k = int(np.argmax([m[0, 0], m[1, 1], m[2, 2]]))
+            a, b = (k + 1) % 3, (k + 2) % 3
+            s = 2.0 * np.sqrt(1.0 + m[k, k] - m[a, a] - m[b, b])
+            v = np.empty(4)
+            v[k] = 0.25 * s
+            v[a] = (m[a, k] + m[k, a]) / s
+            v[b] = (m[b, k] + m[k, b]) / s
+            v[3] = (m[b, a] - m[a, b]) / s
+            out[i] = v
+    out *= np.where(out[:, 3:4] < 0, -1.0, 1.0)
+    return out
+
+
+def yaw_rotations(yaw: FloatArray) -> FloatArray:
+    """Rotations (N, 3, 3) about the map z axis by ``yaw`` (N,) radians."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    r = np.zeros((np.size(yaw), 3, 3))
+    r[:, 0, 0], r[:, 0, 1], r[:, 1, 0], r[:, 1, 1], r[:, 2, 2] = c, -s, s, c, 1.0
+    return r
+
+
+def points_in_boxes(
+    points: FloatArray, centers: FloatArray, sizes: FloatArray, yaws: FloatArray
+) -> NDArray[np.bool_]:
+    """Whether point i lies inside oriented box i, all arrays row-aligned (N, 3) / (N,)."""
+    d = np.asarray(points) - np.asarray(centers)
+    c, s = np.cos(yaws), np.sin(yaws)
+    local_x = c * d[:, 0] + s * d[:, 1]
+    local_y = -s * d[:, 0] + c * d[:, 1]
+    half = 0.5 * np.asarray(sizes)
+    return (
+        (np.abs(local_x) <= half[:, 0])
+        & (np.abs(local_y) <= half[:, 1])
+        & (np.abs(d[:, 2]) <= half[:, 2])
+    )
+
+
+def segments_hit_boxes(
+    starts: FloatArray,
+    ends: FloatArray,
+    centers: FloatArray,
+    sizes: FloatArray,
+    yaws: FloatArray,
+    stop_before: float = 0.95,
+) -> NDArray[np.bool_]:
+    """Slab test: does segment i (start→end) cross oriented box i before ``stop_before``?
+
+    Row-aligned arrays of shape (N, 3) and (N,). The fraction ``stop_before`` of the
+    segment is tested so that a box touching the end point (the target) does not count.
+    """
+    c, s = np.cos(yaws), np.sin(yaws)
+
+    def to_local(p: FloatArray) -> FloatArray:
+        d = p - centers
+        return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=1)
+
+    origin = to_local(np.asarray(starts, dtype=np.float64))
+    direction = to_local(np.asarray(ends, dtype=np.float64)) - origin
+    half = 0.5 * np.asarray(sizes, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / direction
+        t1 = (-half - origin) * inv
+        t2 = (half - origin) * inv
+    parallel = direction == 0.0
+    inside_slab = np.abs(origin) <= half
+    t_low = np.where(parallel, np.where(inside_slab, -np.inf, np.inf), np.minimum(t1, t2))
+    t_high = np.where(parallel, np.where(inside_slab, np.inf, -np.inf), np.maximum(t1, t2))
+    t_enter = t_low.max(axis=1)
+    t_exit = t_high.min(axis=1)
+    return (t_enter <= t_exit) & (t_exit >= 0.0) & (t_enter <= stop_before)

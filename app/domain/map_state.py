@@ -1,0 +1,156 @@
+"""The persistent object map of a site after a session, as columnar arrays."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from enum import IntEnum
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+MAX_OBSERVERS = 12
+
+
+class ObjectState(IntEnum):
+    """Seed 003's per-session states of a mapped object."""
+
+    ACTIVE = 0
+    INACTIVE = 1
+    UNKNOWN = 2
+
+    @property
+    def name_lower(self) -> str:
+        return self.name.lower()
+
+
+STATE_NAMES = tuple(s.name.lower() for s in ObjectState)
+
+
+@dataclass(frozen=True)
+class MapState:
+    """Every object of a site's map after one session, row-aligned arrays of length N.
+
+    ``number`` is the object's identity within the site; ``position``/``size`` (N, 3)
+    metres and ``yaw`` (N,) radians describe its box in the map frame at its last known
+    place; ``probability`` (N,) is p(o_i)_m; ``state`` (N,) the ``ObjectState`` in this
+    session; ``present`` (N,) whether the object is believed to be at its place (last
+    seen there, not missed since); ``observers`` (N, K, 3) camera centres that saw it at
+    that place (NaN-padded); ``expected`` and ``hits`` (N,) frames that observed its place
+    and frames that detected it in this session; ``confidence`` (N,) its mean detection
+    confidence when last seen; ``moved`` (N,) whether this session re-identified it at
+    another place.
+    """
+
+    number: IntArray
+    label: NDArray[np.str_]
+    position: FloatArray
+    size: FloatArray
+    yaw: FloatArray
+    probability: FloatArray
+    state: NDArray[np.int8]
+    present: BoolArray
+    observers: FloatArray
+    expected: IntArray
+    hits: IntArray
+    confidence: FloatArray
+    moved: BoolArray
+    next_number: int = 1
+
+    def __len__(self) -> int:
+        return int(self.number.shape[0])
+
+    def __repr__(self) -> str:
+        return f"MapState({len(self)} objects, {int(self.present.sum())} present)"
+
+    @classmethod
+    def empty(cls) -> MapState:
+        return cls(
+            number=np.zeros(0, np.int64),
+            label=np.zeros(0, dtype="U1"),
+            position=np.zeros((0, 3)),
+            size=np.zeros((0, 3)),
+            yaw=np.zeros(0),
+            probability=np.zeros(0),
+            state=np.zeros(0, np.int8),
+            present=np.zeros(0, bool),
+            observers=np.full((0, MAX_OBSERVERS, 3), np.nan),
+            expected=np.zeros(0, np.int64),
+            hits=np.zeros(0, np.int64),
+            confidence=np.zeros(0),
+            moved=np.zeros(0, bool),
+        )
+
+    def select(self, mask: BoolArray | IntArray) -> MapState:
+        """The rows picked by a boolean mask or an index array."""
+        return replace(
+            self,
+            number=self.number[mask],
+            label=self.label[mask],
+            position=self.position[mask],
+            size=self.size[mask],
+            yaw=self.yaw[mask],
+            probability=self.probability[mask],
+            state=self.state[mask],
+            present=self.present[mask],
+            observers=self.observers[mask],
+            expected=self.expected[mask],
+            hits=self.hits[mask],
+            confidence=self.confidence[mask],
+            moved=self.moved[mask],
+        )
+
+    def concat(self, other: MapState) -> MapState:
+        """This map's rows followed by ``other``'s; the larger ``next_number`` is kept."""
+        return MapState(
+            number=np.concatenate([self.number, other.number]),
+            label=np.concatenate([self.label.astype(str), other.label.astype(str)]),
+            position=np.concatenate([self.position, other.position]),
+            size=np.concatenate([self.size, other.size]),
+            yaw=np.concatenate([self.yaw, other.yaw]),
+            probability=np.concatenate([self.probability, other.probability]),
+            state=np.concatenate([self.state, other.state]),
+            present=np.concatenate([self.present, other.present]),
+            observers=np.concatenate([self.observers, other.observers]),
+            expected=np.concatenate([self.expected, other.expected]),
+            hits=np.concatenate([self.hits, other.hits]),
+            confidence=np.concatenate([self.confidence, other.confidence]),
+            moved=np.concatenate([self.moved, other.moved]),
+            next_number=max(self.next_number, other.next_number),
+        )
+
+
+def merge_observers(
+    observers: FloatArray, row: IntArray, position: FloatArray, spacing: float = 0.5
+) -> FloatArray:
+    """Add camera centres ``position`` (M, 3) to the observer sets of objects ``row`` (M,).
+
+    ``observers`` is (N, K, 3), NaN-padded. Centres are deduplicated on a grid of
+    ``spacing`` metres; when more than K remain the oldest are dropped, so each set follows
+    its object's latest viewpoints. Vectorised over all objects at once.
+    """
+    n, k, _ = observers.shape
+    old_valid = ~np.isnan(observers[..., 0])
+    old_row = np.nonzero(old_valid)[0].astype(np.int64)
+    rows = np.concatenate([old_row, np.asarray(row, dtype=np.int64)])
+    points = np.concatenate([observers[old_valid], np.asarray(position).reshape(-1, 3)])
+    out = np.full((n, k, 3), np.nan)
+    if rows.size == 0:
+        return out
+    age = np.arange(rows.size)
+    cells = np.floor(points / spacing).astype(np.int64)
+    keys = np.column_stack([rows, cells])
+    # keep the newest occurrence of each (object, cell)
+    _, last = np.unique(keys[::-1], axis=0, return_index=True)
+    keep = np.sort(rows.size - 1 - last)
+    rows, points, age = rows[keep], points[keep], age[keep]
+    order = np.lexsort((-age, rows))
+    rows, points = rows[order], points[order]
+    start = np.searchsorted(rows, rows, side="left")
+    rank = np.arange(rows.size) - start
+    fits = rank < k
+    out[rows[fits], rank[fits]] = points[fits]
+    return out

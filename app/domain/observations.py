@@ -1,0 +1,86 @@
+"""What one session saw: cameras, camera poses and 3D detections, as columnar arrays."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pinhole intrinsics and the range within which the detector is trusted (metres)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    depth_scale: float = 1000.0
+    min_range: float = 0.3
+    max_range: float = 4.0
+
+
+@dataclass(frozen=True)
+class Frames:
+    """The session's frames in time order.
+
+    ``camera2map`` is (F, 4, 4), ``t`` (F,) seconds since the session start and
+    ``camera`` (F,) an index into the session's camera list.
+    """
+
+    t: FloatArray
+    camera: IntArray
+    camera2map: FloatArray
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    @property
+    def positions(self) -> FloatArray:
+        """Camera centres in the map frame, (F, 3)."""
+        return self.camera2map[:, :3, 3]
+
+
+@dataclass(frozen=True)
+class Detections:
+    """Labelled 3D boxes in the map frame, one row per detection.
+
+    ``frame`` (N,) indexes ``Frames``; ``label`` (N,) are normalised names; ``center`` and
+    ``size`` (N, 3) metres; ``yaw`` (N,) radians about map z; ``confidence`` (N,) in [0, 1].
+    """
+
+    frame: IntArray
+    label: NDArray[np.str_]
+    confidence: FloatArray
+    center: FloatArray
+    size: FloatArray
+    yaw: FloatArray
+
+    def __len__(self) -> int:
+        return int(self.frame.shape[0])
+
+    @classmethod
+    def empty(cls) -> Detections:
+        return cls(
+            frame=np.zeros(0, dtype=np.int64),
+            label=np.zeros(0, dtype="U1"),
+            confidence=np.zeros(0),
+            center=np.zeros((0, 3)),
+            size=np.zeros((0, 3)),
+            yaw=np.zeros(0),
+        )
+
+
+@dataclass(frozen=True)
+class SessionObservations:
+    """Everything the map update needs from one session."""
+
+    cameras: tuple[Camera, ...]
+    frames: Frames
+    detections: Detections

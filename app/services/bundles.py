@@ -1,0 +1,175 @@
+"""Session bundles: zip or tar archives with ``manifest.json`` at the root.
+
+Archives are opened from a file on disk (the upload is streamed there) and checked before
+anything is extracted: every entry stays inside the bundle root (no zip slip), no links or
+devices, a bounded number of entries, a bounded total size and compression ratio (no zip
+bomb), and the byte counts are enforced while extracting, not only trusted from headers.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tarfile
+import zipfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
+from typing import IO
+
+from app.errors import FieldError, Problem
+
+MANIFEST = "manifest.json"
+CHUNK = 1 << 20
+
+
+@dataclass(frozen=True)
+class Limits:
+    max_unpacked_bytes: int
+    max_ratio: float
+    max_entries: int
+    max_manifest_bytes: int
+
+
+def _bad_bundle(location: str, message: str, slug: str = "invalid-bundle",
+                status: int = 422) -> Problem:
+    return Problem(status, slug, "Invalid bundle", f"{location}: {message}",
+                   [FieldError(location, message, slug)])
+
+
+def safe_name(name: str) -> str:
+    """The entry's normalised relative path, or a problem if it would leave the root."""
+    if "\\" in name or name.startswith("/") or (len(name) > 1 and name[1] == ":"):
+        raise _bad_bundle(f"bundle[{name!r}]", "archive entry escapes the bundle root",
+                          "unsafe-path")
+    parts = PurePosixPath(name).parts
+    if any(p == ".." for p in parts) or not parts:
+        raise _bad_bundle(f"bundle[{name!r}]", "archive entry escapes the bundle root",
+                          "unsafe-path")
+    return str(PurePosixPath(*[p for p in parts if p != "."]))
+
+
+@dataclass(frozen=True)
+class Entry:
+    name: str
+    size: int
+    compressed: int
+
+
+class Bundle:
+    """A checked archive: its entry names and sizes, and streaming access to members."""
+
+    def __init__(self, path: Path, kind: str, limits: Limits) -> None:
+        self.path, self.kind, self.limits = path, kind, limits
+        try:
+            self.entries = self._index()
+        except (zipfile.BadZipFile, tarfile.TarError, EOFError, OSError) as exc:
+            raise _bad_bundle("body", f"not a readable {kind} archive ({exc})") from exc
+        total = sum(e.size for e in self.entries.values())
+        if len(self.entries) > limits.max_entries:
+            raise _bad_bundle("body", f"more than {limits.max_entries} entries", "too-large", 413)
+        if total > limits.max_unpacked_bytes:
+            raise _bad_bundle(
+                "body", f"unpacks to {total} bytes, more than {limits.max_unpacked_bytes}",
+                "too-large", 413,
+            )
+        for e in self.entries.values():
+            if e.compressed > 0 and e.size > CHUNK and e.size / e.compressed > limits.max_ratio:
+                raise _bad_bundle(
+                    f"bundle[{e.name!r}]",
+                    f"compression ratio {e.size / e.compressed:.0f} exceeds {limits.max_ratio:.0f}"
+                    " (zip bomb?)", "too-large", 413,
+                )
+        if MANIFEST not in self.entries:
+            raise _bad_bundle("bundle", f"no {MANIFEST} at the archive root")
+
+    def _index(self) -> dict[str, Entry]:
+        entries: dict[str, Entry] = {}
+        if self.kind == "zip":
+            with zipfile.ZipFile(self.path) as archive:
+                for info in archive.infolist():
+                    if info.is_dir():
+                        continue
+                    name = safe_name(info.filename)
+                    if (info.external_attr >> 16) & 0o170000 == 0o120000:
+                        raise _bad_bundle(f"bundle[{name!r}]", "symbolic links are not allowed",
+                                          "unsafe-path")
+                    entries[name] = Entry(name, info.file_size, info.compress_size)
+        else:
+            with tarfile.open(self.path, "r:*") as archive:
+                for member in archive:
+                    if member.isdir():
+                        continue
+                    name = safe_name(member.name)
+                    if not member.isfile():
+                        raise _bad_bundle(f"bundle[{name!r}]",
+                                          "only regular files are allowed (no links or devices)",
+                                          "unsafe-path")
+                    entries[name] = Entry(name, member.size, 0)
+        return entries
+
+    def read_manifest(self) -> bytes:
+        size = self.entries[MANIFEST].size
+        if size > self.limits.max_manifest_bytes:
+            raise _bad_bundle(MANIFEST, f"larger than {self.limits.max_manifest_bytes} bytes",
+                              "too-large", 413)
+        return b"".join(self._stream(MANIFEST, self.limits.max_manifest_bytes))
+
+    def _stream(self, name: str, limit: int) -> Iterator[bytes]:
+        with self._open(name) as handle:
+            read = 0
+            while chunk := handle.read(CHUNK):
+                read += len(chunk)
+                if read > limit:
+                    raise _bad_bundle(f"bundle[{name!r}]", "entry larger than declared",
+                                      "too-large", 413)
+                yield chunk
+
+    def _open(self, name: str) -> _Closing:
+        if self.kind == "zip":
+            archive = zipfile.ZipFile(self.path)
+            for info in archive.infolist():
+                if not info.is_dir() and safe_name(info.filename) == name:
+                    return _Closing(archive.open(info), archive)
+        else:
+            tar = tarfile.open(self.path, "r:*")
+            for member in tar:
+                if member.isfile() and safe_name(member.name) == name:
+                    handle = tar.extractfile(member)
+                    if handle is not None:
+                        return _Closing(handle, tar)
+        raise _bad_bundle(f"bundle[{name!r}]", "entry not found")
+
+    def extract(self, target: Path) -> None:
+        """Write every entry under ``target``, enforcing the sizes the index declared."""
+        target.mkdir(parents=True, exist_ok=True)
+        budget = self.limits.max_unpacked_bytes
+        for name, entry in self.entries.items():
+            destination = target / name
+            destination.parent.mkdir(parents=True, exist_ok=True)
+            with destination.open("wb") as out:
+                for chunk in self._stream(name, entry.size):
+                    budget -= len(chunk)
+                    if budget < 0:
+                        raise _bad_bundle("body", "unpacks to more than allowed", "too-large", 413)
+                    out.write(chunk)
+
+
+class _Closing:
+    """A member stream that also closes its archive."""
+
+    def __init__(self, handle: IO[bytes], owner: zipfile.ZipFile | tarfile.TarFile) -> None:
+        self.handle, self.owner = handle, owner
+
+    def read(self, n: int = -1) -> bytes:
+        return self.handle.read(n)
+
+    def __enter__(self) -> _Closing:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.handle.close()
+        self.owner.close()
+
+
+def remove_tree(path: Path) -> None:
+    shutil.rmtree(path, ignore_errors=True)

@@ -1,0 +1,141 @@
+"""JSON documents of the contract, built from stored records and map states."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from app.db.models import Alarm, Job, SessionRecord, Site
+from app.domain.diff import Box, Change, Diff
+from app.domain.map_state import STATE_NAMES, MapState
+
+
+def rfc3339(value: Any) -> str | None:
+    if value is None:
+        return None
+    return str(value.isoformat().replace("+00:00", "Z"))
+
+
+def object_id(number: int) -> str:
+    return str(int(number))
+
+
+def parse_object_id(value: str) -> int | None:
+    return int(value) if value.isdigit() and len(value) < 19 else None
+
+
+def site_doc(site: Site) -> dict[str, Any]:
+    return {
+        "id": site.id, "name": site.name, "move_threshold": site.move_threshold,
+        "created_at": rfc3339(site.created_at),
+    }
+
+
+def session_ref(record: SessionRecord) -> dict[str, Any]:
+    return {"id": record.id, "name": record.name, "started_at": rfc3339(record.started_at)}
+
+
+def session_doc(record: SessionRecord, counts: dict[str, Any] | None = None) -> dict[str, Any]:
+    doc = {
+        "id": record.id,
+        "name": record.name,
+        "robot": record.robot,
+        "started_at": rfc3339(record.started_at),
+        "ended_at": rfc3339(record.ended_at),
+        "uploaded_at": rfc3339(record.uploaded_at),
+        "status": record.status,
+        "error": record.error,
+        "frames": record.n_frames,
+        "detections": record.n_detections,
+        "source": record.source,
+    }
+    if counts is not None:
+        doc["counts"] = counts
+    return doc
+
+
+def job_doc(job: Job) -> dict[str, Any]:
+    return {
+        "id": job.id,
+        "site": job.site_id,
+        "kind": job.kind,
+        "status": job.status,
+        "progress": round(float(job.progress), 4),
+        "session_id": job.session_id,
+        "error": job.error,
+        "attempts": job.attempts,
+        "created_at": rfc3339(job.created_at),
+        "started_at": rfc3339(job.started_at),
+        "finished_at": rfc3339(job.finished_at),
+        "result": job.result,
+    }
+
+
+def _box(box: Box | None) -> dict[str, Any] | None:
+    if box is None:
+        return None
+    return {"position": list(box.position), "size": list(box.size), "yaw": box.yaw}
+
+
+def change_doc(change: Change) -> dict[str, Any]:
+    doc: dict[str, Any] = {
+        "type": change.type,
+        "object_id": object_id(change.number),
+        "label": change.label,
+        "before": _box(change.before),
+        "after": _box(change.after),
+        "probability": round(change.probability, 4),
+    }
+    if change.distance is not None:
+        doc["distance"] = round(change.distance, 4)
+    if change.replaces is not None:
+        doc["replaces"] = object_id(change.replaces)
+    if change.replaced_by is not None:
+        doc["replaced_by"] = object_id(change.replaced_by)
+    return doc
+
+
+def diff_doc(site_id: str, before: SessionRecord, after: SessionRecord, d: Diff) -> dict[str, Any]:
+    return {
+        "site": site_id,
+        "from": session_ref(before),
+        "to": session_ref(after),
+        "changes": [change_doc(c) for c in d.changes],
+        "counts": d.counts,
+    }
+
+
+def objects_doc(state: MapState) -> list[dict[str, Any]]:
+    """The contract's object list, built column-wise (5 000 objects in a few ms)."""
+    numbers = state.number.tolist()
+    labels = state.label.tolist()
+    pos = np.round(state.position, 4).tolist()
+    size = np.round(state.size, 4).tolist()
+    yaw = np.round(state.yaw, 4).tolist()
+    prob = np.round(state.probability, 4).tolist()
+    states = [STATE_NAMES[s] for s in state.state.tolist()]
+    present = state.present.tolist()
+    return [
+        {
+            "id": str(numbers[i]), "label": labels[i], "position": pos[i], "size": size[i],
+            "yaw": yaw[i], "probability": prob[i], "state": states[i], "present": present[i],
+        }
+        for i in range(len(numbers))
+    ]
+
+
+def alarm_doc(alarm: Alarm, reference: SessionRecord | None,
+              answer_session: SessionRecord | None) -> dict[str, Any]:
+    return {
+        "id": alarm.id,
+        "status": alarm.status,
+        "fired_at": rfc3339(alarm.fired_at),
+        "source": alarm.source,
+        "kind": alarm.kind,
+        "details": alarm.details,
+        "reference_session": session_ref(reference) if reference else None,
+        "answer_session": session_ref(answer_session) if answer_session else None,
+        "answered_at": rfc3339(alarm.answered_at),
+        "answer": alarm.answer,
+    }

@@ -1,0 +1,203 @@
+"""Session upload: validate everything, then store the session and its job atomically.
+
+Nothing is written before the whole upload has been checked; the session, its frames,
+its detections and its job go into the database in one transaction; bundle files are
+extracted to a staging folder first and moved into place only after the commit.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import orjson
+from pydantic import ValidationError
+
+from app.db import jobs, sessions
+from app.db.database import Database
+from app.db.ids import new_id, utcnow
+from app.db.models import Job, SessionRecord, Site
+from app.errors import FieldError, Problem, invalid
+from app.manifest import SessionManifest, consistency_issues
+from app.services.bundles import Bundle, Limits, remove_tree
+from app.session_arrays import SessionArrays, from_manifest
+from app.settings import Settings
+
+log = logging.getLogger(__name__)
+
+JSON_TYPES = ("application/json",)
+ZIP_TYPES = ("application/zip", "application/x-zip-compressed")
+TAR_TYPES = ("application/x-tar", "application/gzip", "application/x-gzip",
+             "application/x-gtar", "application/tar", "application/tar+gzip")
+
+
+@dataclass(frozen=True)
+class Staged:
+    """A fully checked upload, not yet stored."""
+
+    manifest: SessionManifest
+    arrays: SessionArrays
+    source: str
+    bundle: Bundle | None
+
+
+def location(loc: tuple[Any, ...]) -> str:
+    """pydantic's ``('frames', 12, 'pose', 'orientation')`` as ``frames[12].pose.orientation``."""
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out or "body"
+
+
+def _validation_problem(exc: ValidationError) -> Problem:
+    errors = []
+    for err in exc.errors(include_url=False)[:50]:
+        loc = tuple(p for p in err["loc"] if not (isinstance(p, str) and p.startswith("function-")))
+        errors.append(FieldError(location(loc), err["msg"], err["type"]))
+    return invalid(errors)
+
+
+def parse_manifest(raw: bytes) -> SessionManifest:
+    try:
+        data = orjson.loads(raw)
+    except orjson.JSONDecodeError as exc:
+        raise Problem(400, "malformed-json", "Malformed JSON", f"body: {exc}",
+                      [FieldError("body", str(exc), "json_invalid")]) from exc
+    if not isinstance(data, dict):
+        raise invalid([FieldError("body", "the manifest must be a JSON object", "type")])
+    try:
+        manifest = SessionManifest.model_validate(data)
+    except ValidationError as exc:
+        raise _validation_problem(exc) from exc
+    issues = consistency_issues(manifest)
+    if issues:
+        raise invalid([FieldError(i.location, i.message, i.kind) for i in issues])
+    return manifest
+
+
+def _check_capabilities(manifest: SessionManifest, bundle: Bundle | None,
+                        settings: Settings) -> None:
+    """Refuse what this server cannot process, naming the first frame that needs it."""
+    errors: list[FieldError] = []
+    files = bundle.entries if bundle else {}
+    for i, frame in enumerate(manifest.frames):
+        for name, path in (("rgb", frame.rgb), ("depth", frame.depth)):
+            if path is not None and bundle is not None and path not in files:
+                errors.append(FieldError(f"frames[{i}].{name}", f"file {path!r} is not in the bundle",
+                                         "missing_file"))
+        if frame.detections is None and frame.rgb is not None:
+            if settings.detector_model is None:
+                errors.append(FieldError(
+                    f"frames[{i}].detections",
+                    "this frame asks for server-side detection, but no detector is configured "
+                    "(OBJMAP_DETECTOR_MODEL)", "no_detector",
+                ))
+            else:
+                errors.append(FieldError(
+                    f"frames[{i}].detections",
+                    "server-side detection is not available in this version", "unsupported",
+                ))
+        for j, det in enumerate(frame.detections or ()):
+            if det.box3d is None:
+                where = f"frames[{i}].detections[{j}].box3d"
+                if frame.depth is None:
+                    errors.append(FieldError(where, "a 2D-only detection needs the frame's depth "
+                                             "image", "depth_required"))
+                else:
+                    errors.append(FieldError(where, "lifting 2D boxes with depth is not available "
+                                             "in this version; send box3d", "unsupported"))
+        if len(errors) >= 20:
+            break
+    if manifest.cloud is not None and bundle is not None and manifest.cloud not in files:
+        errors.append(FieldError("cloud", f"file {manifest.cloud!r} is not in the bundle",
+                                 "missing_file"))
+    if errors:
+        raise invalid(errors)
+
+
+def kind_of(content_type: str) -> str:
+    media = content_type.split(";")[0].strip().lower()
+    if media in JSON_TYPES or media.endswith("+json"):
+        return "json"
+    if media in ZIP_TYPES:
+        return "zip"
+    if media in TAR_TYPES:
+        return "tar"
+    raise Problem(415, "unsupported-media-type", "Unsupported media type",
+                  f"Content-Type {media!r}: send application/json, application/zip, "
+                  "application/x-tar or application/gzip",
+                  [FieldError("header.content-type", "unsupported media type")])
+
+
+def stage(path: Path, content_type: str, settings: Settings) -> Staged:
+    """Parse and check an upload saved at ``path``."""
+    kind = kind_of(content_type)
+    bundle = None
+    if kind == "json":
+        if path.stat().st_size > settings.max_manifest_bytes:
+            raise Problem(413, "too-large", "Upload too large",
+                          f"body: a JSON manifest may have at most {settings.max_manifest_bytes} "
+                          "bytes; send files in a bundle")
+        raw = path.read_bytes()
+    else:
+        bundle = Bundle(path, kind, Limits(
+            settings.max_unpacked_bytes, settings.max_compression_ratio,
+            settings.max_archive_entries, settings.max_manifest_bytes,
+        ))
+        raw = bundle.read_manifest()
+    manifest = parse_manifest(raw)
+    _check_capabilities(manifest, bundle, settings)
+    arrays = from_manifest(manifest)
+    return Staged(manifest, arrays, "json" if bundle is None else "bundle", bundle)
+
+
+def store(
+    database: Database, site: Site, staged: Staged, *, sha256: str,
+    idempotency_key: str | None, settings: Settings,
+) -> tuple[SessionRecord, Job, bool]:
+    """Store the session and its job; an upload seen before returns what it created then."""
+    session_id = new_id()
+    staging = settings.bundle_dir / f".staging-{session_id}"
+    if staged.bundle is not None:
+        staged.bundle.extract(staging)
+    try:
+        with database.writing() as db:
+            previous = _previous(db, site.id, sha256, idempotency_key)
+            if previous is not None:
+                remove_tree(staging)
+                job = jobs.for_session(db, previous.id)
+                assert job is not None
+                return previous, job, False
+            m = staged.manifest
+            record = sessions.add(
+                db, session_id=session_id, site_id=site.id, name=m.name, robot=m.robot,
+                started_at=m.started_at, ended_at=m.ended_at, uploaded_at=utcnow(),
+                idempotency_key=idempotency_key, content_sha256=sha256, source=staged.source,
+                arrays=staged.arrays,
+            )
+            job = jobs.add(db, site.id, session_id)
+    except BaseException:
+        remove_tree(staging)
+        raise
+    if staged.bundle is not None:
+        staging.rename(settings.bundle_dir / session_id)
+    return record, job, True
+
+
+def _previous(db: Any, site_id: str, sha256: str, key: str | None) -> SessionRecord | None:
+    if key:
+        found = sessions.by_idempotency_key(db, site_id, key)
+        if found is not None and found.content_sha256 != sha256:
+            raise Problem(
+                422, "idempotency-key-reused", "Idempotency key reused",
+                "header.idempotency-key: this key was used for a different upload",
+                [FieldError("header.idempotency-key", "key already used for other content")],
+            )
+        if found is not None:
+            return found
+    return sessions.by_content(db, site_id, sha256)

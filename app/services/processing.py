@@ -1,0 +1,138 @@
+"""Bring a site's map up to date with its session log (DESIGN.md principle 1).
+
+The sessions of a site are applied in ``started_at`` order. The worker finds the first
+position where the stored results no longer match the log (a new session, or one that
+arrived late and belongs earlier), restarts from the map stored before it, and recomputes
+every session from there. The core is pure, so the same log always gives the same map.
+Results are written in chunks of whole sessions, each chunk one transaction: a crash
+loses at most the chunk in flight, never half a session.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.db import jobs, results, sessions, sites
+from app.db.database import Database
+from app.db.models import SessionRecord
+from app.domain.diff import diff
+from app.domain.map_state import MapState
+from app.domain.map_update import MapParams, apply_session
+from app.domain.movability import ClassMovability, movability
+from app.services import alarms
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[float], None]
+CHUNK_SESSIONS = 16
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What one run did: sessions recomputed, failed, and the job ids it finished."""
+
+    replayed: int
+    failed: list[str]
+    from_seq: int
+
+
+def _first_stale(order: list[SessionRecord], done: dict[str, int]) -> int:
+    for i, record in enumerate(order):
+        if done.get(record.id) != i:
+            return i
+    return len(order)
+
+
+@dataclass(frozen=True)
+class _Applied:
+    seq: int
+    record: SessionRecord
+    before: MapState
+    after: MapState
+    detection_objects: np.ndarray
+    movability: list[ClassMovability]
+
+
+def process_site(
+    database: Database,
+    site_id: str,
+    params: MapParams | None = None,
+    progress: Progress | None = None,
+) -> Outcome:
+    """Recompute the site's map from the first stale session on. Caller holds the site lock."""
+    params = params or MapParams()
+    with database.reading() as db:
+        site = sites.get(db, site_id)
+        move_threshold = site.move_threshold if site else 0.3
+        order = sessions.in_time_order(db, site_id, statuses=("queued", "processed"))
+        done = results.seqs(db, site_id)
+        k = _first_stale(order, done)
+        state = MapState.empty()
+        if k > 0:
+            loaded = results.snapshot(db, order[k - 1].id, with_observers=True)
+            state = loaded if loaded is not None else MapState.empty()
+            k = k if loaded is not None else 0
+
+    kept = {s.id for s in order[:k]}
+    with database.writing() as db:
+        results.delete_from(db, site_id, [sid for sid in done if sid not in kept])
+
+    todo = order[k:]
+    failed: list[str] = []
+    pending: list[_Applied] = []
+    seq = k
+    for n, record in enumerate(todo):
+        with database.reading() as db:
+            arrays = sessions.load_arrays(db, record)
+        try:
+            update = apply_session(state, arrays.observations(), params)
+        except Exception as exc:  # a bad session must not block its site forever
+            log.exception("session %s failed", record.id)
+            _fail(database, site_id, record.id, f"{type(exc).__name__}: {exc}")
+            failed.append(record.id)
+            continue
+        # attribute every stored detection (2D-only ones have none)
+        attributed = np.zeros(arrays.n_detections, np.int64)
+        attributed[~np.isnan(arrays.det_center[:, 0])] = update.detection_object
+        pending.append(_Applied(
+            seq, record, state, update.state, attributed,
+            movability(update.state.label, update.state.probability),
+        ))
+        seq += 1
+        state = update.state
+        if len(pending) >= CHUNK_SESSIONS:
+            _write(database, site_id, pending, move_threshold)
+            pending = []
+        if progress is not None:
+            progress((n + 1) / len(todo))
+    if pending:
+        _write(database, site_id, pending, move_threshold)
+    return Outcome(replayed=len(todo) - len(failed), failed=failed, from_seq=k)
+
+
+def _fail(database: Database, site_id: str, session_id: str, error: str) -> None:
+    with database.writing() as db:
+        sessions.set_status(db, [session_id], "failed", error)
+        failed_jobs = [j.id for j in jobs.open_for_site(db, site_id) if j.session_id == session_id]
+        jobs.finish(db, failed_jobs, jobs.FAILED, error=error)
+
+
+def _write(database: Database, site_id: str, pending: list[_Applied], move_threshold: float) -> None:
+    """Store whole sessions, answer alarms and finish their jobs, in one transaction."""
+    ids = {p.record.id for p in pending}
+    with database.writing() as db:
+        for p in pending:
+            counts = diff(p.before, p.after, move_threshold).counts
+            results.store(
+                db, site_id=site_id, session_id=p.record.id, seq=p.seq, state=p.after,
+                previous=p.before, detection_objects=p.detection_objects,
+                movability=p.movability, diff_counts=counts,
+            )
+        sessions.set_status(db, list(ids), "processed")
+        alarms.answer_waiting(db, site_id)
+        done_jobs = [j.id for j in jobs.open_for_site(db, site_id) if j.session_id in ids]
+        jobs.finish(db, done_jobs, jobs.SUCCEEDED)

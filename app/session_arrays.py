@@ -1,0 +1,134 @@
+"""A session's frames and detections as columns: the form stored, loaded and processed."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from app.domain.geometry import rotations_from_quaternions
+from app.domain.labels import normalise_label
+from app.domain.observations import Camera, Detections, Frames, SessionObservations
+from app.manifest import SessionManifest
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class SessionArrays:
+    """Columns of one session: frames (F rows) and detections (N rows)."""
+
+    camera_names: tuple[str, ...]
+    cameras: tuple[Camera, ...]
+    frame_t: FloatArray
+    frame_camera: IntArray
+    frame_position: FloatArray
+    frame_orientation: FloatArray
+    frame_rgb: tuple[str | None, ...]
+    frame_depth: tuple[str | None, ...]
+    frame_detected: NDArray[np.bool_]
+    det_frame: IntArray
+    det_label: tuple[str, ...]
+    det_raw_label: tuple[str, ...]
+    det_confidence: FloatArray
+    det_bbox: FloatArray
+    det_center: FloatArray
+    det_size: FloatArray
+    det_yaw: FloatArray
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.frame_t.shape[0])
+
+    @property
+    def n_detections(self) -> int:
+        return int(self.det_frame.shape[0])
+
+    def observations(self) -> SessionObservations:
+        """The pure core's view: poses as 4x4 camera2map, 3D detections only.
+
+        Frames whose detector did not run (no ``detections`` key) are poses of the graph
+        but not observations: they are left out, and the detections renumbered.
+        """
+        kept = np.flatnonzero(self.frame_detected)
+        renumber = np.full(self.n_frames, -1, dtype=np.int64)
+        renumber[kept] = np.arange(kept.size)
+        camera2map = np.tile(np.eye(4), (kept.size, 1, 1))
+        if kept.size:
+            camera2map[:, :3, :3] = rotations_from_quaternions(self.frame_orientation[kept])
+            camera2map[:, :3, 3] = self.frame_position[kept]
+        has_box = ~np.isnan(self.det_center[:, 0]) if self.n_detections else np.zeros(0, bool)
+        labels = np.asarray(self.det_label, dtype=str) if self.n_detections else np.zeros(0, "U1")
+        detections = Detections(
+            frame=renumber[self.det_frame[has_box]],
+            label=labels[has_box],
+            confidence=self.det_confidence[has_box],
+            center=self.det_center[has_box],
+            size=self.det_size[has_box],
+            yaw=self.det_yaw[has_box],
+        )
+        return SessionObservations(
+            cameras=self.cameras,
+            frames=Frames(self.frame_t[kept], self.frame_camera[kept], camera2map),
+            detections=detections,
+        )
+
+
+def from_manifest(manifest: SessionManifest) -> SessionArrays:
+    """Columns of a validated manifest; labels normalised to COCO names."""
+    names = tuple(manifest.cameras)
+    index = {name: i for i, name in enumerate(names)}
+    cameras = tuple(
+        Camera(
+            width=c.width, height=c.height, fx=c.fx, fy=c.fy, cx=c.cx, cy=c.cy,
+            depth_scale=c.depth_scale, min_range=c.min_range, max_range=c.max_range,
+        )
+        for c in manifest.cameras.values()
+    )
+    frames = manifest.frames
+    det_frame: list[int] = []
+    raw: list[str] = []
+    conf: list[float] = []
+    bbox: list[list[float]] = []
+    center: list[list[float]] = []
+    size: list[list[float]] = []
+    yaw: list[float] = []
+    nan4 = [np.nan] * 4
+    nan3 = [np.nan] * 3
+    for i, frame in enumerate(frames):
+        for det in frame.detections or ():
+            det_frame.append(i)
+            raw.append(det.label)
+            conf.append(det.confidence)
+            bbox.append(det.bbox if det.bbox is not None else nan4)
+            if det.box3d is not None:
+                center.append(det.box3d.center)
+                size.append(det.box3d.size)
+                yaw.append(det.box3d.yaw)
+            else:
+                center.append(nan3)
+                size.append(nan3)
+                yaw.append(np.nan)
+    return SessionArrays(
+        camera_names=names,
+        cameras=cameras,
+        frame_t=np.array([f.t for f in frames], dtype=np.float64),
+        frame_camera=np.array([index[f.camera] for f in frames], dtype=np.int64),
+        frame_position=np.array([f.pose.position for f in frames], dtype=np.float64).reshape(-1, 3),
+        frame_orientation=np.array(
+            [f.pose.orientation for f in frames], dtype=np.float64
+        ).reshape(-1, 4),
+        frame_rgb=tuple(f.rgb for f in frames),
+        frame_depth=tuple(f.depth for f in frames),
+        frame_detected=np.array([f.detections is not None for f in frames], dtype=bool),
+        det_frame=np.array(det_frame, dtype=np.int64),
+        det_label=tuple(normalise_label(label) for label in raw),
+        det_raw_label=tuple(raw),
+        det_confidence=np.array(conf, dtype=np.float64),
+        det_bbox=np.array(bbox, dtype=np.float64).reshape(-1, 4),
+        det_center=np.array(center, dtype=np.float64).reshape(-1, 3),
+        det_size=np.array(size, dtype=np.float64).reshape(-1, 3),
+        det_yaw=np.array(yaw, dtype=np.float64),
+    )

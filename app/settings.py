@@ -1,0 +1,58 @@
+"""Service settings from the environment (``OBJMAP_*``), passed to ``create_app``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from zoneinfo import ZoneInfo
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Everything configurable; see the README's table of settings."""
+
+    model_config = SettingsConfigDict(env_prefix="OBJMAP_", extra="ignore")
+
+    data_dir: Path = Path("./objmap-data")
+    database_url: str | None = None
+    admin_token: str | None = None
+    detector_model: Path | None = None
+    mqtt_url: str | None = None
+    webhook_allow: str = ""
+    timezone: str = "UTC"
+    move_threshold: float = Field(0.3, gt=0)
+    max_upload_bytes: int = Field(2 * 1024**3, gt=0)
+    max_manifest_bytes: int = Field(256 * 1024**2, gt=0)
+    max_unpacked_bytes: int = Field(8 * 1024**3, gt=0)
+    max_compression_ratio: float = Field(200.0, gt=1)
+    max_archive_entries: int = Field(200_000, gt=0)
+    in_process_worker: bool = True
+    worker_poll_seconds: float = Field(1.0, gt=0)
+    job_stale_seconds: float = Field(120.0, gt=0)
+    job_max_attempts: int = Field(3, gt=0)
+
+    @field_validator("timezone")
+    @classmethod
+    def _known_zone(cls, value: str) -> str:
+        ZoneInfo(value)
+        return value
+
+    @property
+    def zone(self) -> ZoneInfo:
+        return ZoneInfo(self.timezone)
+
+    @property
+    def resolved_database_url(self) -> str:
+        """The configured URL, or an SQLite file under the data directory."""
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / 'objmap.db').resolve()}"
+
+    @property
+    def upload_dir(self) -> Path:
+        return self.data_dir / "uploads"
+
+    @property
+    def bundle_dir(self) -> Path:
+        return self.data_dir / "bundles"

@@ -1,0 +1,148 @@
+"""The worker: claims jobs from the database and brings their site's map up to date.
+
+One site is processed by one worker at a time: on PostgreSQL a session-level advisory
+lock per site, held on its own connection for the whole run; on SQLite (one process) an
+in-process lock. Different sites proceed in parallel on as many workers as there are.
+A worker that dies leaves its job ``running`` with an old heartbeat; the next worker puts
+it back in the queue, and since results are written whole sessions at a time, the retry
+starts from the first session that is not stored.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from datetime import timedelta
+
+from sqlalchemy import text
+
+from app.db import jobs
+from app.db.database import Database
+from app.db.ids import new_id
+from app.domain.map_update import MapParams
+from app.services.processing import process_site
+from app.settings import Settings
+
+log = logging.getLogger(__name__)
+
+_local_locks: dict[str, threading.Lock] = {}
+_local_guard = threading.Lock()
+
+
+def worker_name() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}:{new_id()[:6]}"
+
+
+class Worker:
+    """Runs jobs until told to stop; ``run_once`` does at most one."""
+
+    def __init__(self, database: Database, settings: Settings,
+                 params: MapParams | None = None) -> None:
+        self.database = database
+        self.settings = settings
+        self.params = params or MapParams()
+        self.name = worker_name()
+        self.wake = threading.Event()
+        self.stopping = threading.Event()
+
+    def recover(self) -> int:
+        """Requeue jobs of dead workers (all running ones, for the only worker of SQLite)."""
+        with self.database.writing() as db:
+            if self.database.is_postgres:
+                return jobs.requeue_stale(
+                    db, timedelta(seconds=self.settings.job_stale_seconds),
+                    self.settings.job_max_attempts,
+                )
+            return jobs.requeue_all_running(db)
+
+    @contextmanager
+    def site_lock(self, site_id: str) -> Iterator[bool]:
+        if self.database.is_postgres:
+            with self.database.engine.connect() as conn:
+                got = bool(conn.execute(
+                    text("SELECT pg_try_advisory_lock(hashtext(:s))"), {"s": site_id}
+                ).scalar())
+                conn.commit()
+                try:
+                    yield got
+                finally:
+                    if got:
+                        conn.execute(text("SELECT pg_advisory_unlock(hashtext(:s))"),
+                                     {"s": site_id})
+                        conn.commit()
+            return
+        with _local_guard:
+            lock = _local_locks.setdefault(site_id, threading.Lock())
+        got = lock.acquire(blocking=False)
+        try:
+            yield got
+        finally:
+            if got:
+                lock.release()
+
+    def run_once(self) -> bool:
+        """Claim one job and process its site. False when there was nothing to do."""
+        busy: set[str] = set()
+        while True:
+            with self.database.writing() as db:
+                if self.database.is_postgres:
+                    jobs.requeue_stale(db, timedelta(seconds=self.settings.job_stale_seconds),
+                                       self.settings.job_max_attempts)
+                job = jobs.claim(db, self.name, busy)
+                if job is None:
+                    return False
+                job_id, site_id = job.id, job.site_id
+            with self.site_lock(site_id) as got:
+                if not got:
+                    with self.database.writing() as db:
+                        jobs.release(db, job_id)
+                    busy.add(site_id)
+                    continue
+                self._process(job_id, site_id)
+                return True
+
+    def _process(self, job_id: str, site_id: str) -> None:
+        def progress(fraction: float) -> None:
+            with self.database.writing() as db:
+                jobs.heartbeat(db, [job_id], fraction)
+
+        try:
+            outcome = process_site(self.database, site_id, self.params, progress)
+        except Exception as exc:
+            log.exception("job %s failed", job_id)
+            with self.database.writing() as db:
+                jobs.finish(db, [job_id], jobs.FAILED, error=f"{type(exc).__name__}: {exc}")
+            return
+        with self.database.writing() as db:
+            job = jobs.get(db, job_id)
+            if job is not None and job.status == jobs.RUNNING:
+                jobs.finish(db, [job_id], jobs.SUCCEEDED, result={
+                    "replayed_sessions": outcome.replayed, "from_seq": outcome.from_seq,
+                })
+            elif job is not None and job.status == jobs.SUCCEEDED:
+                job.result = {"replayed_sessions": outcome.replayed, "from_seq": outcome.from_seq}
+
+    def run_forever(self) -> None:
+        self.recover()
+        while not self.stopping.is_set():
+            try:
+                did = self.run_once()
+            except Exception:
+                log.exception("worker loop error")
+                did = False
+            if not did:
+                self.wake.wait(self.settings.worker_poll_seconds)
+                self.wake.clear()
+
+    def start_thread(self) -> threading.Thread:
+        thread = threading.Thread(target=self.run_forever, name="objmap-worker", daemon=True)
+        thread.start()
+        return thread
+
+    def stop(self) -> None:
+        self.stopping.set()
+        self.wake.set()
