@@ -1,0 +1,388 @@
+"""The ``objmap`` command: run the service, operate it, and talk to it."""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import sys
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+from typing import Annotated, Any
+
+import httpx
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from app.settings import Settings
+
+cli = typer.Typer(help="objmap: long-term object maps for home and service robots.",
+                  no_args_is_help=True, add_completion=False)
+token_cli = typer.Typer(help="Manage per-site access tokens (runs against the database).",
+                        no_args_is_help=True)
+cli.add_typer(token_cli, name="token")
+console = Console()
+err = Console(stderr=True)
+
+UrlOpt = Annotated[str, typer.Option(envvar="OBJMAP_URL", help="service URL")]
+TokenOpt = Annotated[str | None, typer.Option(envvar="OBJMAP_TOKEN", help="bearer token")]
+SiteOpt = Annotated[str, typer.Option("--site", "-s", envvar="OBJMAP_SITE", help="site slug")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="print the raw JSON document")]
+
+
+def _settings() -> Settings:
+    return Settings()
+
+
+def _admin_token(settings: Settings) -> str:
+    """The configured admin token, or one generated once and kept in the data directory."""
+    if settings.admin_token:
+        return settings.admin_token
+    path = settings.data_dir / "admin-token"
+    if path.exists():
+        return path.read_text().strip()
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    token = "om_admin_" + secrets.token_urlsafe(24)
+    path.write_text(token + "\n")
+    path.chmod(0o600)
+    return token
+
+
+def _migrate(settings: Settings) -> None:
+    from app.db.migrate import upgrade
+
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    upgrade(settings.resolved_database_url)
+
+
+@cli.command()
+def migrate() -> None:
+    """Upgrade the database schema to the latest revision."""
+    settings = _settings()
+    _migrate(settings)
+    console.print(f"[green]schema up to date[/] ({settings.resolved_database_url})")
+
+
+def _run_server(settings: Settings, host: str, port: int) -> None:
+    import uvicorn
+
+    from app.api.app import create_app
+
+    uvicorn.run(create_app(settings), host=host, port=port, log_level="info")
+
+
+@cli.command()
+def serve(
+    host: Annotated[str, typer.Option(help="address to listen on")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="port")] = 8000,
+    worker: Annotated[bool, typer.Option(help="run the worker in this process")] = True,
+) -> None:
+    """Run the API (and, by default, its worker) after upgrading the schema."""
+    settings = _settings()
+    _migrate(settings)
+    token = _admin_token(settings)
+    settings = settings.model_copy(update={"admin_token": token, "in_process_worker": worker})
+    err.print(f"admin token: [bold]{token}[/]")
+    _run_server(settings, host, port)
+
+
+@cli.command("worker")
+def worker_command(
+    once: Annotated[bool, typer.Option(help="process what is queued, then exit")] = False,
+) -> None:
+    """Run a worker process (several may share one PostgreSQL database)."""
+    from app.db.database import Database
+    from app.worker import Worker
+
+    settings = _settings()
+    database = Database.connect(settings.resolved_database_url)
+    w = Worker(database, settings)
+    if once:
+        w.recover()
+        while w.run_once():
+            pass
+        return
+    console.print(f"worker {w.name} on {database.engine.url.render_as_string()}")
+    try:
+        w.run_forever()
+    except KeyboardInterrupt:
+        w.stop()
+
+
+@cli.command()
+def demo(
+    host: Annotated[str, typer.Option(help="address to listen on")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="port")] = 8000,
+    serve_after: Annotated[bool, typer.Option("--serve/--no-serve",
+                                              help="keep serving afterwards")] = True,
+) -> None:
+    """Fill a demo site with simulated patrols, print how to query it, and serve it."""
+    from app.demo import load_demo
+
+    settings = _settings()
+    _migrate(settings)
+    token = _admin_token(settings)
+    settings = settings.model_copy(update={"admin_token": token})
+    ids = load_demo(settings, console)
+    base = f"http://{host}:{port}"
+    auth = f'-H "Authorization: Bearer {token}"'
+    console.print(f"\n[bold]objmap demo[/] on {base}  (data in {settings.data_dir.resolve()})")
+    console.print(f"admin token: [bold]{token}[/]\n")
+    console.print("# what changed between the last two patrols")
+    console.print(f"curl -s {auth} '{base}/api/v1/sites/demo/diff?from={ids[-2]}&to={ids[-1]}'",
+                  soft_wrap=True)
+    console.print("# what changed since yesterday")
+    console.print(f"curl -s {auth} '{base}/api/v1/sites/demo/changes?since=yesterday'",
+                  soft_wrap=True)
+    console.print("# the objects of the map")
+    console.print(f"curl -s {auth} '{base}/api/v1/sites/demo/objects'\n", soft_wrap=True)
+    if serve_after:
+        _run_server(settings, host, port)
+
+
+def _client(url: str, token: str | None) -> httpx.Client:
+    if not token:
+        err.print("[red]no token:[/] pass --token or set OBJMAP_TOKEN")
+        raise typer.Exit(2)
+    return httpx.Client(base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=60)
+
+
+def _check(response: httpx.Response) -> Any:
+    if response.status_code >= 400:
+        try:
+            doc = response.json()
+            err.print(f"[red]{doc.get('status')} {doc.get('title')}:[/] {doc.get('detail')}")
+        except ValueError:
+            err.print(f"[red]{response.status_code}[/] {response.text[:200]}")
+        raise typer.Exit(1)
+    return response.json()
+
+
+def _bundle_folder(folder: Path) -> Path:
+    handle = tempfile.NamedTemporaryFile(suffix=".zip", delete=False)  # noqa: SIM115
+    with handle, zipfile.ZipFile(handle, "w", zipfile.ZIP_DEFLATED) as archive:
+        for path in sorted(folder.rglob("*")):
+            if path.is_file():
+                archive.write(path, path.relative_to(folder).as_posix())
+    return Path(handle.name)
+
+
+def _uploads(path: Path) -> list[tuple[Path, str, bool]]:
+    """(file, content type, temporary) for a manifest, a bundle, a bundle folder, or a folder
+    of manifests and bundles (uploaded in name order)."""
+    if path.is_dir():
+        if (path / "manifest.json").exists():
+            return [(_bundle_folder(path), "application/zip", True)]
+        items = sorted(p for p in path.iterdir() if p.suffix in (".json", ".zip", ".tar", ".gz"))
+        return [u for p in items for u in _uploads(p)]
+    suffix = path.name.lower()
+    if suffix.endswith(".json"):
+        return [(path, "application/json", False)]
+    if suffix.endswith(".zip"):
+        return [(path, "application/zip", False)]
+    if suffix.endswith((".tar.gz", ".tgz", ".gz")):
+        return [(path, "application/gzip", False)]
+    if suffix.endswith(".tar"):
+        return [(path, "application/x-tar", False)]
+    err.print(f"[red]not a manifest, bundle or folder:[/] {path}")
+    raise typer.Exit(2)
+
+
+@cli.command()
+def upload(
+    path: Annotated[Path, typer.Argument(exists=True, help="manifest, bundle, or folder")],
+    site: SiteOpt,
+    url: UrlOpt = "http://127.0.0.1:8000",
+    token: TokenOpt = None,
+    wait: Annotated[bool, typer.Option(help="wait until the sessions are processed")] = True,
+) -> None:
+    """Upload sessions with a progress bar, then follow their jobs."""
+    job_ids: list[str] = []
+    with _client(url, token) as client, Progress(
+        TextColumn("{task.description}"), BarColumn(), DownloadColumn(), TimeRemainingColumn(),
+        console=console,
+    ) as progress:
+        for file, content_type, temporary in _uploads(path):
+            size = file.stat().st_size
+            task = progress.add_task(f"upload {file.name}", total=size)
+
+            def chunks(f: Path = file, t: Any = task) -> Any:
+                with f.open("rb") as handle:
+                    while chunk := handle.read(1 << 20):
+                        progress.advance(t, len(chunk))
+                        yield chunk
+
+            response = client.post(
+                f"/api/v1/sites/{site}/sessions", content=chunks(),
+                headers={"Content-Type": content_type, "Content-Length": str(size)},
+            )
+            if temporary:
+                file.unlink(missing_ok=True)
+            doc = _check(response)
+            job_ids.append(doc["job"]["id"])
+        if wait:
+            _follow(client, progress, job_ids)
+    console.print(f"[green]{len(job_ids)} session(s) uploaded[/]")
+
+
+def _follow(client: httpx.Client, progress: Progress, job_ids: list[str]) -> None:
+    tasks = {j: progress.add_task(f"process {j[:8]}", total=1.0) for j in job_ids}
+    pending = set(job_ids)
+    while pending:
+        for job_id in list(pending):
+            job = _check(client.get(f"/api/v1/jobs/{job_id}"))
+            progress.update(tasks[job_id], completed=job["progress"])
+            if job["status"] in ("succeeded", "failed"):
+                pending.discard(job_id)
+                if job["status"] == "failed":
+                    err.print(f"[red]job {job_id} failed:[/] {job['error']}")
+        if pending:
+            time.sleep(0.5)
+
+
+def _print_diff(doc: dict[str, Any]) -> None:
+    before, after = doc.get("from") or {}, doc["to"]
+    console.print(f"[bold]{doc['site']}[/]: {before.get('name', '—')} → {after['name']}")
+    counts = doc["counts"]
+    console.print("  ".join(f"{k}: [bold]{v}[/]" for k, v in counts.items()))
+    table = Table(show_edge=False, header_style="bold")
+    for column in ("change", "object", "label", "before", "after", "p"):
+        table.add_column(column)
+    colours = {"new": "green", "missing": "red", "moved": "yellow", "unobserved": "dim"}
+
+    def where(box: dict[str, Any] | None) -> str:
+        return "—" if not box else "({:.2f}, {:.2f}, {:.2f})".format(*box["position"])
+
+    for c in doc["changes"]:
+        colour = colours.get(c["type"], "white")
+        table.add_row(f"[{colour}]{c['type']}[/]", c["object_id"], c["label"],
+                      where(c.get("before")), where(c.get("after")), f"{c['probability']:.2f}")
+    console.print(table)
+
+
+@cli.command()
+def diff(
+    from_: Annotated[str, typer.Argument(metavar="FROM", help="session id")],
+    to: Annotated[str, typer.Argument(help="session id")],
+    site: SiteOpt,
+    url: UrlOpt = "http://127.0.0.1:8000",
+    token: TokenOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """What changed between two sessions."""
+    with _client(url, token) as client:
+        doc = _check(client.get(f"/api/v1/sites/{site}/diff", params={"from": from_, "to": to}))
+    print(json.dumps(doc, indent=2)) if as_json else _print_diff(doc)
+
+
+@cli.command()
+def changes(
+    site: SiteOpt,
+    since: Annotated[str, typer.Option(help="RFC 3339 time, ISO 8601 duration or 'yesterday'")]
+    = "yesterday",
+    url: UrlOpt = "http://127.0.0.1:8000",
+    token: TokenOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """What changed since a time."""
+    with _client(url, token) as client:
+        doc = _check(client.get(f"/api/v1/sites/{site}/changes", params={"since": since}))
+    print(json.dumps(doc, indent=2)) if as_json else _print_diff(doc)
+
+
+def _database() -> Any:
+    from app.db.database import Database
+
+    return Database.connect(_settings().resolved_database_url)
+
+
+@token_cli.command("create")
+def token_create(site: Annotated[str, typer.Argument(help="site slug")],
+                 name: Annotated[str, typer.Option(help="what the token is for")] = "robot") -> None:
+    """Create a token for a site; the secret is printed once."""
+    from app.db import sites
+
+    database = _database()
+    with database.writing() as db:
+        if sites.get(db, site) is None:
+            err.print(f"[red]no site {site!r}[/]")
+            raise typer.Exit(1)
+        record, secret = sites.create_token(db, site, name)
+    console.print(f"token {record.id} for {site}: [bold]{secret}[/] (shown once)")
+
+
+@token_cli.command("list")
+def token_list(site: Annotated[str, typer.Argument(help="site slug")]) -> None:
+    """The site's tokens (without secrets)."""
+    from app.db import sites
+
+    with _database().reading() as db:
+        rows = sites.tokens(db, site)
+    table = Table("id", "name", "prefix", "created", "revoked", show_edge=False)
+    for t in rows:
+        table.add_row(t.id, t.name, t.prefix + "…", str(t.created_at)[:19],
+                      str(t.revoked_at)[:19] if t.revoked_at else "")
+    console.print(table)
+
+
+@token_cli.command("revoke")
+def token_revoke(site: Annotated[str, typer.Argument(help="site slug")],
+                 token_id: Annotated[str, typer.Argument(help="token id")]) -> None:
+    """Revoke a token at once."""
+    from app.db import sites
+
+    with _database().writing() as db:
+        done = sites.revoke_token(db, site, token_id)
+    if not done:
+        err.print("[red]no such active token[/]")
+        raise typer.Exit(1)
+    console.print("revoked")
+
+
+@token_cli.command("admin")
+def token_admin() -> None:
+    """Print the admin token (OBJMAP_ADMIN_TOKEN, or the one kept in the data directory)."""
+    console.print(_admin_token(_settings()))
+
+
+@cli.command()
+def bench(
+    quick: Annotated[bool, typer.Option(help="smaller sizes, for a smoke run")] = False,
+    output: Annotated[Path | None, typer.Option(help="write the figures as JSON")] = None,
+) -> None:
+    """Measure ingest, map update, diff and object-listing speed (see README)."""
+    from app.bench import run_benchmarks
+
+    figures = run_benchmarks(console, quick=quick)
+    if output is not None:
+        output.write_text(json.dumps(figures, indent=2))
+
+
+@cli.command()
+def evaluate(
+    scenario: Annotated[Path, typer.Argument(exists=True, file_okay=False,
+                                             help="a scenario folder like sim-public/public-a")],
+    as_json: JsonOpt = False,
+) -> None:
+    """Replay a simulated scenario through the service and score it against ground truth."""
+    from app.evaluation_run import evaluate_scenario
+
+    report = evaluate_scenario(scenario, console=None if as_json else console)
+    if as_json:
+        print(json.dumps(report, indent=2))
+
+
+def main() -> None:
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
+    try:
+        cli()
+    except KeyboardInterrupt:
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

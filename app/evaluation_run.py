@@ -1,0 +1,172 @@
+"""Replay a simulated scenario through the real service and score it (``objmap evaluate``).
+
+Each session goes through the same path as an upload (validation, storage, the worker's
+replay) on a throw-away SQLite database; the diffs of the scenario's evaluation pairs,
+its alarms, ``/objects`` and ``/movability`` are then scored with ``app.evaluation``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tempfile
+import time
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.table import Table
+
+from app.db import results, sites
+from app.db import sessions as session_repo
+from app.db.database import Database
+from app.db.migrate import upgrade
+from app.evaluation import score_movability, score_pairs, score_static
+from app.services import alarms, ingest, maps
+from app.services.diffs import diff_between
+from app.settings import Settings
+from app.worker import Worker
+
+SITE = "eval"
+
+
+def _load(path: Path) -> Any:
+    return json.loads(path.read_text())
+
+
+def evaluate_scenario(folder: Path, console: Console | None = None) -> dict[str, Any]:
+    """Scores of one scenario folder (``index.json``, ``sessions/``, ``gt/``)."""
+    index = _load(folder / "index.json")
+    with tempfile.TemporaryDirectory(prefix="objmap-eval-") as tmp:
+        settings = Settings(data_dir=Path(tmp), in_process_worker=False, admin_token=None)
+        upgrade(settings.resolved_database_url)
+        database = Database.connect(settings.resolved_database_url)
+        try:
+            return _evaluate(folder, index, settings, database, console)
+        finally:
+            database.dispose()
+
+
+def _evaluate(folder: Path, index: dict[str, Any], settings: Settings, database: Database,
+              console: Console | None) -> dict[str, Any]:
+    with database.writing() as db:
+        sites.create(db, SITE, index.get("scenario", SITE), settings.move_threshold)
+    ids: list[str] = []
+    n_detections = 0
+    started = time.perf_counter()
+    for entry in index["sessions"]:
+        path = folder / entry["file"]
+        staged = ingest.stage(path, "application/json", settings)
+        n_detections += staged.arrays.n_detections
+        with database.reading() as db:
+            site = sites.get(db, SITE)
+        assert site is not None
+        record, _, _ = ingest.store(
+            database, site, staged, sha256=hashlib.sha256(path.read_bytes()).hexdigest(),
+            idempotency_key=None, settings=settings,
+        )
+        ids.append(record.id)
+    worker = Worker(database, settings)
+    while worker.run_once():
+        pass
+    elapsed = time.perf_counter() - started
+
+    gt_pairs = _load(folder / "gt" / "pairs.json")
+    scored = []
+    with database.writing() as db:
+        site = sites.get(db, SITE)
+        assert site is not None
+        records = {r.id: r for r in session_repo.in_time_order(db, SITE)}
+        for pair in gt_pairs:
+            before, after = records[ids[pair["from"]]], records[ids[pair["to"]]]
+            scored.append((diff_between(db, site, before, after), pair))
+        alarm_report = _alarms(db, site, folder, index, ids)
+        objects = maps.objects(db, SITE)
+        latest = results.latest_session_id(db, SITE)
+        movability = [
+            {"label": m.label, "movability": m.movability, "objects": m.objects}
+            for m in (results.latest_movability(db, latest) if latest else [])
+        ]
+    score = score_pairs(scored)
+    gt_movability = _load(folder / "gt" / "movability.json")
+    static = score_static(objects, gt_movability)
+    report = {
+        "scenario": index.get("scenario", folder.name),
+        "sessions": len(ids),
+        "detections": n_detections,
+        "ingest_and_processing_s": round(elapsed, 3),
+        "change_f1": round(score.f1, 4),
+        "false_missing": score.false_missing,
+        "per_type": {k: v.as_dict() for k, v in score.per_type.items()},
+        "pairs": [p.summary() for p in score.pairs],
+        "static_accuracy": round(static.accuracy, 4),
+        "movability_spearman": _round(score_movability(movability, gt_movability)),
+        "alarms": alarm_report,
+    }
+    if console is not None:
+        _show(console, report)
+    return report
+
+
+def _round(value: float) -> float | None:
+    return None if value != value else round(value, 4)
+
+
+def _alarms(db: Any, site: Any, folder: Path, index: dict[str, Any],
+            ids: list[str]) -> list[dict[str, Any]]:
+    """Post each scenario alarm and check its answer names every taken item as missing."""
+    truth_path = folder / "gt" / "alarms.json"
+    truth = {a["id"]: a for a in _load(truth_path)} if truth_path.exists() else {}
+    gt_sessions = _load(folder / "gt" / "sessions.json")
+    out = []
+    for spec in index.get("alarms", []):
+        fired = datetime.fromisoformat(spec["fired_at"].replace("Z", "+00:00"))
+        alarm, _ = alarms.record(db, site, fired_at=fired, source="evaluation", kind="intrusion",
+                                 details=None, idempotency_key=spec["id"])
+        answer = alarm.answer or {}
+        missing = [c for c in answer.get("changes", []) if c["type"] == "missing"]
+        taken = truth.get(spec["id"], {}).get("taken", [])
+        found = 0
+        instances = _instances(gt_sessions, spec["reference_session"])
+        for gt_id in taken:
+            inst = instances.get(gt_id)
+            if inst is None:
+                continue
+            if any(c["label"] == inst["label"] and _dist(c["before"]["position"],
+                                                          inst["position"]) <= 0.5
+                   for c in missing):
+                found += 1
+        out.append({"id": spec["id"], "status": alarm.status, "taken": len(taken),
+                    "taken_reported_missing": found,
+                    "answer_session_is_expected": alarm.answer_session_id == ids[
+                        spec["answer_session"]]})
+    return out
+
+
+def _instances(gt_sessions: Any, session_index: int) -> dict[Any, dict[str, Any]]:
+    sessions = gt_sessions["sessions"] if isinstance(gt_sessions, dict) else gt_sessions
+    entry = sessions[session_index]
+    return {inst["gt_id"]: inst for inst in entry["instances"]}
+
+
+def _dist(a: list[float], b: list[float]) -> float:
+    return float(sum((x - y) ** 2 for x, y in zip(a, b, strict=False)) ** 0.5)
+
+
+def _show(console: Console, report: dict[str, Any]) -> None:
+    table = Table(title=f"objmap evaluate — {report['scenario']}", show_edge=False)
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    table.add_row("change F1 (new+missing+moved)", f"{report['change_f1']:.3f}")
+    for kind, s in report["per_type"].items():
+        table.add_row(f"  {kind} P / R", f"{s['precision']:.2f} / {s['recall']:.2f}")
+    table.add_row("false missing", str(report["false_missing"]))
+    table.add_row("static accuracy (p > 0.5)", f"{report['static_accuracy']:.3f}")
+    table.add_row("movability Spearman", str(report["movability_spearman"]))
+    table.add_row("sessions / detections", f"{report['sessions']} / {report['detections']}")
+    table.add_row("ingest + processing", f"{report['ingest_and_processing_s']:.2f} s")
+    for a in report["alarms"]:
+        table.add_row(f"alarm {a['id']}",
+                      f"{a['status']}, {a['taken_reported_missing']}/{a['taken']} taken found")
+    console.print(table)
