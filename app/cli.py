@@ -376,6 +376,19 @@ def evaluate(
         print(json.dumps(report, indent=2))
 
 
+@cli.command()
+def openapi(
+    output: Annotated[Path, typer.Option(help="where to write the spec")] = Path(
+        "openapi/openapi.json"),
+) -> None:
+    """Write the OpenAPI document of the API (committed as openapi/openapi.json)."""
+    from app.openapi import spec_text
+
+    output.parent.mkdir(parents=True, exist_ok=True)
+    output.write_text(spec_text())
+    console.print(f"wrote {output}")
+
+
 def main() -> None:
     os.environ.setdefault("PYTHONUNBUFFERED", "1")
     try:
