@@ -301,8 +301,10 @@ def _database() -> Any:
 
 
 @token_cli.command("create")
-def token_create(site: Annotated[str, typer.Argument(help="site slug")],
-                 name: Annotated[str, typer.Option(help="what the token is for")] = "robot") -> None:
+def token_create(
+    site: Annotated[str, typer.Argument(help="site slug")],
+    name: Annotated[str, typer.Option(help="what the token is for")] = "robot",
+) -> None:
     """Create a token for a site; the secret is printed once."""
     from app.db import sites
 

@@ -46,13 +46,13 @@ def load(light: bytes, observers: bytes | None = None) -> MapState:
         state = MapState(
             next_number=int(data["next_number"]),
             label=label,
-            observers=np.zeros((0,) + empty.observers.shape[1:]),
+            observers=np.zeros((0, *empty.observers.shape[1:])),
             **values,
         )
     if observers is not None:
         obs = np.load(io.BytesIO(observers), allow_pickle=False).astype(np.float64)
     else:
-        obs = np.full((len(state),) + empty.observers.shape[1:], np.nan)
+        obs = np.full((len(state), *empty.observers.shape[1:]), np.nan)
     return replace(state, observers=obs)
 
 
