@@ -1,0 +1,38 @@
+"""sim-public: the sample sessions are ingested through the service and their diffs scored
+against ground truth (skipped with a message when ../shared is absent).
+
+The floors below are the figures measured with ``objmap evaluate`` (see the README's
+Quality section) less a small margin, so that a regression fails the suite.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from app.evaluation_run import evaluate_scenario
+from tests.conftest import shared_data
+
+FLOORS = {
+    "public-a": {"change_f1": 0.55, "static_accuracy": 0.75},
+    "public-b": {"change_f1": 0.55, "static_accuracy": 0.70},
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", sorted(FLOORS))
+def test_scenario_scores(scenario: str) -> None:
+    report = evaluate_scenario(shared_data("sim-public", scenario))
+    floors = FLOORS[scenario]
+    assert report["sessions"] == len(report["pairs"]) or report["sessions"] > 0
+    assert report["change_f1"] >= floors["change_f1"], report["pairs"]
+    assert report["static_accuracy"] >= floors["static_accuracy"]
+    assert report["false_missing"] == 0, report["pairs"]
+
+
+@pytest.mark.slow
+def test_alarm_answer_lists_the_taken_items() -> None:
+    report = evaluate_scenario(shared_data("sim-public", "public-a"))
+    (alarm,) = report["alarms"]
+    assert alarm["status"] == "answered"
+    assert alarm["answer_session_is_expected"]
+    assert alarm["taken_reported_missing"] >= alarm["taken"] - 1
