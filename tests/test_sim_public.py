@@ -13,8 +13,8 @@ from app.evaluation_run import evaluate_scenario
 from tests.conftest import shared_data
 
 FLOORS = {
-    "public-a": {"change_f1": 0.55, "static_accuracy": 0.75},
-    "public-b": {"change_f1": 0.55, "static_accuracy": 0.70},
+    "public-a": {"sessions": 7, "change_f1": 0.55, "static_accuracy": 0.75},
+    "public-b": {"sessions": 8, "change_f1": 0.55, "static_accuracy": 0.70},
 }
 
 
@@ -23,7 +23,7 @@ FLOORS = {
 def test_scenario_scores(scenario: str) -> None:
     report = evaluate_scenario(shared_data("sim-public", scenario))
     floors = FLOORS[scenario]
-    assert report["sessions"] == len(report["pairs"]) or report["sessions"] > 0
+    assert report["sessions"] == floors["sessions"]
     assert report["change_f1"] >= floors["change_f1"], report["pairs"]
     assert report["static_accuracy"] >= floors["static_accuracy"]
     assert report["false_missing"] == 0, report["pairs"]
