@@ -5,9 +5,13 @@ For an object present after ``before`` (last seen at its place, not missed since
 * active in ``after``: ``moved`` when its place changed by more than the move threshold,
   otherwise unchanged;
 * not seen in ``after`` but its place was observed there (inactive): ``missing``;
-* its place not observed in ``after`` (unknown): ``unobserved`` — never ``missing``.
+* its place not observed in ``after`` (unknown): ``unobserved`` — never ``missing``;
+* absent from ``after`` altogether (a backward diff: the object was mapped after the
+  ``to`` session): ``missing`` only when the caller says that ``to`` observed its place
+  (``observed_in_to``, see ``map_update.observed_places``), otherwise ``unobserved``.
 
-An object active in ``after`` that was not present after ``before`` is ``new``. A missing
+An object active in ``after`` that was not present after ``before`` (never mapped, or
+believed gone) is ``new``. A missing
 object and a new one of another label at the same place are a replacement, linked by
 ``replaces`` / ``replaced_by``. The comparison is a lookup over two stored map states: no
 session is replayed, so its cost does not depend on how far apart the sessions are.
@@ -73,8 +77,14 @@ def diff(
     after: MapState,
     move_threshold: float = 0.3,
     replace_radius: float = 0.5,
+    observed_in_to: NDArray[np.bool_] | None = None,
 ) -> Diff:
-    """The contract's diff from the map ``before`` to the map ``after``."""
+    """The contract's diff from the map ``before`` to the map ``after``.
+
+    ``observed_in_to`` (len(before),), when given, tells for each object of ``before``
+    whether the ``to`` session observed its place; it only matters for objects that
+    ``after`` does not contain (diffs backwards in time).
+    """
     present_before = before.present
     idx_after = np.searchsorted(after.number, before.number)
     idx_after = np.clip(idx_after, 0, max(len(after) - 1, 0))
@@ -91,7 +101,8 @@ def diff(
     moved = active & (displacement > move_threshold)
     unchanged = active & ~moved
     missing = present_before & in_after & (state_after == ObjectState.INACTIVE)
-    missing |= present_before & ~in_after
+    if observed_in_to is not None:
+        missing |= present_before & ~in_after & np.asarray(observed_in_to, dtype=bool)
     unobserved = present_before & ~active & ~missing
 
     idx_before = np.searchsorted(before.number, after.number)
@@ -103,23 +114,23 @@ def diff(
     new = (after.state == ObjectState.ACTIVE) & after.present & ~known_before
 
     changes: list[Change] = []
-    for i in np.flatnonzero(missing):
+    for i in np.flatnonzero(missing).tolist():
         changes.append(Change(
             "missing", int(before.number[i]), str(before.label[i]), _box(before, i), None,
             float(after.probability[idx_after[i]] if in_after[i] else before.probability[i]),
         ))
-    for i in np.flatnonzero(unobserved):
+    for i in np.flatnonzero(unobserved).tolist():
         changes.append(Change(
             "unobserved", int(before.number[i]), str(before.label[i]), _box(before, i), None,
             float(before.probability[i]),
         ))
-    for i in np.flatnonzero(moved):
+    for i in np.flatnonzero(moved).tolist():
         j = int(idx_after[i])
         changes.append(Change(
             "moved", int(before.number[i]), str(before.label[i]), _box(before, i),
             _box(after, j), float(after.probability[j]), float(displacement[i]),
         ))
-    for j in np.flatnonzero(new):
+    for j in np.flatnonzero(new).tolist():
         changes.append(Change(
             "new", int(after.number[j]), str(after.label[j]), None, _box(after, j),
             float(after.probability[j]),

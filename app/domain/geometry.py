@@ -21,7 +21,7 @@ class GeometryError(ValueError):
 def quaternion_norm_error(quaternion_xyzw: FloatArray) -> FloatArray:
     """|‖q‖ − 1| for one quaternion (4,) or many (N, 4)."""
     q = np.asarray(quaternion_xyzw, dtype=np.float64)
-    return np.abs(np.linalg.norm(q, axis=-1) - 1.0)
+    return np.asarray(np.abs(np.linalg.norm(q, axis=-1) - 1.0), dtype=np.float64)
 
 
 def rotations_from_quaternions(quaternion_xyzw: FloatArray) -> FloatArray:
@@ -128,4 +128,15 @@ def segments_hit_boxes(
     t_high = np.where(parallel, np.where(inside_slab, np.inf, -np.inf), np.maximum(t1, t2))
     t_enter = t_low.max(axis=1)
     t_exit = t_high.min(axis=1)
-    return (t_enter <= t_exit) & (t_exit >= 0.0) & (t_enter <= stop_before)
+    hit: NDArray[np.bool_] = (t_enter <= t_exit) & (t_exit >= 0.0) & (t_enter <= stop_before)
+    return hit
+
+
+def extents_similar(a: FloatArray, b: FloatArray, ratio: float) -> NDArray[np.bool_]:
+    """Whether boxes of extents ``a`` and ``b`` (..., 3) have all sorted extents within a
+    factor ``ratio`` of each other; broadcasts over the leading axes (row-wise for (K, 3)
+    and (K, 3), pairwise for (A, 1, 3) and (1, B, 3))."""
+    sa = np.sort(np.maximum(np.asarray(a, dtype=np.float64), 1e-3), axis=-1)
+    sb = np.sort(np.maximum(np.asarray(b, dtype=np.float64), 1e-3), axis=-1)
+    close: NDArray[np.bool_] = np.all(np.abs(np.log(sa / sb)) <= np.log(ratio), axis=-1)
+    return close

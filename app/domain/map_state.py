@@ -58,6 +58,8 @@ class MapState:
     hits: IntArray
     confidence: FloatArray
     moved: BoolArray
+    total_hits: IntArray
+    departures: IntArray
     next_number: int = 1
 
     def __len__(self) -> int:
@@ -82,6 +84,8 @@ class MapState:
             hits=np.zeros(0, np.int64),
             confidence=np.zeros(0),
             moved=np.zeros(0, bool),
+            total_hits=np.zeros(0, np.int64),
+            departures=np.zeros(0, np.int64),
         )
 
     def select(self, mask: BoolArray | IntArray) -> MapState:
@@ -101,6 +105,8 @@ class MapState:
             hits=self.hits[mask],
             confidence=self.confidence[mask],
             moved=self.moved[mask],
+            total_hits=self.total_hits[mask],
+            departures=self.departures[mask],
         )
 
     def concat(self, other: MapState) -> MapState:
@@ -119,6 +125,8 @@ class MapState:
             hits=np.concatenate([self.hits, other.hits]),
             confidence=np.concatenate([self.confidence, other.confidence]),
             moved=np.concatenate([self.moved, other.moved]),
+            total_hits=np.concatenate([self.total_hits, other.total_hits]),
+            departures=np.concatenate([self.departures, other.departures]),
             next_number=max(self.next_number, other.next_number),
         )
 

@@ -1,15 +1,29 @@
 """Apply one session to a site's map (DESIGN.md steps 4-8, seed 003 section V).
 
-1. Track the session's detections into session objects (``tracking``).
-2. Accept session objects by permanence (``permanence``).
-3. Find the expected map objects: those whose place the session observed (``visibility``).
-4. Match session objects to map objects of the same label (inside the box or within the
-   area of influence, seed 003 eq. 2; one-to-one). Any track may confirm a known object;
-   only accepted tracks may create or move one.
-5. Re-identify moves (seed 001, cases 2 and 3): an expected object that was not seen and an
-   unmatched accepted session object of the same label and similar size are one object that
-   moved. A label held by a single object may also move from a place that was not observed.
-6. Update probabilities and states (seed 003 eqs. 1, 3-5) and add new objects.
+1. Track the session's detections into session objects (``tracking``, seed 003 eq. 2)
+   and register the session to the map on the objects both contain (``registration``):
+   each session's map frame is off by a few centimetres and about a degree.
+2. Accept session objects by permanence (``permanence``, seed 000 eqs. 2-4).
+3. Match session objects to map objects of the same label at the same place (inside the
+   box, or within the capped area of influence of seed 003 eq. 2 widened to
+   ``place_radius``: small shifts, < 0.2 m, are not moves; one-to-one). An accepted
+   session object may match within that gate; an unaccepted one only confirms a present
+   object inside its merge gate. An object missed in an earlier session that is found
+   again at its place comes back. A box of similar extents and another label at the
+   place of an unclaimed map object is that object under another name (label confusion).
+4. Find the expected map objects (seed 003 section V-A): those whose place the session
+   observed in at least ``min_expected_frames`` views (``visibility``: frustum, range,
+   co-visibility, occlusion by boxes that arrived this session) and that the detector,
+   calibrated on the objects it did find this session, would most probably have seen
+   (``detection_rate``).
+5. Re-identify moves (seed 001, cases 2 and 3): an unmatched accepted session object and
+   an unmatched map object of the same label and similar box extents are one object that
+   moved. Candidates are the objects whose place this session observed empty and the
+   objects missed in an earlier session and not found since; after them, an object
+   whose place was not observed, when it is the one present object of its label. Among
+   candidates the box extents decide (a χ² on their log extents), then the distance.
+6. Update probabilities and states (seed 003 eqs. 1, 3-5, with a bound for objects that
+   have left their place, ``probability.departure_cap``) and add new objects.
 """
 
 from __future__ import annotations
@@ -19,31 +33,84 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
+from app.domain.detection_rate import DetectionRateParams, calibrate, miss_probability
+from app.domain.geometry import extents_similar, points_in_boxes
 from app.domain.map_state import MAX_OBSERVERS, MapState, ObjectState, merge_observers
 from app.domain.observations import SessionObservations
-from app.domain.permanence import PermanenceParams, permanence
-from app.domain.probability import initial_probability, not_seen, seen_again, similarity
-from app.domain.tracking import ALPHA, Tracks, assign, merge_gate, track
+from app.domain.permanence import PermanenceParams, permanence, view_weights
+from app.domain.probability import (
+    departure_cap,
+    initial_probability,
+    not_seen,
+    seen_again,
+    similarity,
+)
+from app.domain.registration import (
+    Alignment,
+    RegistrationParams,
+    align_session,
+    estimate_alignment,
+)
+from app.domain.tracking import (
+    ALPHA,
+    Tracks,
+    assign,
+    assign_sparse,
+    influence_radius,
+    size_spread,
+    track,
+)
 from app.domain.visibility import Occluders, VisibilityParams, observe
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
+# assignment costs: a tier is worth more than any distance inside a site
+_TIER = 1e4
+
 
 @dataclass(frozen=True)
 class MapParams:
-    """Parameters of the map update; defaults follow the papers where they give one."""
+    """Parameters of the map update; defaults follow the papers where they give one.
+
+    ``alpha`` is seed 003's merge tolerance (eq. 2). ``xi`` is its false-negative term
+    (eqs. 3, 5): 0 in the paper; we use 0.05, of the order of the chance that an object
+    we call inactive was there after all (``max_miss_probability``), so that a long-gone
+    object tends to ξ rather than to 0 and an object seen in two sessions reaches
+    p > 0.5. ``place_radius`` (m) is the smallest gate between a session object and a
+    map object at the same place: after registration the frames agree to about 2 cm,
+    small shifts are < 0.2 m, real moves ≥ 0.35 m. ``match_slack`` (m) widens the area
+    of influence for the residual misalignment. ``min_expected_frames`` is the number of
+    views of its place after which a map object that was not seen may be ``inactive``
+    (not ``unknown``), and ``max_miss_probability`` the largest chance, given the
+    session's detection rates, that the detector missed it although it was there.
+    ``max_size_ratio`` and ``size_chi2_gate`` bound how different the boxes of a
+    re-identified object may be, ``move_distance_cost`` (per metre) breaks ties between
+    candidates of similar size, and ``size_memory`` caps the weight of an object's past
+    detections in its running box extents. ``departure_radius`` (m) is the displacement
+    beyond which a sighting counts as the object having left its place;
+    ``relocate_radius`` (m) the one beyond which its observer set restarts.
+    """
 
     alpha: float = ALPHA
-    xi: float = 0.0
-    match_slack: float = 0.1
+    xi: float = 0.05
+    match_slack: float = 0.02
+    place_radius: float = 0.25
     min_expected_frames: int = 2
-    max_size_ratio: float = 2.0
+    max_size_ratio: float = 1.6
+    size_chi2_gate: float = 16.3
+    move_distance_cost: float = 0.5
+    size_memory: int = 60
+    departure_radius: float = 0.3
     relocate_radius: float = 0.5
+    max_miss_probability: float = 0.05
     permanence: PermanenceParams = field(default_factory=PermanenceParams)
     visibility: VisibilityParams = field(default_factory=VisibilityParams)
+    registration: RegistrationParams = field(default_factory=RegistrationParams)
+    detection: DetectionRateParams = field(default_factory=DetectionRateParams)
 
 
 @dataclass(frozen=True)
@@ -52,6 +119,8 @@ class SessionUpdate:
 
     ``detection_object`` (N,) is the object number each detection was attributed to, or
     0 for detections of rejected session objects (the pose-object edges of the graph).
+    ``alignment`` is the registration of the session to the map (``tracks`` are already
+    in the map frame; ``alignment.session2map`` moves the session's poses there too).
     """
 
     state: MapState
@@ -59,13 +128,52 @@ class SessionUpdate:
     accepted: BoolArray
     track_object: IntArray
     detection_object: IntArray
+    alignment: Alignment = field(default_factory=Alignment)
 
 
-def _size_similar(a: FloatArray, b: FloatArray, ratio: float) -> BoolArray:
-    """Pairwise (A, B): all sorted box extents within a factor ``ratio`` of each other."""
-    sa = np.sort(np.maximum(a, 1e-3), axis=1)[:, None, :]
-    sb = np.sort(np.maximum(b, 1e-3), axis=1)[None, :, :]
-    return np.all(np.abs(np.log(sa / sb)) <= np.log(ratio), axis=2)
+def _size_chi2(
+    size_a: FloatArray,
+    hits_a: IntArray,
+    size_b: FloatArray,
+    hits_b: IntArray,
+    spread: float,
+) -> FloatArray:
+    """Pairwise (A, B) χ² (3 d.o.f.) of two boxes' sorted log extents.
+
+    Box extents are the one appearance cue that 3-D boxes carry (seed 001 re-identifies
+    moved objects by size and appearance). Each extent of a box averaged over h detections
+    is known to ``spread`` / √h in log units, so same-size objects give χ² ≈ 3 and two
+    cups whose heights differ by 10 % stand apart once both are well observed.
+    """
+    la = np.log(np.sort(np.maximum(size_a, 1e-3), axis=1))[:, None, :]
+    lb = np.log(np.sort(np.maximum(size_b, 1e-3), axis=1))[None, :, :]
+    var = spread**2 * (
+        1.0 / np.maximum(hits_a, 1)[:, None] + 1.0 / np.maximum(hits_b, 1)[None, :]
+    )
+    return np.asarray(np.sum((la - lb) ** 2, axis=2) / var, dtype=np.float64)
+
+
+def _blend_sizes(
+    old_size: FloatArray,
+    old_weight: FloatArray,
+    new_size: FloatArray,
+    new_weight: FloatArray,
+) -> FloatArray:
+    """Running geometric mean of box extents, expressed along the new box's axes (K, 3).
+
+    A box's extents are given in its own frame, so they do not change when the object
+    turns; but a box of yaw θ and extents (a, b) is also one of yaw θ + 90° and extents
+    (b, a). The old box's x and y are swapped when that brings them closer to the new ones.
+    """
+    log_old = np.log(np.maximum(old_size, 1e-3))
+    log_new = np.log(np.maximum(new_size, 1e-3))
+    straight = np.abs(log_new[:, :2] - log_old[:, :2]).sum(axis=1)
+    crossed = np.abs(log_new[:, :2] - log_old[:, [1, 0]]).sum(axis=1)
+    log_old = np.where((crossed < straight)[:, None], log_old[:, [1, 0, 2]], log_old)
+    w_old = old_weight[:, None]
+    w_new = new_weight[:, None]
+    log_mean = (w_old * log_old + w_new * log_new) / np.maximum(w_old + w_new, 1e-9)
+    return np.asarray(np.exp(log_mean), dtype=np.float64)
 
 
 def _match_by_label(
@@ -73,12 +181,26 @@ def _match_by_label(
     labels_b: NDArray[np.str_],
     gate_cost: Callable[[IntArray, IntArray], tuple[BoolArray, FloatArray]],
 ) -> tuple[IntArray, IntArray]:
-    """One-to-one assignment within each label; ``gate_cost(ia, ib)`` gives (gate, cost)."""
+    """One-to-one assignment within each label; ``gate_cost(ia, ib)`` gives (gate, cost).
+
+    Labels are grouped with one sort each (no scan of the whole map per label), so the
+    cost is O(N log N) plus the per-label assignments.
+    """
     rows: list[IntArray] = []
     cols: list[IntArray] = []
-    for label in np.intersect1d(labels_a, labels_b):
-        ia = np.flatnonzero(labels_a == label)
-        ib = np.flatnonzero(labels_b == label)
+    if labels_a.size == 0 or labels_b.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    order_a = np.argsort(labels_a, kind="stable")
+    order_b = np.argsort(labels_b, kind="stable")
+    sorted_a, sorted_b = labels_a[order_a], labels_b[order_b]
+    common = np.intersect1d(sorted_a, sorted_b)
+    start_a = np.searchsorted(sorted_a, common, side="left")
+    end_a = np.searchsorted(sorted_a, common, side="right")
+    start_b = np.searchsorted(sorted_b, common, side="left")
+    end_b = np.searchsorted(sorted_b, common, side="right")
+    for k in range(common.size):
+        ia = order_a[start_a[k] : end_a[k]].astype(np.int64)
+        ib = order_b[start_b[k] : end_b[k]].astype(np.int64)
         gate, cost = gate_cost(ia, ib)
         r, c = assign(gate, cost)
         rows.append(ia[r])
@@ -86,6 +208,81 @@ def _match_by_label(
     if not rows:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     return np.concatenate(rows), np.concatenate(cols)
+
+
+def _near_candidates(
+    points: FloatArray, targets: FloatArray, radius: FloatArray
+) -> tuple[IntArray, IntArray]:
+    """Pairs (i, j) with ‖points[i] − targets[j]‖ ≤ radius[j], via a k-d tree."""
+    if len(points) == 0 or len(targets) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    tree = cKDTree(targets)
+    found = tree.query_ball_point(points, r=float(np.max(radius)))
+    lengths = np.fromiter((len(f) for f in found), dtype=np.int64, count=len(found))
+    if lengths.sum() == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    i = np.repeat(np.arange(len(points), dtype=np.int64), lengths)
+    j = np.concatenate([np.asarray(f, dtype=np.int64) for f in found if f])
+    keep = np.linalg.norm(points[i] - targets[j], axis=1) <= radius[j]
+    return i[keep], j[keep]
+
+
+def _match_other_label(
+    tracks: Tracks,
+    state: MapState,
+    accepted: BoolArray,
+    place_reach: FloatArray,
+    t_match: IntArray,
+    m_match: IntArray,
+    params: MapParams,
+) -> tuple[IntArray, IntArray]:
+    """Pairs of a session object and a map object of *another* label at the same place.
+
+    The detector confuses similar classes (a chair reported as a couch): a box of similar
+    extents at the place of a map object that nothing else claimed is that object seen
+    under another name, not a replacement. Same gates as the same-label match; greedy by
+    distance over k-d tree candidates, one-to-one.
+    """
+    n_trk, n_map = len(tracks), len(state)
+    free_t = np.ones(n_trk, bool)
+    free_t[t_match] = False
+    free_m = np.ones(n_map, bool)
+    free_m[m_match] = False
+    it = np.flatnonzero(free_t)
+    im = np.flatnonzero(free_m)
+    if it.size == 0 or im.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    half = 0.5 * np.linalg.norm(state.size[im], axis=1)
+    i, j = _near_candidates(
+        tracks.center[it], state.position[im], np.maximum(place_reach[im], half)
+    )
+    ti, mj = it[i], im[j]
+    keep = tracks.label[ti] != state.label[mj]
+    ti, mj = ti[keep], mj[keep]
+    if ti.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    dist = np.linalg.norm(tracks.center[ti] - state.position[mj], axis=1)
+    inside = points_in_boxes(
+        tracks.center[ti], state.position[mj], state.size[mj], state.yaw[mj]
+    )
+    tight = inside | (dist <= influence_radius(state.size[mj], params.alpha))
+    wide = tight | (dist <= place_reach[mj])
+    gate = np.where(accepted[ti], wide, tight & state.present[mj])
+    gate &= extents_similar(tracks.size[ti], state.size[mj], params.max_size_ratio)
+    ti, mj, dist = ti[gate], mj[gate], dist[gate]
+    rows: list[int] = []
+    cols: list[int] = []
+    used_t: set[int] = set()
+    used_m: set[int] = set()
+    for k in np.argsort(dist, kind="stable"):
+        a, b = int(ti[k]), int(mj[k])
+        if a in used_t or b in used_m:
+            continue
+        used_t.add(a)
+        used_m.add(b)
+        rows.append(a)
+        cols.append(b)
+    return np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
 
 
 def _track_observers(tracks: Tracks, session: SessionObservations) -> FloatArray:
@@ -98,89 +295,200 @@ def _track_observers(tracks: Tracks, session: SessionObservations) -> FloatArray
     )
 
 
-def apply_session(state: MapState, session: SessionObservations, params: MapParams) -> SessionUpdate:
-    """The map after ``session``, given the map ``state`` before it. Pure and deterministic."""
+def _occluders(tracks: Tracks, use_track: BoolArray, params: VisibilityParams) -> Occluders:
+    """Boxes that may hide a mapped place: session objects that were not there before.
+
+    A map object's place is only trusted in view along a line of sight that an earlier
+    detection proved clear (``visibility.keep_covisible``); whatever stood in the way then
+    did not hide it. What can hide it now is a box that arrived since: a session object
+    that is new, or that moved in, this session.
+    """
+    owner = -np.arange(1, len(tracks) + 1, dtype=np.int64)
+    return Occluders.from_boxes(
+        owner[use_track], tracks.center[use_track], tracks.size[use_track],
+        tracks.yaw[use_track], params,
+    )
+
+
+@dataclass(frozen=True)
+class _SessionView:
+    """Steps 1-4 of the update: the registered session and what it says about the map."""
+
+    session: SessionObservations
+    tracks: Tracks
+    alignment: Alignment
+    accepted: BoolArray
+    t_match: IntArray
+    m_match: IntArray
+    t_other: IntArray
+    m_other: IntArray
+    expected: IntArray
+    observed: BoolArray
+
+
+def _view(state: MapState, session: SessionObservations, params: MapParams) -> _SessionView:
+    """Track, register, accept, match at the same place and find the expected objects."""
+    tracks = track(session.detections, params.alpha)
+    alignment = estimate_alignment(
+        tracks, state.position, state.label, state.present.astype(np.float64),
+        params.registration,
+    )
+    session, tracks = align_session(session, tracks, alignment)
     frames, det = session.frames, session.detections
-    tracks = track(det, params.alpha)
     n_map, n_trk = len(state), len(tracks)
     track_owner = -np.arange(1, n_trk + 1, dtype=np.int64)
+    weights = view_weights(frames.t, params.permanence.view_time)
 
-    occluders = Occluders.from_boxes(
-        np.concatenate([state.number[state.present], track_owner]),
-        np.concatenate([state.position[state.present], tracks.center]),
-        np.concatenate([state.size[state.present], tracks.size]),
-        np.concatenate([state.yaw[state.present], tracks.yaw]),
-        params.visibility,
-    )
-
-    # 2. permanence of the session objects
-    track_observers = _track_observers(tracks, session)
-    track_view = observe(
-        tracks.center, track_owner, track_observers, frames, session.cameras, occluders,
-        params.visibility,
-    )
+    # 2. permanence of the session objects, over the frames that had their place in view
     has_track = tracks.detection_track >= 0
-    _, accepted = permanence(
-        n_trk,
-        det.frame[has_track],
-        tracks.detection_track[has_track],
-        track_view.frame,
-        track_view.point,
-        frames.t,
-        params.permanence,
-    ) if n_trk else (np.zeros(0), np.zeros(0, bool))
+    if n_trk:
+        track_view = observe(
+            tracks.center, track_owner, _track_observers(tracks, session), frames,
+            session.cameras, Occluders.none(), params.visibility,
+        )
+        _, accepted = permanence(
+            n_trk,
+            det.frame[has_track],
+            tracks.detection_track[has_track],
+            track_view.frame,
+            track_view.point,
+            frames.t,
+            params.permanence,
+            det.confidence[has_track],
+        )
+    else:
+        accepted = np.zeros(0, bool)
 
-    # 3. expected map objects
+    # 3. same place: session objects and map objects of the same label
+    place_reach = np.maximum(
+        influence_radius(state.size, params.alpha) + params.match_slack, params.place_radius
+    ) if n_map else np.zeros(0)
+
+    # candidate pairs near each other (k-d tree), then the gates on those pairs only
+    reach = np.maximum(place_reach, 0.5 * np.linalg.norm(state.size, axis=1)) if n_map else (
+        np.zeros(0)
+    )
+    ti, mi = _near_candidates(tracks.center, state.position, reach)
+    same = tracks.label[ti] == state.label[mi]
+    ti, mi = ti[same], mi[same]
+    dist = np.linalg.norm(tracks.center[ti] - state.position[mi], axis=1)
+    inside = points_in_boxes(tracks.center[ti], state.position[mi], state.size[mi], state.yaw[mi])
+    tight = inside | (dist <= influence_radius(state.size[mi], params.alpha))
+    # an accepted track matches within the place gate; an unaccepted one (weak evidence)
+    # only confirms a present object within its merge gate
+    gate = np.where(
+        accepted[ti], tight | (dist <= place_reach[mi]), tight & state.present[mi]
+    )
+    ti, mi, dist = ti[gate], mi[gate], dist[gate]
+    # a present object at its place beats a remembered absent one
+    cost = dist + np.where(state.present[mi], 0.0, 0.05)
+    t_same, m_same = assign_sparse(ti, mi, cost, n_trk, n_map)
+    t_other, m_other = _match_other_label(
+        tracks, state, accepted, place_reach, t_same, m_same, params
+    )
+    t_match = np.concatenate([t_same, t_other])
+    m_match = np.concatenate([m_same, m_other])
+    stayed = np.zeros(n_trk, bool)
+    stayed[t_match] = state.present[m_match]
+
+    # 4. expected map objects: their place was in view for enough (weighted) frames
     map_view = observe(
-        state.position, state.number, state.observers, frames, session.cameras, occluders,
-        params.visibility,
+        state.position, state.number, state.observers, frames, session.cameras,
+        _occluders(tracks, accepted & ~stayed, params.visibility), params.visibility,
     )
     expected = map_view.counts(n_map)
+    view_w = weights[map_view.frame]
+    views = np.bincount(map_view.point, weights=view_w, minlength=n_map)
+    # would the detector have seen it, were it there? (calibrated on the objects found)
+    distance = np.linalg.norm(
+        frames.positions[map_view.frame] - state.position[map_view.point], axis=1
+    )
+    extent = state.size.max(axis=1)[map_view.point] if n_map else np.zeros(0)
+    track_of = np.full(n_map, -1, np.int64)
+    track_of[m_match] = t_match
+    found = track_of[map_view.point] >= 0
+    hit_keys = np.unique(tracks.detection_track[has_track] * len(frames) + det.frame[has_track])
+    detected = np.isin(track_of[map_view.point] * len(frames) + map_view.frame, hit_keys)
+    rate = calibrate(
+        distance[found], extent[found], detected[found], view_w[found], params.detection
+    )
+    miss = miss_probability(rate, map_view.point, distance, extent, view_w, n_map)
+    observed = (views >= params.min_expected_frames - 1e-9) & (
+        miss <= params.max_miss_probability
+    )
+    return _SessionView(
+        session, tracks, alignment, accepted, t_match, m_match, t_other, m_other,
+        expected, observed,
+    )
 
-    # 4. match session objects to map objects of the same label
-    def place_gate(it: IntArray, im: IntArray) -> tuple[BoolArray, FloatArray]:
-        gate, dist = merge_gate(
-            tracks.center[it], state.position[im], state.size[im], state.yaw[im], params.alpha
-        )
-        slack = dist <= (
-            params.alpha * np.linalg.norm(state.size[im], axis=1)[None, :] + params.match_slack
-        )
-        # a present object at its place beats a remembered absent one
-        cost = dist + np.where(state.present[im], 0.0, 0.05)[None, :]
-        return gate | slack, cost
 
-    t_match, m_match = _match_by_label(tracks.label, state.label, place_gate)
+def observed_places(
+    state: MapState, session: SessionObservations, params: MapParams
+) -> BoolArray:
+    """Per object of ``state`` (N,): did ``session`` observe its place?
 
-    # 5. re-identify moved objects among what is left
+    The same test as the update's "expected" objects (registration, frustum, range,
+    co-visibility, occlusion, detection rate). A diff backwards in time needs it for the
+    objects mapped after its ``to`` session (``diff(..., observed_in_to=...)``): whether
+    ``to`` looked at their place decides between ``missing`` and ``unobserved``.
+    """
+    return _view(state, session, params).observed
+
+
+def apply_session(
+    state: MapState, session: SessionObservations, params: MapParams
+) -> SessionUpdate:
+    """The map after ``session``, given the map ``state`` before it. Pure and deterministic.
+
+    ``SessionUpdate.tracks`` are in the map frame (after registration, whose motion is
+    ``SessionUpdate.alignment``).
+    """
+    view = _view(state, session, params)
+    session, tracks, accepted = view.session, view.tracks, view.accepted
+    t_match, m_match, t_other, m_other = view.t_match, view.m_match, view.t_other, view.m_other
+    expected, observed = view.expected, view.observed
+    frames, det = session.frames, session.detections
+    n_map, n_trk = len(state), len(tracks)
+    has_track = tracks.detection_track >= 0
     track_free = np.ones(n_trk, bool)
     track_free[t_match] = False
+
+    # 5. re-identify moved objects among what is left
     map_free = np.ones(n_map, bool)
     map_free[m_match] = False
-    missed = map_free & state.present & (expected >= params.min_expected_frames)
+    # gone from its place: seen missing now, or missed before and not found since
+    gone = map_free & ((state.present & observed) | ~state.present)
     labels_present, label_counts = np.unique(state.label[state.present], return_counts=True)
     single = np.isin(state.label, labels_present[label_counts == 1])
-    movable = map_free & state.present & (missed | single)
+    unseen_single = map_free & state.present & ~observed & single
+    tier = np.select([gone, unseen_single], [0.0, 1.0], default=-1.0)
     cand_t = np.flatnonzero(track_free & accepted)
-    cand_m = np.flatnonzero(movable)
+    cand_m = np.flatnonzero(tier >= 0)
+
+    spread = size_spread(det, tracks)
 
     def move_gate(it: IntArray, im: IntArray) -> tuple[BoolArray, FloatArray]:
         ti, mi = cand_t[it], cand_m[im]
-        gate = _size_similar(tracks.size[ti], state.size[mi], params.max_size_ratio)
+        gate = extents_similar(
+            tracks.size[ti][:, None, :], state.size[mi][None, :, :], params.max_size_ratio
+        )
+        chi2 = _size_chi2(
+            tracks.size[ti], tracks.hits[ti], state.size[mi], state.total_hits[mi], spread
+        )
+        gate &= chi2 <= params.size_chi2_gate
         dist = np.linalg.norm(tracks.center[ti][:, None] - state.position[mi][None], axis=2)
-        # prefer objects whose absence was observed over ones merely not looked at
-        cost = dist + np.where(missed[mi], 0.0, 100.0)[None, :]
-        return gate, cost
+        return gate, _TIER * tier[mi][None, :] + chi2 + params.move_distance_cost * dist
 
     r, c = _match_by_label(tracks.label[cand_t], state.label[cand_m], move_gate)
     t_move, m_move = cand_t[r], cand_m[c]
 
-    # 6. probabilities, states, places
+    # 6. probabilities, states, places (seed 003 eqs. 3-5)
     t_seen = np.concatenate([t_match, t_move])
     m_seen = np.concatenate([m_match, m_move])
     probability = state.probability.copy()
     obj_state = np.full(n_map, ObjectState.UNKNOWN, dtype=np.int8)
     present = state.present.copy()
-    inactive = map_free & (expected >= params.min_expected_frames)
+    inactive = map_free & observed
     inactive[m_move] = False
     probability[inactive] = not_seen(probability[inactive], params.xi)
     obj_state[inactive] = ObjectState.INACTIVE
@@ -190,13 +498,23 @@ def apply_session(state: MapState, session: SessionObservations, params: MapPara
     probability[m_seen] = seen_again(
         probability[m_seen], tracks.confidence[t_seen], s, params.xi
     )
+    # departures: the object was found away from its place
+    departures = state.departures.copy()
+    shift = np.linalg.norm(tracks.center[t_seen] - state.position[m_seen], axis=1)
+    departures[m_seen[shift > params.departure_radius]] += 1
+    probability = np.minimum(probability, departure_cap(departures))
     obj_state[m_seen] = ObjectState.ACTIVE
     present[m_seen] = True
     position = state.position.copy()
     size = state.size.copy()
     yaw = state.yaw.copy()
     position[m_seen] = tracks.center[t_seen]
-    size[m_seen] = tracks.size[t_seen]
+    size[m_seen] = _blend_sizes(
+        state.size[m_seen],
+        np.minimum(state.total_hits[m_seen], params.size_memory).astype(np.float64),
+        tracks.size[t_seen],
+        tracks.hits[t_seen].astype(np.float64),
+    )
     yaw[m_seen] = tracks.yaw[t_seen]
     confidence = state.confidence.copy()
     confidence[m_seen] = tracks.confidence[t_seen]
@@ -204,16 +522,21 @@ def apply_session(state: MapState, session: SessionObservations, params: MapPara
     hits[m_seen] = tracks.hits[t_seen]
     moved = np.zeros(n_map, bool)
     moved[m_move] = True
+    total_hits = state.total_hits.copy()
+    total_hits[m_seen] += tracks.hits[t_seen]
+    # an object seen under another name: the name with more detections behind it wins
+    label = state.label.astype(str)
+    renamed = tracks.hits[t_other] > state.total_hits[m_other]
+    if renamed.any():
+        label = label.astype(np.result_type(label.dtype, tracks.label.dtype))
+        label[m_other[renamed]] = tracks.label[t_other[renamed]]
 
-    relocated = m_seen[np.linalg.norm(
-        tracks.center[t_seen] - state.position[m_seen], axis=1
-    ) > params.relocate_radius]
+    relocated = m_seen[shift > params.relocate_radius]
     observers = state.observers.copy()
     observers[relocated] = np.nan
 
-    # new objects: accepted session objects that matched nothing
-    t_new = np.flatnonzero(track_free & accepted)
-    t_new = np.setdiff1d(t_new, t_move)
+    # new objects: accepted session objects that matched nothing (seed 003 eq. 1)
+    t_new = np.setdiff1d(np.flatnonzero(track_free & accepted), t_move)
     numbers_new = state.next_number + np.arange(t_new.size, dtype=np.int64)
 
     track_object = np.zeros(n_trk, np.int64)
@@ -222,7 +545,7 @@ def apply_session(state: MapState, session: SessionObservations, params: MapPara
 
     updated = MapState(
         number=state.number,
-        label=state.label,
+        label=label,
         position=position,
         size=size,
         yaw=yaw,
@@ -234,6 +557,8 @@ def apply_session(state: MapState, session: SessionObservations, params: MapPara
         hits=hits,
         confidence=confidence,
         moved=moved,
+        total_hits=total_hits,
+        departures=departures,
         next_number=state.next_number,
     )
     added = MapState(
@@ -250,6 +575,8 @@ def apply_session(state: MapState, session: SessionObservations, params: MapPara
         hits=tracks.hits[t_new],
         confidence=tracks.confidence[t_new],
         moved=np.zeros(t_new.size, bool),
+        total_hits=tracks.hits[t_new].astype(np.int64),
+        departures=np.zeros(t_new.size, np.int64),
         next_number=state.next_number + int(t_new.size),
     )
     new_state = updated.concat(added)
@@ -265,4 +592,6 @@ def apply_session(state: MapState, session: SessionObservations, params: MapPara
             new_state.observers, rows, frames.positions[det.frame[attributed]]
         ),
     )
-    return SessionUpdate(new_state, tracks, accepted, track_object, detection_object)
+    return SessionUpdate(
+        new_state, tracks, accepted, track_object, detection_object, view.alignment
+    )

@@ -2,11 +2,14 @@
 
 Seed 003 (section IV-B, eq. 2): a detection is merged with an object of the same class
 when its centroid lies inside the object's cuboid, or within the area of influence
-``a_inf = α · ‖b_3D‖`` (the box diagonal times α = 0.9). Detections of one frame are
-assigned one-to-one (Hungarian assignment on centroid distance), so two cups side by side
-in one image stay two cups. The merged cuboid is the confidence-weighted mean of the
-detections, which both reshapes it as the paper does and low-pass filters the centroid as
-seed 000 eq. 4 does, independently of the frame rate.
+``a_inf = α · ‖b_3D‖`` (the box diagonal times α = 0.9), which we cap at 0.3 m
+(``influence_radius``: with the full diagonal a chair's sphere would swallow the chair
+next to it). Detections of one frame are assigned one-to-one (Hungarian assignment on
+centroid distance), so two cups side by side in one image stay two cups. The merged
+cuboid is the confidence-weighted mean of the detections, which both reshapes it as the
+paper does and low-pass filters the centroid as seed 000 eq. 4 does, independently of
+the frame rate. The tracks within reach of a frame's detections come from a k-d tree, so
+a frame costs O(D log T), not O(D · T).
 
 Greedy frame-by-frame association leaves two kinds of fragments, which a second pass
 joins (``merge_fragments``):
@@ -17,10 +20,10 @@ joins (``merge_fragments``):
 * split tracks: a first noisy detection starts a second object of the same label next to
   the real one.
 
-A fragment is joined to a stronger track (more hits) when its centroid passes the merge
-gate of that track, their boxes have similar extents, and the two were never detected in
-the same frame. The last condition is what keeps two cups side by side apart: both are
-seen in the same images.
+A detection of a weaker track (fewer hits) moves to a stronger track when it passes the
+merge gate of that track, their boxes have similar extents, and the stronger track has no
+detection in that frame. The last condition is what keeps two cups side by side apart:
+both are seen in the same images.
 """
 
 from __future__ import annotations
@@ -31,15 +34,17 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from app.domain.geometry import points_in_boxes
+from app.domain.geometry import extents_similar, points_in_boxes
 from app.domain.observations import Detections
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 ALPHA = 0.9
+MAX_INFLUENCE = 0.3
 UNASSIGNABLE = 1e9
 FRAGMENT_SIZE_RATIO = 1.6
 
@@ -62,7 +67,22 @@ class Tracks:
 
 def area_of_influence(size: FloatArray, alpha: float = ALPHA) -> FloatArray:
     """Seed 003 eq. 2: a_inf = α · ‖b_3D‖, the radius around a centroid (N,) in metres."""
-    return alpha * np.linalg.norm(np.atleast_2d(size), axis=1)
+    return np.asarray(alpha * np.linalg.norm(np.atleast_2d(size), axis=1), dtype=np.float64)
+
+
+def influence_radius(
+    size: FloatArray, alpha: float = ALPHA, cap: float = MAX_INFLUENCE
+) -> FloatArray:
+    """The merge radius we use: eq. 2's a_inf, capped at ``cap`` metres.
+
+    Seed 003 Table I chooses α so that a_inf stays below the smallest distance between
+    two objects of a class (0.62 m against 0.67 m for its chairs). With the full box
+    diagonal, a chair (0.45 × 0.45 × 0.9 m) gets a_inf ≈ 1 m, while chairs around a table
+    stand 0.5-0.6 m apart, so one sphere would swallow its neighbours. Larger objects are
+    still merged generously through the "inside the cuboid" condition, which is what
+    absorbs the spread of centroids seen from different sides.
+    """
+    return np.minimum(area_of_influence(size, alpha), cap)
 
 
 def merge_gate(
@@ -75,7 +95,8 @@ def merge_gate(
     """Pairwise gate and distance between detections (D, 3) and tracks (T, 3).
 
     A pair may merge when the detection's centroid is inside the track's cuboid or within
-    its area of influence. Returns (D, T) masks of the gate and the centroid distances.
+    its area of influence (``influence_radius``). Returns (D, T) masks of the gate and the
+    centroid distances.
     """
     n_det, n_trk = len(centers), len(track_center)
     dist = np.linalg.norm(centers[:, None, :] - track_center[None, :, :], axis=2)
@@ -84,7 +105,7 @@ def merge_gate(
     inside = points_in_boxes(
         centers[rows], track_center[cols], track_size[cols], track_yaw[cols]
     ).reshape(n_det, n_trk)
-    gate = inside | (dist <= area_of_influence(track_size, alpha)[None, :])
+    gate = inside | (dist <= influence_radius(track_size, alpha)[None, :])
     return gate, dist
 
 
@@ -97,186 +118,319 @@ def assign(gate: NDArray[np.bool_], cost: FloatArray) -> tuple[IntArray, IntArra
     return rows[ok].astype(np.int64), cols[ok].astype(np.int64)
 
 
+def assign_sparse(
+    rows: IntArray, cols: IntArray, cost: FloatArray, n_rows: int, n_cols: int
+) -> tuple[IntArray, IntArray]:
+    """``assign`` over a sparse set of allowed pairs (rows[k], cols[k]) with ``cost[k]``.
+
+    The pairs split into connected components (of a few rows and columns each in a map:
+    an object is near few others); a component of one pair is matched directly and each
+    larger one by its own dense assignment, so the cost follows the number of pairs, not
+    n_rows × n_cols.
+    """
+    if rows.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    graph = coo_matrix(
+        (np.ones(rows.size), (rows, n_rows + cols)), shape=(n_rows + n_cols, n_rows + n_cols)
+    )
+    _, component = connected_components(graph, directed=False)
+    edge_component = component[rows]
+    count = np.bincount(edge_component, minlength=int(component.max()) + 1)
+    lone = count[edge_component] == 1
+    out_r = [rows[lone]]
+    out_c = [cols[lone]]
+    shared = np.flatnonzero(~lone)
+    if shared.size:
+        order = shared[np.argsort(edge_component[shared], kind="stable")]
+        bounds = np.flatnonzero(np.diff(edge_component[order])) + 1
+        for edges in np.split(order, bounds):
+            r_ids, r_local = np.unique(rows[edges], return_inverse=True)
+            c_ids, c_local = np.unique(cols[edges], return_inverse=True)
+            dense = np.full((r_ids.size, c_ids.size), UNASSIGNABLE)
+            allowed = np.zeros((r_ids.size, c_ids.size), bool)
+            dense[r_local, c_local] = cost[edges]
+            allowed[r_local, c_local] = True
+            r, c = assign(allowed, dense)
+            out_r.append(r_ids[r])
+            out_c.append(c_ids[c])
+    return np.concatenate(out_r).astype(np.int64), np.concatenate(out_c).astype(np.int64)
+
+
 class _TrackBuffer:
-    """Growable columnar storage of running sums, one row per track."""
+    """Growable columnar storage of running sums, one row per track, plus the current
+    mean boxes (kept up to date for the rows that change, so each frame costs O(D·T))."""
 
     def __init__(self, capacity: int) -> None:
         self.n = 0
-        self.label: list[str] = []
+        capacity = max(capacity, 1)
+        self.label = np.zeros(capacity, dtype=np.int64)
         self.weight = np.zeros(capacity)
         self.sum_center = np.zeros((capacity, 3))
         self.sum_size = np.zeros((capacity, 3))
         self.sum_yaw = np.zeros((capacity, 2))
-        self.sum_conf = np.zeros(capacity)
-        self.hits = np.zeros(capacity, dtype=np.int64)
+        self.center = np.zeros((capacity, 3))
+        self.size = np.zeros((capacity, 3))
+        self.yaw = np.zeros(capacity)
+        self.reach = np.zeros(capacity)
+        self.max_reach = 0.0
 
-    def add(self, label: str, center: FloatArray, size: FloatArray, yaw: float, c: float) -> int:
-        i = self.n
-        self.n += 1
-        self.label.append(label)
-        self.update(np.array([i]), center[None], size[None], np.array([yaw]), np.array([c]))
-        return i
+    def add(
+        self, label: IntArray, center: FloatArray, size: FloatArray, yaw: FloatArray,
+        c: FloatArray, alpha: float,
+    ) -> IntArray:
+        rows = np.arange(self.n, self.n + label.size, dtype=np.int64)
+        self.n += int(label.size)
+        self.label[rows] = label
+        self.update(rows, center, size, yaw, c, alpha)
+        return rows
 
     def update(
-        self, rows: IntArray, center: FloatArray, size: FloatArray, yaw: FloatArray, c: FloatArray
+        self, rows: IntArray, center: FloatArray, size: FloatArray, yaw: FloatArray,
+        c: FloatArray, alpha: float,
     ) -> None:
         w = np.maximum(c, 1e-3)
         self.weight[rows] += w
         self.sum_center[rows] += w[:, None] * center
         self.sum_size[rows] += w[:, None] * size
         self.sum_yaw[rows] += w[:, None] * np.stack([np.cos(2 * yaw), np.sin(2 * yaw)], axis=1)
-        self.sum_conf[rows] += c
-        self.hits[rows] += 1
-
-    def absorb(self, into: int, row: int) -> None:
-        """Add the running sums of track ``row`` to track ``into`` and empty ``row``."""
-        self.weight[into] += self.weight[row]
-        self.sum_center[into] += self.sum_center[row]
-        self.sum_size[into] += self.sum_size[row]
-        self.sum_yaw[into] += self.sum_yaw[row]
-        self.sum_conf[into] += self.sum_conf[row]
-        self.hits[into] += self.hits[row]
-        self.weight[row] = 0.0
-        self.hits[row] = 0
-
-    def boxes(self, rows: IntArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        w = np.maximum(self.weight[rows], 1e-12)[:, None]
-        yaw = 0.5 * np.arctan2(self.sum_yaw[rows, 1], self.sum_yaw[rows, 0])
-        return self.sum_center[rows] / w, self.sum_size[rows] / w, yaw
+        weight = self.weight[rows][:, None]
+        self.center[rows] = self.sum_center[rows] / weight
+        self.size[rows] = self.sum_size[rows] / weight
+        self.yaw[rows] = 0.5 * np.arctan2(self.sum_yaw[rows, 1], self.sum_yaw[rows, 0])
+        # no detection farther than this can pass the merge gate of the track
+        diagonal = np.sqrt(np.einsum("ij,ij->i", self.size[rows], self.size[rows]))
+        reach = np.maximum(np.minimum(alpha * diagonal, MAX_INFLUENCE), 0.5 * diagonal)
+        self.reach[rows] = reach
+        self.max_reach = max(self.max_reach, float(reach.max()))
 
 
-def _similar_extents(a: FloatArray, b: FloatArray, ratio: float) -> NDArray[np.bool_]:
-    """Row-wise: all sorted box extents of a (K, 3) and b (K, 3) within a factor ``ratio``."""
-    sa = np.sort(np.maximum(a, 1e-3), axis=1)
-    sb = np.sort(np.maximum(b, 1e-3), axis=1)
-    return np.all(np.abs(np.log(sa / sb)) <= np.log(ratio), axis=1)
+class _TrackIndex:
+    """A k-d tree over the track centroids, rebuilt as tracks are added.
+
+    Tracks added since the last rebuild are checked by brute force; the query radius
+    is padded for the drift of a centroid since it was indexed.
+    """
+
+    PAD = 0.5
+    BATCH = 128
+    MAX_AGE = 200
+
+    def __init__(self) -> None:
+        self.tree: cKDTree | None = None
+        self.size = 0
+        self.age = 0
+
+    def candidates(self, buffer: _TrackBuffer, centers: FloatArray) -> IntArray:
+        """Tracks that may lie within reach of any of ``centers`` (sorted, unique)."""
+        self.age += 1
+        if buffer.n - self.size >= self.BATCH or (self.age > self.MAX_AGE and buffer.n):
+            self.tree = cKDTree(buffer.center[: buffer.n])
+            self.size = buffer.n
+            self.age = 0
+        recent = np.arange(self.size, buffer.n, dtype=np.int64)
+        if self.tree is None or self.size == 0:
+            return recent
+        found = self.tree.query_ball_point(centers, r=buffer.max_reach + self.PAD)
+        indexed = np.unique(np.concatenate([np.asarray(f, dtype=np.int64) for f in found]))
+        return np.concatenate([indexed, recent])
+
+
+def _summarise(
+    detections: Detections, detection_track: IntArray, labels: NDArray[np.str_]
+) -> Tracks:
+    """Tracks from scratch: confidence-weighted mean boxes of their detections."""
+    has = detection_track >= 0
+    alive, inverse = np.unique(detection_track[has], return_inverse=True)
+    n = alive.size
+    c = detections.confidence[has]
+    w = np.maximum(c, 1e-3)
+    weight = np.bincount(inverse, weights=w, minlength=n)
+
+    def mean(values: FloatArray) -> FloatArray:
+        cols = [np.bincount(inverse, weights=w * values[:, k], minlength=n) for k in range(3)]
+        return np.stack(cols, axis=1) / np.maximum(weight, 1e-12)[:, None] if n else np.zeros(
+            (0, 3)
+        )
+
+    yaw2 = 2.0 * detections.yaw[has]
+    yaw = 0.5 * np.arctan2(
+        np.bincount(inverse, weights=w * np.sin(yaw2), minlength=n),
+        np.bincount(inverse, weights=w * np.cos(yaw2), minlength=n),
+    )
+    hits = np.bincount(inverse, minlength=n).astype(np.int64)
+    out = np.full(detection_track.shape, -1, dtype=np.int64)
+    out[has] = inverse
+    return Tracks(
+        label=labels[alive] if n else np.zeros(0, dtype="U1"),
+        center=mean(detections.center[has]),
+        size=mean(detections.size[has]),
+        yaw=yaw,
+        confidence=np.bincount(inverse, weights=c, minlength=n) / np.maximum(hits, 1),
+        hits=hits,
+        detection_track=out,
+    )
 
 
 def merge_fragments(
-    buffer: _TrackBuffer,
-    detection_track: IntArray,
-    detection_frame: IntArray,
+    detections: Detections,
+    tracks: Tracks,
     alpha: float = ALPHA,
     size_ratio: float = FRAGMENT_SIZE_RATIO,
-) -> IntArray:
-    """Join fragments into stronger tracks (see the module docstring); new detection_track.
+) -> Tracks:
+    """Move the detections of fragments into stronger tracks (see the module docstring).
 
-    Candidate pairs come from a k-d tree over the centroids, so the pass stays close to
-    linear in the number of tracks; co-detection counts come from one sparse product.
+    For a weaker track (fewer hits) next to a stronger one, each of its detections moves
+    when it passes the stronger track's merge gate, its box has similar extents, and the
+    stronger track has no detection in that frame. Detections that fail stay where they
+    are, so a fragment that mixes two neighbours is split between them. Candidate pairs
+    come from a k-d tree over the centroids; the work per pair is vectorised.
     """
-    n = buffer.n
+    n = len(tracks)
     if n < 2:
-        return detection_track
-    rows_all = np.arange(n, dtype=np.int64)
-    center, size, yaw = buffer.boxes(rows_all)
-    hits = buffer.hits[:n].astype(np.float64)
-    strength = hits + 1e-3 * buffer.sum_conf[:n]
-    reach = area_of_influence(size, alpha)
-    tree = cKDTree(center)
-    pairs = tree.query_pairs(r=float(reach.max()) + 1e-9, output_type="ndarray")
-    if pairs.size == 0:
-        return detection_track
-    weak = np.where(strength[pairs[:, 0]] < strength[pairs[:, 1]], pairs[:, 0], pairs[:, 1])
-    strong = np.where(weak == pairs[:, 0], pairs[:, 1], pairs[:, 0])
-    dist = np.linalg.norm(center[weak] - center[strong], axis=1)
-    inside = points_in_boxes(center[weak], center[strong], size[strong], yaw[strong])
-    ok = (inside | (dist <= reach[strong])) & _similar_extents(
-        size[weak], size[strong], size_ratio
+        return tracks
+    det_track = tracks.detection_track.copy()
+    reach = influence_radius(tracks.size, alpha)
+    box_reach = 0.5 * np.linalg.norm(tracks.size, axis=1)
+    tree = cKDTree(tracks.center)
+    pairs = tree.query_pairs(
+        r=float(np.max(reach + box_reach)) + 1e-9, output_type="ndarray"
     )
-    weak, strong, dist = weak[ok], strong[ok], dist[ok]
-    if weak.size == 0:
-        return detection_track
-    has = detection_track >= 0
-    n_frames = int(detection_frame.max()) + 1 if detection_frame.size else 1
-    incidence = coo_matrix(
-        (np.ones(int(has.sum())), (detection_track[has], detection_frame[has])),
-        shape=(n, n_frames),
-    ).tocsr()
-    incidence.data[:] = 1.0
-    together = np.asarray(
-        incidence[weak].multiply(incidence[strong]).sum(axis=1), dtype=np.float64
-    ).ravel()
-    ok = together == 0
-    weak, strong, dist = weak[ok], strong[ok], dist[ok]
-    # strongest partners first, then nearest: each fragment joins one track
-    parent = rows_all.copy()
-    for k in np.lexsort((dist, -strength[strong])):
+    if pairs.size == 0:
+        return tracks
+    strength = tracks.hits + 1e-3 * tracks.confidence
+    a, b = pairs[:, 0], pairs[:, 1]
+    weak = np.where(strength[a] < strength[b], a, b)
+    strong = np.where(weak == a, b, a)
+    near = np.linalg.norm(tracks.center[weak] - tracks.center[strong], axis=1) <= (
+        reach[strong] + box_reach[strong]
+    )
+    weak, strong = weak[near], strong[near]
+    labels = np.asarray(tracks.label, dtype=str)
+    n_frames = int(detections.frame.max()) + 1 if len(detections) else 1
+    # (track, frame) keys of the current assignment, kept up to date as detections move
+    occupied = set((det_track * n_frames + detections.frame)[det_track >= 0].tolist())
+    moved_any = False
+    for k in np.argsort(-strength[strong] * 1e6 + strength[weak], kind="stable"):
         w, t = int(weak[k]), int(strong[k])
-        while parent[t] != t:
-            t = int(parent[t])
-        if parent[w] != w or t == w or buffer.hits[w] == 0:
+        mine = np.flatnonzero(det_track == w)
+        if mine.size == 0:
             continue
-        buffer.absorb(t, w)
-        parent[w] = t
-    root = parent.copy()
-    while True:
-        nxt = parent[root]
-        if np.array_equal(nxt, root):
-            break
-        root = nxt
-    out = detection_track.copy()
-    out[has] = root[detection_track[has]]
-    return out
+        centers = detections.center[mine]
+        count = mine.size
+        gate = points_in_boxes(
+            centers,
+            np.repeat(tracks.center[t : t + 1], count, axis=0),
+            np.repeat(tracks.size[t : t + 1], count, axis=0),
+            np.repeat(tracks.yaw[t : t + 1], count),
+        ) | (np.linalg.norm(centers - tracks.center[t], axis=1) <= reach[t])
+        gate &= extents_similar(
+            detections.size[mine], np.repeat(tracks.size[t : t + 1], count, axis=0), size_ratio
+        )
+        frames = detections.frame[mine]
+        free = np.array([(t * n_frames + int(f)) not in occupied for f in frames], dtype=bool)
+        go = mine[gate & free]
+        if go.size == 0:
+            continue
+        for d in go.tolist():
+            occupied.discard(w * n_frames + int(detections.frame[d]))
+            occupied.add(t * n_frames + int(detections.frame[d]))
+        det_track[go] = t
+        moved_any = True
+    if not moved_any:
+        return tracks
+    return _summarise(detections, det_track, labels)
+
+
+def size_spread(
+    detections: Detections, tracks: Tracks, default: float = 0.1, floor: float = 0.02
+) -> float:
+    """Spread of one detection's box extents about its track's, in log units (≈ relative).
+
+    Pooled over the tracks with at least three detections; ``default`` when the session
+    has too few of them, and never below ``floor`` (boxes are never known better than
+    that, even when a detector reports the same box every time). This is the noise of a
+    single box, so the extents of a track of h detections are known to about spread / √h.
+    """
+    has = tracks.detection_track >= 0
+    rows = tracks.detection_track[has]
+    if rows.size == 0:
+        return default
+    many = tracks.hits[rows] >= 3
+    if int(many.sum()) < 10:
+        return default
+    rows = rows[many]
+    log_det = np.log(np.maximum(detections.size[has][many], 1e-3))
+    # mean log extents per track, over the same detections
+    n = len(tracks)
+    counts = np.bincount(rows, minlength=n).astype(np.float64)
+    mean = np.stack(
+        [np.bincount(rows, weights=log_det[:, k], minlength=n) for k in range(3)], axis=1
+    ) / np.maximum(counts, 1.0)[:, None]
+    resid = log_det - mean[rows]
+    dof = rows.size - int(np.count_nonzero(counts))
+    if dof <= 0:
+        return default
+    return max(float(np.sqrt(np.sum(resid * resid) / (3.0 * dof))), floor)
 
 
 def track(detections: Detections, alpha: float = ALPHA) -> Tracks:
-    """Group a session's detections (in frame order) into session objects."""
+    """Group a session's detections (in frame order) into session objects.
+
+    Per frame, the detections are gated against the tracks within reach and assigned
+    one-to-one (all labels in one assignment: pairs of different labels are not allowed,
+    so the result is that of one assignment per label).
+    """
     n = len(detections)
-    buffer = _TrackBuffer(max(n, 1))
+    buffer = _TrackBuffer(n)
     detection_track = np.full(n, -1, dtype=np.int64)
-    by_label: dict[str, list[int]] = {}
+    names, codes = np.unique(np.asarray(detections.label, dtype=str), return_inverse=True)
+    codes = codes.astype(np.int64)
     order = np.argsort(detections.frame, kind="stable")
-    frame_sorted = detections.frame[order]
-    boundaries = np.flatnonzero(np.diff(frame_sorted)) + 1
+    boundaries = np.flatnonzero(np.diff(detections.frame[order])) + 1
+    index = _TrackIndex()
     for group in np.split(order, boundaries):
         if group.size == 0:
             continue
-        labels = detections.label[group]
-        for label in np.unique(labels):
-            dets = group[labels == label]
-            known = np.asarray(by_label.get(str(label), []), dtype=np.int64)
-            rows = cols = np.zeros(0, np.int64)
+        centers = detections.center[group]
+        rows = cols = np.zeros(0, np.int64)
+        candidates = index.candidates(buffer, centers)
+        if candidates.size:
+            near = np.linalg.norm(
+                centers[:, None, :] - buffer.center[None, candidates], axis=2
+            ) <= buffer.reach[None, candidates]
+            near &= codes[group][:, None] == buffer.label[None, candidates]
+            keep = near.any(axis=0)
+            known = candidates[keep]
             if known.size:
-                t_center, t_size, t_yaw = buffer.boxes(known)
-                gate, dist = merge_gate(detections.center[dets], t_center, t_size, t_yaw, alpha)
-                rows, cols = assign(gate, dist)
-            if rows.size:
-                matched = dets[rows]
-                buffer.update(
-                    known[cols],
-                    detections.center[matched],
-                    detections.size[matched],
-                    detections.yaw[matched],
-                    detections.confidence[matched],
+                gate, dist = merge_gate(
+                    centers, buffer.center[known], buffer.size[known], buffer.yaw[known], alpha
                 )
-                detection_track[matched] = known[cols]
-            fresh = np.setdiff1d(np.arange(dets.size), rows)
-            for j in fresh:
-                d = dets[j]
-                i = buffer.add(
-                    str(label),
-                    detections.center[d],
-                    detections.size[d],
-                    float(detections.yaw[d]),
-                    float(detections.confidence[d]),
-                )
-                by_label.setdefault(str(label), []).append(i)
-                detection_track[d] = i
-    detection_track = merge_fragments(buffer, detection_track, detections.frame, alpha)
-    alive = np.flatnonzero(buffer.hits[: buffer.n] > 0)
-    renumber = np.full(buffer.n, -1, dtype=np.int64)
-    renumber[alive] = np.arange(alive.size)
-    has = detection_track >= 0
-    detection_track[has] = renumber[detection_track[has]]
-    center, size, yaw = buffer.boxes(alive)
-    hits = buffer.hits[alive].copy()
-    labels = np.asarray(buffer.label, dtype=str)[alive] if alive.size else np.zeros(0, "U1")
-    return Tracks(
-        label=labels,
-        center=center,
-        size=size,
-        yaw=yaw,
-        confidence=buffer.sum_conf[alive] / np.maximum(hits, 1),
-        hits=hits,
-        detection_track=detection_track,
-    )
+                gate &= near[:, keep]
+                r, c = assign(gate, dist)
+                rows, cols = r, known[c]
+        if rows.size:
+            matched = group[rows]
+            buffer.update(
+                cols,
+                detections.center[matched],
+                detections.size[matched],
+                detections.yaw[matched],
+                detections.confidence[matched],
+                alpha,
+            )
+            detection_track[matched] = cols
+        fresh = np.ones(group.size, bool)
+        fresh[rows] = False
+        if fresh.any():
+            d = group[fresh]
+            detection_track[d] = buffer.add(
+                codes[d],
+                detections.center[d],
+                detections.size[d],
+                detections.yaw[d],
+                detections.confidence[d],
+                alpha,
+            )
+    labels = names[buffer.label[: buffer.n]] if buffer.n else np.zeros(0, dtype="U1")
+    tracks = _summarise(detections, detection_track, labels)
+    return merge_fragments(detections, tracks, alpha)

@@ -6,8 +6,10 @@ halves of that sentence:
 
 * frustum and range: the point projects into the image and lies within the camera's
   ``[min_range, max_range]``;
-* occlusion by the boxes of other mapped objects (a sofa in front of a cup), used when the
-  session has no depth;
+* occlusion by the boxes of other objects (a sofa in front of a cup), used when the
+  session has no depth; a box that contains the target (the object itself, its support)
+  never hides it. ``map_update`` passes only the boxes that arrived in this session: a
+  line of sight proven clear by an earlier detection was clear of what stood there then;
 * co-visibility, our form of "mapped from the current pose": a detection of the object
   from camera centre b proves the segment object→b clear of walls. The line of sight from
   a camera c is trusted only when c lies within ``sight_radius`` of such a proven segment

@@ -1,0 +1,101 @@
+"""apply_session end to end on a small synthetic home: moves, removals, unobserved places."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from app.domain.diff import diff
+from app.domain.map_state import MapState, ObjectState
+from app.domain.map_update import MapParams, apply_session, observed_places
+from app.domain.observations import SessionObservations
+from app.domain.tracking import track
+
+from .factories import WorldObject, loop_poses, patrol
+
+ROOM = [(0.8, 0.6), (7.2, 0.6), (7.2, 3.4), (0.8, 3.4)]
+WORLD: list[WorldObject] = [
+    ("couch", (2.0, 1.5, 0.42), (1.9, 0.9, 0.85)),
+    ("chair", (5.0, 2.5, 0.45), (0.45, 0.45, 0.9)),
+    ("dining table", (4.0, 1.5, 0.38), (1.2, 0.8, 0.76)),
+    ("cup", (4.2, 1.5, 0.8), (0.08, 0.08, 0.1)),
+    ("book", (6.8, 2.0, 0.5), (0.15, 0.21, 0.03)),
+    ("potted plant", (1.5, 3.0, 0.45), (0.4, 0.4, 0.9)),
+]
+
+
+def _observations(k: int, world: list[WorldObject]) -> SessionObservations:
+    """Session k of a patrol around the room; odd sessions are misaligned by 1 degree."""
+    return patrol(world, loop_poses(ROOM), yaw=np.radians(1.0) * (k % 2),
+                  shift=(0.03 * k, -0.02 * k))
+
+
+def _run(*sessions: list[WorldObject]) -> list[MapState]:
+    state = MapState.empty()
+    out = []
+    for k, world in enumerate(sessions):
+        state = apply_session(state, _observations(k, world), MapParams()).state
+        out.append(state)
+    return out
+
+
+def test_a_static_home_maps_every_object_once_and_changes_nothing() -> None:
+    first, second = _run(WORLD, WORLD)
+    assert sorted(first.label.tolist()) == sorted(o[0] for o in WORLD)
+    assert len(second) == len(first)
+    np.testing.assert_array_equal(second.state, ObjectState.ACTIVE)
+    out = diff(first, second)
+    assert out.counts["new"] == out.counts["missing"] == out.counts["moved"] == 0
+    # registration undid the misalignment: positions agree to a few millimetres
+    np.testing.assert_allclose(second.position, first.position, atol=0.01)
+    # seen twice, never moved: static (seed 003's static map is p > 0.5)
+    assert np.all(second.probability > 0.5)
+
+
+def test_moved_removed_and_new_objects() -> None:
+    changed = [o for o in WORLD if o[0] != "book"]
+    changed = [("cup", (6.5, 3.0, 0.5), o[2]) if o[0] == "cup" else o for o in changed]
+    changed.append(("backpack", (3.0, 3.0, 0.23), (0.32, 0.2, 0.45)))
+    first, second = _run(WORLD, changed)
+    kinds = {(c.type, c.label) for c in diff(first, second).changes}
+    assert kinds == {("moved", "cup"), ("missing", "book"), ("new", "backpack")}
+    cup = int(np.flatnonzero(second.label == "cup")[0])
+    assert second.moved[cup]
+    assert second.departures[cup] == 1
+    assert second.probability[cup] <= 0.5  # it left its place: not static any more
+    book = int(np.flatnonzero(second.label == "book")[0])
+    assert second.state[book] == ObjectState.INACTIVE
+    # and the way back, with the first session's view of the backpack's place
+    looked = observed_places(second, _observations(0, WORLD), MapParams())
+    back = {(c.type, c.label) for c in diff(second, first, observed_in_to=looked).changes}
+    assert back == {("moved", "cup"), ("new", "book"), ("missing", "backpack")}
+
+
+def test_a_place_not_visited_is_unobserved_not_missing() -> None:
+    poses_all = loop_poses(ROOM)
+    # the robot stays in the left part of the room: the book, 4.5 m away, is out of range
+    half = loop_poses(
+        [(0.8, 0.6), (2.0, 0.6), (2.0, 3.4), (0.8, 3.4)], look_at_point=(1.0, 2.0, 0.5)
+    )
+    state = apply_session(MapState.empty(), patrol(WORLD, poses_all), MapParams()).state
+    gone = [o for o in WORLD if o[0] != "book"]  # removed where the robot does not go
+    after = apply_session(state, patrol(gone, half), MapParams()).state
+    book = int(np.flatnonzero(after.label == "book")[0])
+    assert after.state[book] == ObjectState.UNKNOWN
+    types = {c.label: c.type for c in diff(state, after).changes}
+    assert types.get("book") == "unobserved"
+    assert "missing" not in types.values()
+
+
+def test_tracks_come_back_in_the_map_frame() -> None:
+    poses = loop_poses(ROOM)
+    state = apply_session(MapState.empty(), patrol(WORLD, poses), MapParams()).state
+    shifted = patrol(WORLD, poses, yaw=np.radians(1.5), shift=(0.08, -0.05))
+    update = apply_session(state, shifted, MapParams())
+    raw = track(shifted.detections)
+    assert len(update.tracks) == len(raw)
+    # the session's boxes were off by up to ~0.2 m; registered, they fall on the map's
+    order = np.argsort(update.tracks.label)
+    np.testing.assert_allclose(
+        update.tracks.center[order], state.position[np.argsort(state.label)], atol=0.01
+    )
+    assert np.all(update.detection_object > 0)
