@@ -5,11 +5,13 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any
 
+import numpy as np
 from sqlalchemy.orm import Session
 
 from app.db import results, sessions
 from app.db.models import SessionRecord, Site
 from app.domain.diff import diff
+from app.domain.map_update import MapParams, observed_places
 from app.errors import FieldError, Problem, not_found
 from app.services.documents import diff_doc
 
@@ -38,7 +40,16 @@ def diff_between(db: Session, site: Site, before: SessionRecord, after: SessionR
     if a is None or b is None:
         raise Problem(409, "session-not-finished", "Session not finished",
                       "the map of one of the sessions is being recomputed; retry shortly")
-    return diff_doc(site.id, before, after, diff(a, b, site.move_threshold))
+    observed = None
+    if np.setdiff1d(a.number, b.number).size:
+        # backwards in time: some objects of `from` did not exist yet after `to`; whether
+        # `to` looked at their places decides between missing and unobserved
+        full = results.snapshot(db, before.id, with_observers=True)
+        if full is not None:
+            observations = sessions.load_arrays(db, after).observations()
+            observed = observed_places(full, observations, MapParams())
+    return diff_doc(site.id, before, after,
+                    diff(a, b, site.move_threshold, observed_in_to=observed))
 
 
 def reference_before(db: Session, site_id: str, when: datetime) -> SessionRecord | None:
