@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
+from datetime import datetime
 from typing import Any
 
 import numpy as np
@@ -29,14 +32,46 @@ def seqs(db: Session, site_id: str) -> dict[str, int]:
     return {sid: seq for sid, seq in rows}
 
 
+_CACHE_SIZE = 32
+_cache: OrderedDict[tuple[str, datetime], MapState] = OrderedDict()
+_cache_lock = threading.Lock()
+
+
+def version(db: Session, session_id: str) -> datetime | None:
+    """When the session's result was written: a result row is immutable until replayed,
+    so (session id, this time) names one map state for ever."""
+    return db.scalar(
+        select(SessionResult.processed_at).where(SessionResult.session_id == session_id)
+    )
+
+
 def snapshot(db: Session, session_id: str, with_observers: bool = False) -> MapState | None:
-    columns = [SessionResult.snapshot]
+    """The map after the session. The light form (no observer sets) is cached per process,
+    keyed by the result's version, so repeated diffs and listings skip the blob."""
     if with_observers:
-        columns.append(SessionResult.observers)
-    row = db.execute(select(*columns).where(SessionResult.session_id == session_id)).first()
-    if row is None:
+        row = db.execute(
+            select(SessionResult.snapshot, SessionResult.observers)
+            .where(SessionResult.session_id == session_id)
+        ).first()
+        return None if row is None else snapshots.load(row[0], row[1])
+    stamp = version(db, session_id)
+    if stamp is None:
         return None
-    return snapshots.load(row[0], row[1] if with_observers else None)
+    key = (session_id, stamp)
+    with _cache_lock:
+        cached = _cache.get(key)
+        if cached is not None:
+            _cache.move_to_end(key)
+            return cached
+    blob = db.scalar(select(SessionResult.snapshot).where(SessionResult.session_id == session_id))
+    if blob is None:
+        return None
+    state = snapshots.load(blob)
+    with _cache_lock:
+        _cache[key] = state
+        while len(_cache) > _CACHE_SIZE:
+            _cache.popitem(last=False)
+    return state
 
 
 def latest_session_id(db: Session, site_id: str) -> str | None:
@@ -77,14 +112,14 @@ def store(
 ) -> None:
     """Write the map after one session: snapshot, new objects, observed states, movability."""
     light, observers = snapshots.dump(state)
-    db.execute(insert(SessionResult), [{
+    db.execute(insert(SessionResult.__table__), [{
         "session_id": session_id, "site_id": site_id, "seq": seq, "snapshot": light,
         "observers": observers, "detection_objects": snapshots.dump_array(detection_objects),
         "counts": diff_counts, "processed_at": utcnow(),
     }])
     new_rows = np.flatnonzero(state.number >= previous.next_number)
     if new_rows.size:
-        db.execute(insert(ObjectRecord), [
+        db.execute(insert(ObjectRecord.__table__), [
             {"site_id": site_id, "number": int(state.number[i]), "label": str(state.label[i]),
              "first_session_id": session_id}
             for i in new_rows.tolist()
@@ -92,7 +127,7 @@ def store(
     observed = np.flatnonzero(state.state != ObjectState.UNKNOWN)
     if observed.size:
         pos, size = state.position[observed].tolist(), state.size[observed].tolist()
-        db.execute(insert(ObjectStateRecord), [
+        db.execute(insert(ObjectStateRecord.__table__), [
             {
                 "session_id": session_id, "object_number": int(state.number[i]),
                 "site_id": site_id, "state": STATE_NAMES[int(state.state[i])],
@@ -106,7 +141,7 @@ def store(
             for k, i in enumerate(observed.tolist())
         ])
     if movability:
-        db.execute(insert(MovabilityRecord), [
+        db.execute(insert(MovabilityRecord.__table__), [
             {"session_id": session_id, "label": m.label, "site_id": site_id,
              "movability": m.movability, "objects": m.objects}
             for m in movability

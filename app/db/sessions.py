@@ -6,7 +6,7 @@ from datetime import datetime
 from typing import Any
 
 import numpy as np
-from sqlalchemy import insert, select, update
+from sqlalchemy import Connection, Table, select, update
 from sqlalchemy.orm import Session
 
 from app.db.models import DetectionRecord, FrameRecord, SessionRecord
@@ -93,52 +93,54 @@ def add(
     )
     db.add(record)
     db.flush()
+    connection = db.connection()
     if arrays.n_frames:
-        pos, quat = arrays.frame_position.tolist(), arrays.frame_orientation.tolist()
-        cam_names = [arrays.camera_names[c] for c in arrays.frame_camera.tolist()]
-        detected = arrays.frame_detected.tolist()
-        db.execute(
-            insert(FrameRecord),
-            [
-                {
-                    "session_id": session_id, "idx": i, "t": t, "camera": cam_names[i],
-                    "px": p[0], "py": p[1], "pz": p[2],
-                    "qx": q[0], "qy": q[1], "qz": q[2], "qw": q[3],
-                    "rgb": arrays.frame_rgb[i], "depth": arrays.frame_depth[i],
-                    "detected": detected[i],
-                }
-                for i, (t, p, q) in enumerate(zip(arrays.frame_t.tolist(), pos, quat, strict=True))
-            ],
-        )
+        pos, quat = arrays.frame_position.T.tolist(), arrays.frame_orientation.T.tolist()
+        _executemany(connection, FrameRecord.__table__, {
+            "session_id": [session_id] * arrays.n_frames,
+            "idx": list(range(arrays.n_frames)),
+            "t": arrays.frame_t.tolist(),
+            "camera": [arrays.camera_names[c] for c in arrays.frame_camera.tolist()],
+            "px": pos[0], "py": pos[1], "pz": pos[2],
+            "qx": quat[0], "qy": quat[1], "qz": quat[2], "qw": quat[3],
+            "rgb": list(arrays.frame_rgb), "depth": list(arrays.frame_depth),
+            "detected": arrays.frame_detected.tolist(),
+        })
     if arrays.n_detections:
-        db.execute(insert(DetectionRecord), list(_detection_rows(session_id, arrays)))
+        n = arrays.n_detections
+        bbox, center, size = arrays.det_bbox.T, arrays.det_center.T, arrays.det_size.T
+        _executemany(connection, DetectionRecord.__table__, {
+            "session_id": [session_id] * n,
+            "idx": list(range(n)),
+            "frame_idx": arrays.det_frame.tolist(),
+            "label": list(arrays.det_label),
+            "raw_label": list(arrays.det_raw_label),
+            "confidence": arrays.det_confidence.tolist(),
+            "u_min": _nullable(bbox[0]), "v_min": _nullable(bbox[1]),
+            "u_max": _nullable(bbox[2]), "v_max": _nullable(bbox[3]),
+            "cx": _nullable(center[0]), "cy": _nullable(center[1]), "cz": _nullable(center[2]),
+            "sx": _nullable(size[0]), "sy": _nullable(size[1]), "sz": _nullable(size[2]),
+            "yaw": _nullable(arrays.det_yaw),
+        })
     return record
 
 
-def _none_if_nan(values: list[float]) -> list[float | None]:
-    return [None if v != v else v for v in values]
+def _nullable(values: np.ndarray) -> list[float | None]:
+    """A float column with NaN as SQL NULL."""
+    out: list[float | None] = values.tolist()
+    if np.isnan(values).any():
+        out = [None if v != v else v for v in out]
+    return out
 
 
-def _detection_rows(session_id: str, a: SessionArrays) -> Any:
-    frame = a.det_frame.tolist()
-    conf = a.det_confidence.tolist()
-    bbox = a.det_bbox.tolist()
-    center = a.det_center.tolist()
-    size = a.det_size.tolist()
-    yaw = a.det_yaw.tolist()
-    has_bbox = (~np.isnan(a.det_bbox[:, 0])).tolist()
-    has_box = (~np.isnan(a.det_center[:, 0])).tolist()
-    for i in range(a.n_detections):
-        b = bbox[i] if has_bbox[i] else (None, None, None, None)
-        c = center[i] if has_box[i] else (None, None, None)
-        s = size[i] if has_box[i] else (None, None, None)
-        yield {
-            "session_id": session_id, "idx": i, "frame_idx": frame[i],
-            "label": a.det_label[i], "raw_label": a.det_raw_label[i], "confidence": conf[i],
-            "u_min": b[0], "v_min": b[1], "u_max": b[2], "v_max": b[3],
-            "cx": c[0], "cy": c[1], "cz": c[2], "sx": s[0], "sy": s[1], "sz": s[2],
-            "yaw": yaw[i] if has_box[i] else None,
-        }
+def _executemany(connection: Connection, table: Table, columns: dict[str, list[Any]]) -> None:
+    """One executemany of positional rows through Core's driver-level API: no per-row dict
+    or ORM bookkeeping (the ORM bulk path was 4x slower for 50 000 detections)."""
+    names = list(columns)
+    marker = "?" if connection.dialect.paramstyle == "qmark" else "%s"
+    sql = (f"INSERT INTO {table.name} ({', '.join(names)}) "
+           f"VALUES ({', '.join([marker] * len(names))})")
+    connection.exec_driver_sql(sql, list(zip(*columns.values(), strict=True)))
 
 
 def load_arrays(db: Session, record: SessionRecord) -> SessionArrays:

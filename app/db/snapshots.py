@@ -1,59 +1,75 @@
-"""A ``MapState`` to bytes and back, in numpy's ``.npz`` format (no pickle).
+"""A ``MapState`` to bytes and back, without pickle.
 
-The snapshot is split in two: the light part (boxes, probabilities, states) that every diff
-and object listing reads, and the observer sets that only the next replay needs.
+The light part (boxes, probabilities, states) that every diff and listing reads is one
+numpy structured array behind a small JSON header (the labels, the next object number),
+so loading it is a single ``frombuffer``. The observer sets, which only the next replay
+needs, are a separate float32 array.
 """
 
 from __future__ import annotations
 
 import io
-from dataclasses import fields, replace
+import json
+import struct
+from dataclasses import fields
 
 import numpy as np
 
 from app.domain.map_state import MapState
 
-_LIGHT_FIELDS = tuple(
-    f.name for f in fields(MapState) if f.name not in ("next_number", "observers", "label")
-)
+_SKIP = ("next_number", "observers", "label")
+_LIGHT_FIELDS = tuple(f.name for f in fields(MapState) if f.name not in _SKIP)
+_HEADER = struct.Struct("<I")
+VERSION = 2
+
+
+def _dtype(state: MapState) -> np.dtype:
+    columns = [("label_code", "<i4")]
+    for name in _LIGHT_FIELDS:
+        array = np.asarray(getattr(state, name))
+        columns.append((name, array.dtype.newbyteorder("<").str, array.shape[1:]))
+    return np.dtype(columns)
 
 
 def dump(state: MapState) -> tuple[bytes, bytes]:
     """(light, observers) blobs of a map state."""
     labels, codes = np.unique(np.asarray(state.label, dtype=str), return_inverse=True)
-    light = io.BytesIO()
-    np.savez(
-        light,
-        next_number=np.int64(state.next_number),
-        label_names=labels.astype("U64"),
-        label_codes=codes.astype(np.int32),
-        **{name: getattr(state, name) for name in _LIGHT_FIELDS},
-    )
+    dtype = _dtype(state)
+    table = np.empty(len(state), dtype=dtype)
+    table["label_code"] = codes
+    for name in _LIGHT_FIELDS:
+        table[name] = getattr(state, name)
+    header = json.dumps({
+        "version": VERSION, "labels": labels.tolist(), "next_number": int(state.next_number),
+        "dtype": dtype.descr,
+    }).encode()
+    light = _HEADER.pack(len(header)) + header + table.tobytes()
     heavy = io.BytesIO()
     np.save(heavy, state.observers.astype(np.float32), allow_pickle=False)
-    return light.getvalue(), heavy.getvalue()
+    return light, heavy.getvalue()
 
 
 def load(light: bytes, observers: bytes | None = None) -> MapState:
     """The map state; without ``observers`` the observer sets are left empty (NaN)."""
+    (size,) = _HEADER.unpack_from(light)
+    header = json.loads(light[_HEADER.size:_HEADER.size + size])
+    dtype = np.dtype([tuple(column) for column in header["dtype"]])
+    table = np.frombuffer(light, dtype=dtype, offset=_HEADER.size + size)
     empty = MapState.empty()
-    with np.load(io.BytesIO(light), allow_pickle=False) as data:
-        values = {
-            name: data[name] if name in data else getattr(empty, name) for name in _LIGHT_FIELDS
-        }
-        names = data["label_names"]
-        label = names[data["label_codes"]] if names.size else np.zeros(0, dtype="U1")
-        state = MapState(
-            next_number=int(data["next_number"]),
-            label=label,
-            observers=np.zeros((0, *empty.observers.shape[1:])),
-            **values,
-        )
+    values = {
+        name: table[name] if name in dtype.names else np.zeros(
+            (len(table), *getattr(empty, name).shape[1:]), getattr(empty, name).dtype)
+        for name in _LIGHT_FIELDS
+    }
+    names = np.asarray(header["labels"], dtype=str)
+    label = names[table["label_code"]] if names.size else np.zeros(len(table), dtype="U1")
+    k = empty.observers.shape[1:]
     if observers is not None:
         obs = np.load(io.BytesIO(observers), allow_pickle=False).astype(np.float64)
     else:
-        obs = np.full((len(state), *empty.observers.shape[1:]), np.nan)
-    return replace(state, observers=obs)
+        obs = np.broadcast_to(np.float64(np.nan), (len(table), *k))
+    return MapState(next_number=int(header["next_number"]), label=label, observers=obs,
+                    **values)
 
 
 def dump_array(values: np.ndarray) -> bytes:

@@ -63,15 +63,6 @@ class Diff:
     counts: dict[str, int]
 
 
-def _box(state: MapState, i: int) -> Box:
-    p, s = state.position[i], state.size[i]
-    return Box(
-        (float(p[0]), float(p[1]), float(p[2])),
-        (float(s[0]), float(s[1]), float(s[2])),
-        float(state.yaw[i]),
-    )
-
-
 def diff(
     before: MapState,
     after: MapState,
@@ -113,28 +104,25 @@ def diff(
     )
     new = (after.state == ObjectState.ACTIVE) & after.present & ~known_before
 
+    rows_missing = np.flatnonzero(missing)
+    rows_unobserved = np.flatnonzero(unobserved)
+    rows_moved = np.flatnonzero(moved)
+    rows_new = np.flatnonzero(new)
+    p_missing = np.where(
+        in_after[rows_missing],
+        after.probability[idx_after[rows_missing]] if len(after) else 0.0,
+        before.probability[rows_missing],
+    )
     changes: list[Change] = []
-    for i in np.flatnonzero(missing).tolist():
-        changes.append(Change(
-            "missing", int(before.number[i]), str(before.label[i]), _box(before, i), None,
-            float(after.probability[idx_after[i]] if in_after[i] else before.probability[i]),
-        ))
-    for i in np.flatnonzero(unobserved).tolist():
-        changes.append(Change(
-            "unobserved", int(before.number[i]), str(before.label[i]), _box(before, i), None,
-            float(before.probability[i]),
-        ))
-    for i in np.flatnonzero(moved).tolist():
-        j = int(idx_after[i])
-        changes.append(Change(
-            "moved", int(before.number[i]), str(before.label[i]), _box(before, i),
-            _box(after, j), float(after.probability[j]), float(displacement[i]),
-        ))
-    for j in np.flatnonzero(new).tolist():
-        changes.append(Change(
-            "new", int(after.number[j]), str(after.label[j]), None, _box(after, j),
-            float(after.probability[j]),
-        ))
+    changes += _changes("missing", before, rows_missing, _boxes(before, rows_missing), None,
+                        p_missing)
+    changes += _changes("unobserved", before, rows_unobserved, _boxes(before, rows_unobserved),
+                        None, before.probability[rows_unobserved])
+    changes += _changes("moved", before, rows_moved, _boxes(before, rows_moved),
+                        _boxes(after, idx_after[rows_moved]),
+                        after.probability[idx_after[rows_moved]], displacement[rows_moved])
+    changes += _changes("new", after, rows_new, None, _boxes(after, rows_new),
+                        after.probability[rows_new])
     changes = _link_replacements(changes, replace_radius)
     counts = {
         "new": int(new.sum()),
@@ -146,6 +134,34 @@ def diff(
     return Diff(tuple(changes), counts)
 
 
+def _boxes(state: MapState, rows: NDArray[np.int64]) -> list[Box]:
+    """Boxes of many rows at once (one ``tolist`` per column, not per element)."""
+    positions = state.position[rows].tolist()
+    sizes = state.size[rows].tolist()
+    yaws = state.yaw[rows].tolist()
+    return [Box(tuple(p), tuple(s), y) for p, s, y in zip(positions, sizes, yaws, strict=True)]
+
+
+def _changes(
+    kind: str,
+    state: MapState,
+    rows: NDArray[np.int64],
+    before: list[Box] | None,
+    after: list[Box] | None,
+    probability: FloatArray,
+    distance: FloatArray | None = None,
+) -> list[Change]:
+    numbers = state.number[rows].tolist()
+    labels = state.label[rows].tolist()
+    probabilities = np.asarray(probability, dtype=np.float64).tolist()
+    distances = distance.tolist() if distance is not None else [None] * len(numbers)
+    return [
+        Change(kind, numbers[k], labels[k], before[k] if before is not None else None,
+               after[k] if after is not None else None, probabilities[k], distances[k])
+        for k in range(len(numbers))
+    ]
+
+
 def _link_replacements(changes: list[Change], radius: float) -> list[Change]:
     """Pair each missing object with the nearest new one of another label within ``radius``."""
     gone = [c for c in changes if c.type == "missing"]
@@ -155,7 +171,7 @@ def _link_replacements(changes: list[Change], radius: float) -> list[Change]:
     a = np.array([c.before.position for c in gone if c.before is not None])
     b = np.array([c.after.position for c in came if c.after is not None])
     dist = np.linalg.norm(a[:, None] - b[None], axis=2)
-    same = np.array([[g.label == n.label for n in came] for g in gone])
+    same = np.array([g.label for g in gone])[:, None] == np.array([n.label for n in came])[None]
     dist[same | (dist > radius)] = np.inf
     links: dict[int, int] = {}
     taken: set[int] = set()
