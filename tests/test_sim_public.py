@@ -13,8 +13,8 @@ from app.evaluation_run import evaluate_scenario
 from tests.conftest import shared_data
 
 FLOORS = {
-    "public-a": {"sessions": 7, "change_f1": 0.55, "static_accuracy": 0.75},
-    "public-b": {"sessions": 8, "change_f1": 0.55, "static_accuracy": 0.70},
+    "public-a": {"sessions": 7, "change_f1": 0.93, "static_accuracy": 0.97},
+    "public-b": {"sessions": 8, "change_f1": 0.90, "static_accuracy": 0.92},
 }
 
 
@@ -35,4 +35,5 @@ def test_alarm_answer_lists_the_taken_items() -> None:
     (alarm,) = report["alarms"]
     assert alarm["status"] == "answered"
     assert alarm["answer_session_is_expected"]
-    assert alarm["taken_reported_missing"] >= alarm["taken"] - 1
+    assert alarm["taken"] == 3
+    assert alarm["taken_reported_missing"] == alarm["taken"]
