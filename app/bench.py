@@ -304,7 +304,7 @@ def _detection_tuples(session_id: str, arrays: Any) -> list[tuple[Any, ...]]:
 
     columns = _DETECTION_COLUMNS
     return [tuple(row[c] for c in columns)
-            for row in sessions._detection_rows(session_id, arrays)]
+            for row in sessions.detection_rows(session_id, arrays)]
 
 
 _DETECTION_COLUMNS = (
@@ -401,8 +401,8 @@ def _ingest_breakdown(service: Service, site: str, body: bytes, work: Path
         return sid
 
     sid = holder()
-    rows = clock("  building the detection row dicts (sessions._detection_rows)",
-                 lambda: list(sessions._detection_rows(sid, arrays)))
+    rows = clock("  building the detection row dicts (sessions.detection_rows)",
+                 lambda: list(sessions.detection_rows(sid, arrays)))
 
     def orm_insert() -> None:
         with service.database.writing() as db:
@@ -411,7 +411,7 @@ def _ingest_breakdown(service: Service, site: str, body: bytes, work: Path
     clock("  detections: Session.execute(insert(DetectionRecord)), as sessions.add, + commit",
           orm_insert)
     sid = holder()
-    rows = list(sessions._detection_rows(sid, arrays))
+    rows = list(sessions.detection_rows(sid, arrays))
 
     def core_insert() -> None:
         with service.database.writing() as db:
@@ -420,8 +420,7 @@ def _ingest_breakdown(service: Service, site: str, body: bytes, work: Path
     clock("  detections: Session.execute(insert(detections Table)), + commit (comparison)",
           core_insert)
     sid = holder()
-    tuples = [tuple(r[c] for c in _DETECTION_COLUMNS) for r in sessions._detection_rows(sid,
-                                                                                          arrays)]
+    tuples = [tuple(r[c] for c in _DETECTION_COLUMNS) for r in sessions.detection_rows(sid, arrays)]
     marks = ", ".join("?" * len(_DETECTION_COLUMNS))
     sql = f"INSERT INTO detections ({', '.join(_DETECTION_COLUMNS)}) VALUES ({marks})"
 

@@ -99,7 +99,7 @@ class Worker:
             with self.site_lock(site_id) as got:
                 if not got:
                     with self.database.writing() as db:
-                        jobs.release(db, job_id)
+                        jobs.release(db, job_id, self.name)
                     busy.add(site_id)
                     continue
                 self._process(job_id, site_id)

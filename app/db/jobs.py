@@ -57,11 +57,12 @@ def claim(db: Session, worker_id: str, skip_sites: set[str]) -> Job | None:
     return job
 
 
-def release(db: Session, job_id: str) -> None:
-    """Give a claimed job back to the queue (its site was busy elsewhere)."""
+def release(db: Session, job_id: str, worker_id: str) -> None:
+    """Give a claimed job back to the queue (its site was busy elsewhere), unless the worker
+    that holds the site finished it meanwhile: only a job still running for us goes back."""
     db.execute(
-        update(Job).where(Job.id == job_id).values(status=QUEUED, worker_id=None,
-                                                   attempts=Job.attempts - 1)
+        update(Job).where(Job.id == job_id, Job.status == RUNNING, Job.worker_id == worker_id)
+        .values(status=QUEUED, worker_id=None, attempts=Job.attempts - 1)
     )
 
 

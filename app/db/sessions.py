@@ -107,22 +107,33 @@ def add(
             "detected": arrays.frame_detected.tolist(),
         })
     if arrays.n_detections:
-        n = arrays.n_detections
-        bbox, center, size = arrays.det_bbox.T, arrays.det_center.T, arrays.det_size.T
-        _executemany(connection, DetectionRecord.__table__, {
-            "session_id": [session_id] * n,
-            "idx": list(range(n)),
-            "frame_idx": arrays.det_frame.tolist(),
-            "label": list(arrays.det_label),
-            "raw_label": list(arrays.det_raw_label),
-            "confidence": arrays.det_confidence.tolist(),
-            "u_min": _nullable(bbox[0]), "v_min": _nullable(bbox[1]),
-            "u_max": _nullable(bbox[2]), "v_max": _nullable(bbox[3]),
-            "cx": _nullable(center[0]), "cy": _nullable(center[1]), "cz": _nullable(center[2]),
-            "sx": _nullable(size[0]), "sy": _nullable(size[1]), "sz": _nullable(size[2]),
-            "yaw": _nullable(arrays.det_yaw),
-        })
+        _executemany(connection, DetectionRecord.__table__, detection_columns(session_id, arrays))
     return record
+
+
+def detection_columns(session_id: str, arrays: SessionArrays) -> dict[str, list[Any]]:
+    """The ``detections`` rows of a session, column by column."""
+    n = arrays.n_detections
+    bbox, center, size = arrays.det_bbox.T, arrays.det_center.T, arrays.det_size.T
+    return {
+        "session_id": [session_id] * n,
+        "idx": list(range(n)),
+        "frame_idx": arrays.det_frame.tolist(),
+        "label": list(arrays.det_label),
+        "raw_label": list(arrays.det_raw_label),
+        "confidence": arrays.det_confidence.tolist(),
+        "u_min": _nullable(bbox[0]), "v_min": _nullable(bbox[1]),
+        "u_max": _nullable(bbox[2]), "v_max": _nullable(bbox[3]),
+        "cx": _nullable(center[0]), "cy": _nullable(center[1]), "cz": _nullable(center[2]),
+        "sx": _nullable(size[0]), "sy": _nullable(size[1]), "sz": _nullable(size[2]),
+        "yaw": _nullable(arrays.det_yaw),
+    }
+
+
+def detection_rows(session_id: str, arrays: SessionArrays) -> list[dict[str, Any]]:
+    """The same rows as dicts (for comparisons with the ORM and Core insert paths)."""
+    columns = detection_columns(session_id, arrays)
+    return [dict(zip(columns, row, strict=True)) for row in zip(*columns.values(), strict=True)]
 
 
 def _nullable(values: np.ndarray) -> list[float | None]:

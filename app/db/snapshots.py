@@ -3,7 +3,7 @@
 The light part (boxes, probabilities, states) that every diff and listing reads is one
 numpy structured array behind a small JSON header (the labels, the next object number),
 so loading it is a single ``frombuffer``. The observer sets, which only the next replay
-needs, are a separate float32 array.
+needs, are a separate float64 array (full precision, so a resumed replay equals a fresh one).
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ def dump(state: MapState) -> tuple[bytes, bytes]:
     }).encode()
     light = _HEADER.pack(len(header)) + header + table.tobytes()
     heavy = io.BytesIO()
-    np.save(heavy, state.observers.astype(np.float32), allow_pickle=False)
+    np.save(heavy, np.asarray(state.observers, dtype=np.float64), allow_pickle=False)
     return light, heavy.getvalue()
 
 

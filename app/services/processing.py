@@ -78,8 +78,12 @@ def process_site(
             k = k if loaded is not None else 0
 
     kept = {s.id for s in order[:k]}
+    dropped = [sid for sid in done if sid not in kept]
     with database.writing() as db:
-        results.delete_from(db, site_id, [sid for sid in done if sid not in kept])
+        results.delete_from(db, site_id, dropped)
+        # a session without its map is not processed: queued again until it is rewritten,
+        # so a crash before that leaves no `processed` session without results
+        sessions.set_status(db, [s.id for s in order[k:] if s.id in done], "queued")
 
     todo = order[k:]
     failed: list[str] = []
@@ -121,7 +125,9 @@ def _fail(database: Database, site_id: str, session_id: str, error: str) -> None
         jobs.finish(db, failed_jobs, jobs.FAILED, error=error)
 
 
-def _write(database: Database, site_id: str, pending: list[_Applied], move_threshold: float) -> None:
+def _write(
+    database: Database, site_id: str, pending: list[_Applied], move_threshold: float,
+) -> None:
     """Store whole sessions, answer alarms and finish their jobs, in one transaction."""
     ids = {p.record.id for p in pending}
     with database.writing() as db:
