@@ -79,13 +79,15 @@ def _run_server(settings: Settings, host: str, port: int) -> None:
 def serve(
     host: Annotated[str, typer.Option(help="address to listen on")] = "127.0.0.1",
     port: Annotated[int, typer.Option(help="port")] = 8000,
-    worker: Annotated[bool, typer.Option(help="run the worker in this process")] = True,
+    worker: Annotated[bool | None, typer.Option(
+        help="run the worker in this process [default: OBJMAP_IN_PROCESS_WORKER, true]")] = None,
 ) -> None:
     """Run the API (and, by default, its worker) after upgrading the schema."""
     settings = _settings()
     _migrate(settings)
     token = _admin_token(settings)
-    settings = settings.model_copy(update={"admin_token": token, "in_process_worker": worker})
+    in_process = settings.in_process_worker if worker is None else worker
+    settings = settings.model_copy(update={"admin_token": token, "in_process_worker": in_process})
     err.print(f"admin token: [bold]{token}[/]")
     _run_server(settings, host, port)
 

@@ -106,25 +106,29 @@ class Worker:
                 return True
 
     def _process(self, job_id: str, site_id: str) -> None:
+        with self.database.writing() as db:
+            jobs.adopt(db, site_id, self.name)
+
         def progress(fraction: float) -> None:
             with self.database.writing() as db:
-                jobs.heartbeat(db, [job_id], fraction)
+                jobs.heartbeat(db, site_id, self.name, fraction)
 
         try:
             outcome = process_site(self.database, site_id, self.params, progress)
         except Exception as exc:
             log.exception("job %s failed", job_id)
             with self.database.writing() as db:
-                jobs.finish(db, [job_id], jobs.FAILED, error=f"{type(exc).__name__}: {exc}")
+                jobs.finish(db, jobs.running_for(db, site_id, self.name), jobs.FAILED,
+                            error=f"{type(exc).__name__}: {exc}")
             return
+        result = {"replayed_sessions": outcome.replayed, "from_seq": outcome.from_seq}
         with self.database.writing() as db:
+            # jobs whose sessions were already stored by an earlier run end here
+            jobs.finish(db, jobs.running_for(db, site_id, self.name), jobs.SUCCEEDED,
+                        result=result)
             job = jobs.get(db, job_id)
-            if job is not None and job.status == jobs.RUNNING:
-                jobs.finish(db, [job_id], jobs.SUCCEEDED, result={
-                    "replayed_sessions": outcome.replayed, "from_seq": outcome.from_seq,
-                })
-            elif job is not None and job.status == jobs.SUCCEEDED:
-                job.result = {"replayed_sessions": outcome.replayed, "from_seq": outcome.from_seq}
+            if job is not None and job.status == jobs.SUCCEEDED:
+                job.result = result
 
     def run_forever(self) -> None:
         self.recover()

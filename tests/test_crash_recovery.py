@@ -11,7 +11,8 @@ nothing interrupts the run.
 
 The robot uploads its latest patrol first and then its backlog, so the job that the worker
 claims (the oldest one) belongs to the last session in time order and stays ``running``
-until the last chunk: its progress shows where the run is.
+until the last chunk; the run adopts the site's other queued jobs, and each shows the
+run's progress until the chunk holding its session is stored.
 """
 
 from __future__ import annotations
@@ -312,7 +313,10 @@ def test_kill_during_processing_leaves_whole_sessions_and_the_retry_finishes(
 
     found = _check_no_half_session(victim.database_url)
     assert found["stored"] == CHUNK_SESSIONS, found  # the first chunk, not the second
-    assert found["running"] == [claimed], found
+    # the run had adopted every queued job of the site; those of the unstored sessions
+    # (the claimed latest patrol and the backlog after the first chunk) are left running
+    unstored = [claimed, *job_ids[CHUNK_SESSIONS + 1:]]
+    assert sorted(found["running"]) == sorted(unstored), found
 
     # restart: the orphaned job is queued again and retried from the first session not
     # stored; meanwhile this process computes the map of an uninterrupted run

@@ -66,11 +66,29 @@ def release(db: Session, job_id: str, worker_id: str) -> None:
     )
 
 
-def heartbeat(db: Session, job_ids: list[str], progress: float) -> None:
+def adopt(db: Session, site_id: str, worker_id: str) -> None:
+    """Take every queued job of a site whose lock this worker holds: one run of the site
+    processes all its pending sessions, so their jobs show it running and its progress."""
+    now = utcnow()
     db.execute(
-        update(Job).where(Job.id.in_(job_ids), Job.status == RUNNING)
+        update(Job).where(Job.site_id == site_id, Job.status == QUEUED)
+        .values(status=RUNNING, worker_id=worker_id, started_at=now, heartbeat_at=now,
+                attempts=Job.attempts + 1)
+    )
+
+
+def heartbeat(db: Session, site_id: str, worker_id: str, progress: float) -> None:
+    """Progress of the jobs this worker runs for the site, and proof that it is alive."""
+    db.execute(
+        update(Job).where(Job.site_id == site_id, Job.worker_id == worker_id,
+                          Job.status == RUNNING)
         .values(progress=progress, heartbeat_at=utcnow())
     )
+
+
+def running_for(db: Session, site_id: str, worker_id: str) -> list[str]:
+    return list(db.scalars(select(Job.id).where(
+        Job.site_id == site_id, Job.worker_id == worker_id, Job.status == RUNNING)))
 
 
 def open_for_site(db: Session, site_id: str) -> list[Job]:
