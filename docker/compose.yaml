@@ -51,7 +51,7 @@ services:
 
   api:
     <<: *objmap
-    # --no-worker as well: `objmap serve` decides from its --worker/--no-worker flag
+    # processing is left to the worker service below
     command: ["objmap", "serve", "--host", "0.0.0.0", "--port", "8000", "--no-worker"]
     environment:
       <<: *objmap-env
