@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from typing import Annotated, Literal, Self
 
 from pydantic import (
+    AfterValidator,
     AwareDatetime,
     BaseModel,
     ConfigDict,
@@ -29,6 +31,18 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Vector3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
 RelativePath = Annotated[str, StringConstraints(min_length=1, max_length=512)]
+
+
+def _in_utc_range(value: datetime) -> datetime:
+    """An aware time that has a UTC equivalent (``0001-01-01T00:00+01:00`` has none)."""
+    try:
+        value.astimezone(UTC)
+    except OverflowError as exc:
+        raise ValueError("out of the range of representable times") from exc
+    return value
+
+
+UtcDatetime = Annotated[AwareDatetime, AfterValidator(_in_utc_range)]
 
 
 class Strict(BaseModel):
@@ -106,8 +120,8 @@ class SessionManifest(Strict):
     format: Literal["objmap.session/1"]
     name: Annotated[str, StringConstraints(max_length=200)] = ""
     robot: Annotated[str, StringConstraints(max_length=200)] = ""
-    started_at: AwareDatetime
-    ended_at: AwareDatetime
+    started_at: UtcDatetime
+    ended_at: UtcDatetime
     cameras: Annotated[dict[str, CameraModel], Field(min_length=1)]
     frames: list[FrameModel]
     cloud: RelativePath | None = None

@@ -7,16 +7,19 @@ import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
-from fastapi import FastAPI
+from fastapi import Depends, FastAPI
+from starlette.concurrency import run_in_threadpool
 
 from app import __version__
 from app.api import problems
+from app.api.deps import reject_nul
 from app.api.routes import alarms, diffs, health, objects, sessions, sites
 from app.db.database import Database
 from app.settings import Settings
 from app.worker import Worker
 
 log = logging.getLogger(__name__)
+SHUTDOWN_SECONDS = 30.0
 
 DESCRIPTION = """Long-term object maps for home and service robots: upload patrols, ask
 what changed. Errors are RFC 9457 problem documents (`application/problem+json`)."""
@@ -31,16 +34,21 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         settings.upload_dir.mkdir(parents=True, exist_ok=True)
         settings.bundle_dir.mkdir(parents=True, exist_ok=True)
-        worker = None
+        worker = thread = None
         if settings.in_process_worker:
             worker = Worker(database, settings)
             app.state.worker = worker
-            worker.start_thread()
+            thread = worker.start_thread()
         try:
             yield
         finally:
-            if worker is not None:
+            if worker is not None and thread is not None:
                 worker.stop()
+                # let a job in progress finish before the database goes away under it
+                await run_in_threadpool(thread.join, SHUTDOWN_SECONDS)
+                if thread.is_alive():
+                    log.warning("worker still busy after %s s; stopping anyway",
+                                SHUTDOWN_SECONDS)
             if owns_database:
                 database.dispose()
 
@@ -52,5 +60,5 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     app.state.worker = None
     problems.install(app)
     for module in (health, sites, sessions, objects, diffs, alarms):
-        app.include_router(module.router)
+        app.include_router(module.router, dependencies=[Depends(reject_nul)])
     return app

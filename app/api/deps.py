@@ -14,7 +14,7 @@ from sqlalchemy.orm import Session
 from app.db import sites
 from app.db.database import Database
 from app.db.models import Site
-from app.errors import Problem, not_found
+from app.errors import FieldError, Problem, invalid, not_found
 from app.settings import Settings
 
 SLUG = re.compile(r"^[a-z0-9-]{1,63}$")
@@ -100,3 +100,12 @@ def visible_site(db: Session, who: Principal, site_id: str) -> Site:
 
 
 SiteSlug = Annotated[str, SITE_PATH]
+
+
+def reject_nul(request: Request) -> None:
+    """422 for a NUL character in the path or the query (PostgreSQL text cannot hold one)."""
+    where = "path" if "\x00" in request.url.path else next(
+        (f"query.{k}" for k, v in request.query_params.multi_items() if "\x00" in k + v), None)
+    if where is not None:
+        raise invalid([FieldError(where, "NUL characters are not allowed", "nul_character")],
+                      "Invalid request")

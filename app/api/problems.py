@@ -9,7 +9,7 @@ from fastapi.exceptions import RequestValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.api.responses import ProblemJSON
-from app.errors import FieldError, Problem, invalid
+from app.errors import FieldError, Problem, invalid, printable
 from app.services.ingest import location
 
 TITLES = {
@@ -35,7 +35,9 @@ def install(app: FastAPI) -> None:
         errors = []
         for err in exc.errors():
             loc: tuple[Any, ...] = tuple(err.get("loc", ()))
-            errors.append(FieldError(location(loc), str(err.get("msg", "invalid")),
+            # printable: a JSON body may name keys with lone surrogates
+            errors.append(FieldError(printable(location(loc)),
+                                     printable(str(err.get("msg", "invalid"))),
                                      str(err.get("type", "invalid"))))
         if not errors:
             errors = [FieldError("body", "invalid request")]

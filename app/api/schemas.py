@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import AwareDatetime, BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+
+from app.errors import storable
+from app.manifest import UtcDatetime
+
+Text = Annotated[str, AfterValidator(storable)]
 
 
 class Doc(BaseModel):
@@ -12,7 +17,7 @@ class Doc(BaseModel):
 
 
 class SiteIn(BaseModel):
-    name: str = Field(min_length=1, max_length=200)
+    name: Text = Field(min_length=1, max_length=200)
     move_threshold: float | None = Field(None, gt=0, le=10, allow_inf_nan=False)
 
 
@@ -24,7 +29,7 @@ class SiteOut(Doc):
 
 
 class TokenIn(BaseModel):
-    name: str = Field("robot", min_length=1, max_length=200)
+    name: Text = Field("robot", min_length=1, max_length=200)
 
 
 class TokenOut(Doc):
@@ -116,11 +121,11 @@ class DiffOut(Doc):
 class AlarmIn(BaseModel):
     model_config = ConfigDict(extra="allow")
 
-    fired_at: AwareDatetime
-    source: str | None = Field(None, max_length=200)
-    kind: str | None = Field(None, max_length=200)
-    details: dict[str, Any] | None = None
-    event_id: str | None = Field(None, max_length=200,
+    fired_at: UtcDatetime
+    source: Text | None = Field(None, max_length=200)
+    kind: Text | None = Field(None, max_length=200)
+    details: Annotated[dict[str, Any], AfterValidator(storable)] | None = None
+    event_id: Text | None = Field(None, max_length=200,
                                  description="the caller's id; repeats are idempotent")
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import shutil
 import tarfile
 import zipfile
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
@@ -20,6 +21,8 @@ from app.errors import FieldError, Problem
 
 MANIFEST = "manifest.json"
 CHUNK = 1 << 20
+UNREADABLE = (zipfile.BadZipFile, tarfile.TarError, EOFError, OSError, zlib.error,
+              NotImplementedError, RuntimeError)
 
 
 @dataclass(frozen=True)
@@ -115,28 +118,42 @@ class Bundle:
         return b"".join(self._stream(MANIFEST, self.limits.max_manifest_bytes))
 
     def _stream(self, name: str, limit: int) -> Iterator[bytes]:
-        with self._open(name) as handle:
-            read = 0
-            while chunk := handle.read(CHUNK):
-                read += len(chunk)
-                if read > limit:
-                    raise _bad_bundle(f"bundle[{name!r}]", "entry larger than declared",
-                                      "too-large", 413)
-                yield chunk
+        try:
+            with self._open(name) as handle:
+                read = 0
+                while chunk := handle.read(CHUNK):
+                    read += len(chunk)
+                    if read > limit:
+                        raise _bad_bundle(f"bundle[{name!r}]", "entry larger than declared",
+                                          "too-large", 413)
+                    yield chunk
+        except UNREADABLE as exc:
+            # a bad CRC, a truncated stream, an encrypted entry, an unknown compression
+            raise _bad_bundle(f"bundle[{name!r}]", f"unreadable archive entry ({exc})") from exc
 
     def _open(self, name: str) -> _Closing:
         if self.kind == "zip":
             archive = zipfile.ZipFile(self.path)
-            for info in archive.infolist():
-                if not info.is_dir() and safe_name(info.filename) == name:
-                    return _Closing(archive.open(info), archive)
+            try:
+                for info in archive.infolist():
+                    if not info.is_dir() and safe_name(info.filename) == name:
+                        return _Closing(archive.open(info), archive)
+            except BaseException:
+                archive.close()
+                raise
+            archive.close()
         else:
-            tar = tarfile.open(self.path, "r:*")
-            for member in tar:
-                if member.isfile() and safe_name(member.name) == name:
-                    handle = tar.extractfile(member)
-                    if handle is not None:
-                        return _Closing(handle, tar)
+            tar = tarfile.open(self.path, "r:*")  # noqa: SIM115 (closed by _Closing)
+            try:
+                for member in tar:
+                    if member.isfile() and safe_name(member.name) == name:
+                        handle = tar.extractfile(member)
+                        if handle is not None:
+                            return _Closing(handle, tar)
+            except BaseException:
+                tar.close()
+                raise
+            tar.close()
         raise _bad_bundle(f"bundle[{name!r}]", "entry not found")
 
     def extract(self, target: Path) -> None:

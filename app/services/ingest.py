@@ -7,6 +7,7 @@ extracted to a staging folder first and moved into place only after the commit.
 
 from __future__ import annotations
 
+import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,7 +20,7 @@ from app.db import jobs, sessions
 from app.db.database import Database
 from app.db.ids import new_id, utcnow
 from app.db.models import Job, SessionRecord, Site
-from app.errors import FieldError, Problem, invalid
+from app.errors import FieldError, Problem, invalid, unstorable
 from app.manifest import SessionManifest, consistency_issues
 from app.services.bundles import Bundle, Limits, remove_tree
 from app.session_arrays import SessionArrays, from_manifest
@@ -62,14 +63,44 @@ def _validation_problem(exc: ValidationError) -> Problem:
     return invalid(errors)
 
 
-def parse_manifest(raw: bytes) -> SessionManifest:
+def _malformed(exc: Exception) -> Problem:
+    return Problem(400, "malformed-json", "Malformed JSON", f"body: {exc}",
+                   [FieldError("body", str(exc), "json_invalid")])
+
+
+def _reject_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a JSON value")
+
+
+def _parse_int(text: str) -> int | float:
+    """As orjson does: integers beyond 64 bits are floats (``inf`` when beyond a double)."""
+    value = int(text)
+    return value if -(2**63) <= value < 2**64 else float(text)
+
+
+def _loads(raw: bytes) -> Any:
+    """orjson, except that numbers beyond a double (``1e999``, valid JSON) become ±inf, so
+    that validation names the field instead of refusing the whole body."""
     try:
-        data = orjson.loads(raw)
+        return orjson.loads(raw)
     except orjson.JSONDecodeError as exc:
-        raise Problem(400, "malformed-json", "Malformed JSON", f"body: {exc}",
-                      [FieldError("body", str(exc), "json_invalid")]) from exc
+        if "number is infinity" not in str(exc):
+            raise _malformed(exc) from exc
+        try:
+            data = json.loads(raw, parse_constant=_reject_constant, parse_int=_parse_int)
+            orjson.dumps(data)  # as strict as orjson otherwise (no lone surrogates)
+        except (ValueError, orjson.JSONEncodeError):
+            raise _malformed(exc) from exc
+        return data
+
+
+def parse_manifest(raw: bytes) -> SessionManifest:
+    data = _loads(raw)
     if not isinstance(data, dict):
         raise invalid([FieldError("body", "the manifest must be a JSON object", "type")])
+    found = unstorable(data)
+    if found is not None:
+        raise invalid([FieldError(*found, "unstorable")])
     try:
         manifest = SessionManifest.model_validate(data)
     except ValidationError as exc:
@@ -88,8 +119,8 @@ def _check_capabilities(manifest: SessionManifest, bundle: Bundle | None,
     for i, frame in enumerate(manifest.frames):
         for name, path in (("rgb", frame.rgb), ("depth", frame.depth)):
             if path is not None and bundle is not None and path not in files:
-                errors.append(FieldError(f"frames[{i}].{name}", f"file {path!r} is not in the bundle",
-                                         "missing_file"))
+                errors.append(FieldError(f"frames[{i}].{name}",
+                                         f"file {path!r} is not in the bundle", "missing_file"))
         if frame.detections is None and frame.rgb is not None:
             if settings.detector_model is None:
                 errors.append(FieldError(
@@ -129,8 +160,8 @@ def kind_of(content_type: str) -> str:
     if media in TAR_TYPES:
         return "tar"
     raise Problem(415, "unsupported-media-type", "Unsupported media type",
-                  f"Content-Type {media!r}: send application/json, application/zip, "
-                  "application/x-tar or application/gzip",
+                  f"header.content-type: {media!r} is not supported; send application/json, "
+                  "application/zip, application/x-tar or application/gzip",
                   [FieldError("header.content-type", "unsupported media type")])
 
 
@@ -142,7 +173,8 @@ def stage(path: Path, content_type: str, settings: Settings) -> Staged:
         if path.stat().st_size > settings.max_manifest_bytes:
             raise Problem(413, "too-large", "Upload too large",
                           f"body: a JSON manifest may have at most {settings.max_manifest_bytes} "
-                          "bytes; send files in a bundle")
+                          "bytes; send files in a bundle",
+                          [FieldError("body", "manifest too large", "too-large")])
         raw = path.read_bytes()
     else:
         bundle = Bundle(path, kind, Limits(
@@ -163,9 +195,9 @@ def store(
     """Store the session and its job; an upload seen before returns what it created then."""
     session_id = new_id()
     staging = settings.bundle_dir / f".staging-{session_id}"
-    if staged.bundle is not None:
-        staged.bundle.extract(staging)
     try:
+        if staged.bundle is not None:
+            staged.bundle.extract(staging)
         with database.writing() as db:
             previous = _previous(db, site.id, sha256, idempotency_key)
             if previous is not None:

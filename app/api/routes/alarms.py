@@ -21,12 +21,15 @@ def post_alarm(
     idempotency_key: str | None = Header(None, max_length=200),
 ) -> JSON:
     record = visible_site(db, who, site)
-    alarm, _ = alarms.record(
+    alarm, created = alarms.record(
         db, record, fired_at=body.fired_at, source=body.source, kind=body.kind,
-        details=body.details, idempotency_key=idempotency_key or body.event_id,
+        details=body.details,
+        # an empty key is no key (it would otherwise be stored and then collide)
+        idempotency_key=idempotency_key or body.event_id or None,
     )
     return JSON({"alarm": alarms.document(db, alarm)}, status_code=202,
-                headers={"Location": f"/api/v1/sites/{site}/alarms/{alarm.id}"})
+                headers={"Location": f"/api/v1/sites/{site}/alarms/{alarm.id}",
+                         **({} if created else {"Idempotent-Replayed": "true"})})
 
 
 @router.get("/sites/{site}/alarms", response_model=list[AlarmOut], summary="The site's alarms")

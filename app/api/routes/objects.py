@@ -29,7 +29,9 @@ def list_objects(
             summary="One object, with its state, probability and place in every session")
 def get_object(site: SiteSlug, object_id: str, db: ReadDB, who: PrincipalDep) -> JSON:
     visible_site(db, who, site)
-    doc = maps.object_detail(db, site, object_id)
+    # ids are the decimal strings the map hands out: no "007", no non-ASCII digits
+    canonical = object_id.isascii() and object_id.isdigit() and object_id == str(int(object_id))
+    doc = maps.object_detail(db, site, object_id) if canonical else None
     if doc is None:
         raise not_found(f"object {object_id!r}")
     return JSON(doc)

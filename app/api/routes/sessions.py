@@ -13,7 +13,7 @@ from app.api.deps import DatabaseDep, PrincipalDep, ReadDB, SettingsDep, SiteSlu
 from app.api.responses import JSON
 from app.api.schemas import PROBLEMS, JobOut, SessionOut, UploadOut
 from app.db import jobs, results, sessions
-from app.errors import Problem, not_found
+from app.errors import FieldError, Problem, not_found
 from app.services import ingest
 from app.services.documents import job_doc, session_doc
 
@@ -38,7 +38,8 @@ async def _save_body(request: Request, limit: int, folder: Path) -> tuple[Path, 
     declared = request.headers.get("content-length")
     if declared and declared.isdigit() and int(declared) > limit:
         raise Problem(413, "too-large", "Upload too large",
-                      f"body: {declared} bytes, the limit is {limit} (OBJMAP_MAX_UPLOAD_BYTES)")
+                      f"body: {declared} bytes, the limit is {limit} (OBJMAP_MAX_UPLOAD_BYTES)",
+                      [FieldError("body", f"larger than {limit} bytes", "too-large")])
     folder.mkdir(parents=True, exist_ok=True)
     digest = hashlib.sha256()
     size = 0
@@ -50,7 +51,8 @@ async def _save_body(request: Request, limit: int, folder: Path) -> tuple[Path, 
                 size += len(chunk)
                 if size > limit:
                     raise Problem(413, "too-large", "Upload too large",
-                                  f"body: more than {limit} bytes (OBJMAP_MAX_UPLOAD_BYTES)")
+                                  f"body: more than {limit} bytes (OBJMAP_MAX_UPLOAD_BYTES)",
+                                  [FieldError("body", f"larger than {limit} bytes", "too-large")])
                 digest.update(chunk)
                 handle.write(chunk)
     except BaseException:
@@ -58,7 +60,8 @@ async def _save_body(request: Request, limit: int, folder: Path) -> tuple[Path, 
         raise
     if size == 0:
         path.unlink(missing_ok=True)
-        raise Problem(400, "empty-body", "Empty body", "body: the upload is empty")
+        raise Problem(400, "empty-body", "Empty body", "body: the upload is empty",
+                      [FieldError("body", "the upload is empty", "empty-body")])
     return path, digest.hexdigest()
 
 
@@ -86,7 +89,8 @@ async def upload_session(
         staged = await run_in_threadpool(ingest.stage, path, content_type, settings)
         record, job, created = await run_in_threadpool(
             lambda: ingest.store(database, site_record, staged, sha256=sha256,  # type: ignore[arg-type]
-                                 idempotency_key=idempotency_key, settings=settings)
+                                 idempotency_key=idempotency_key or None,  # "" is no key
+                                 settings=settings)
         )
     finally:
         path.unlink(missing_ok=True)
