@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import gc
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -34,6 +35,9 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         settings.upload_dir.mkdir(parents=True, exist_ok=True)
         settings.bundle_dir.mkdir(parents=True, exist_ok=True)
+        # objects built at start-up live as long as the process: keep them out of the
+        # collector's scans, which otherwise set the tail latency of large responses
+        gc.freeze()
         worker = thread = None
         if settings.in_process_worker:
             worker = Worker(database, settings)

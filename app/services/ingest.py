@@ -21,6 +21,7 @@ from app.db.database import Database
 from app.db.ids import new_id, utcnow
 from app.db.models import Job, SessionRecord, Site
 from app.errors import FieldError, Problem, invalid, unstorable
+from app.gcpause import collector_paused
 from app.manifest import SessionManifest, consistency_issues
 from app.services.bundles import Bundle, Limits, remove_tree
 from app.session_arrays import SessionArrays, from_manifest
@@ -78,11 +79,13 @@ def _parse_int(text: str) -> int | float:
     return value if -(2**63) <= value < 2**64 else float(text)
 
 
-def _loads(raw: bytes) -> Any:
+def _loads(raw: bytes) -> tuple[Any, bool]:
     """orjson, except that numbers beyond a double (``1e999``, valid JSON) become ±inf, so
-    that validation names the field instead of refusing the whole body."""
+    that validation names the field instead of refusing the whole body. The flag says
+    whether the value may hold what cannot be stored: orjson refuses lone surrogates and
+    infinities, so from it only an escaped NUL (``\\u0000``) can get through."""
     try:
-        return orjson.loads(raw)
+        return orjson.loads(raw), b"\\u0000" in raw
     except orjson.JSONDecodeError as exc:
         if "number is infinity" not in str(exc):
             raise _malformed(exc) from exc
@@ -91,14 +94,14 @@ def _loads(raw: bytes) -> Any:
             orjson.dumps(data)  # as strict as orjson otherwise (no lone surrogates)
         except (ValueError, orjson.JSONEncodeError):
             raise _malformed(exc) from exc
-        return data
+        return data, True
 
 
 def parse_manifest(raw: bytes) -> SessionManifest:
-    data = _loads(raw)
+    data, suspect = _loads(raw)
     if not isinstance(data, dict):
         raise invalid([FieldError("body", "the manifest must be a JSON object", "type")])
-    found = unstorable(data)
+    found = unstorable(data) if suspect else None
     if found is not None:
         raise invalid([FieldError(*found, "unstorable")])
     try:
@@ -167,6 +170,11 @@ def kind_of(content_type: str) -> str:
 
 def stage(path: Path, content_type: str, settings: Settings) -> Staged:
     """Parse and check an upload saved at ``path``."""
+    with collector_paused():
+        return _stage(path, content_type, settings)
+
+
+def _stage(path: Path, content_type: str, settings: Settings) -> Staged:
     kind = kind_of(content_type)
     bundle = None
     if kind == "json":
@@ -193,6 +201,15 @@ def store(
     idempotency_key: str | None, settings: Settings,
 ) -> tuple[SessionRecord, Job, bool]:
     """Store the session and its job; an upload seen before returns what it created then."""
+    with collector_paused():
+        return _store(database, site, staged, sha256=sha256, idempotency_key=idempotency_key,
+                      settings=settings)
+
+
+def _store(
+    database: Database, site: Site, staged: Staged, *, sha256: str,
+    idempotency_key: str | None, settings: Settings,
+) -> tuple[SessionRecord, Job, bool]:
     session_id = new_id()
     staging = settings.bundle_dir / f".staging-{session_id}"
     try:

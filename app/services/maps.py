@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from typing import Any
 
 import numpy as np
+import orjson
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
@@ -16,6 +19,7 @@ from app.services.documents import objects_doc, parse_object_id, session_ref
 
 def objects(db: Session, site_id: str, *, present: bool | None = None,
             label: str | None = None) -> list[dict[str, Any]]:
+    """The contract's object list after the latest finished session."""
     latest = results.latest_session_id(db, site_id)
     state = results.snapshot(db, latest) if latest else None
     if state is None:
@@ -26,6 +30,30 @@ def objects(db: Session, site_id: str, *, present: bool | None = None,
     if label is not None:
         mask &= state.label == label
     return objects_doc(state if mask.all() else state.select(mask))
+
+
+_rendered: OrderedDict[tuple[Any, ...], bytes] = OrderedDict()
+_rendered_lock = threading.Lock()
+
+
+def objects_json(db: Session, site_id: str, *, present: bool | None = None,
+                 label: str | None = None) -> bytes:
+    """``objects`` rendered as JSON, cached per map version (a stored map never changes
+    until its session is replayed, which gives it a new version)."""
+    latest = results.latest_session_id(db, site_id)
+    stamp = results.version(db, latest) if latest else None
+    key = (site_id, latest, stamp, present, label)
+    with _rendered_lock:
+        cached = _rendered.get(key)
+        if cached is not None:
+            _rendered.move_to_end(key)
+            return cached
+    body = orjson.dumps(objects(db, site_id, present=present, label=label))
+    with _rendered_lock:
+        _rendered[key] = body
+        while len(_rendered) > 16:
+            _rendered.popitem(last=False)
+    return body
 
 
 def object_detail(db: Session, site_id: str, object_id: str) -> dict[str, Any] | None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Query
+from starlette.responses import Response
 
 from app.api.deps import PrincipalDep, ReadDB, SiteSlug, visible_site
 from app.api.responses import JSON
@@ -20,9 +21,10 @@ def list_objects(
     site: SiteSlug, db: ReadDB, who: PrincipalDep,
     present: bool | None = Query(None, description="only objects believed (not) at their place"),
     label: str | None = Query(None, max_length=64),
-) -> JSON:
+) -> Response:
     visible_site(db, who, site)
-    return JSON(maps.objects(db, site, present=present, label=label))
+    return Response(maps.objects_json(db, site, present=present, label=label),
+                    media_type="application/json")
 
 
 @router.get("/sites/{site}/objects/{object_id}", response_model=ObjectDetail,
