@@ -1025,7 +1025,7 @@ def bench_objects(console: Console, sizes: Sizes, work: Path) -> dict[str, Any]:
         service_s: list[float] = []
         count = 0
         with Served(service.app()) as served, _client(served.url) as client, \
-                _timing(maps, "objects", service_s):
+                _timing(maps, "objects_json", service_s):
             for i in range(sizes.list_requests + 2):
                 begin = time.perf_counter()
                 response = client.get(f"/api/v1/sites/{site}/objects")
@@ -1056,7 +1056,7 @@ def bench_objects(console: Console, sizes: Sizes, work: Path) -> dict[str, Any]:
     for column in ("clock", "p50", "p95", "mean"):
         table.add_column(column, justify="right")
     for name, key in (("client round trip", "client"), ("server (ASGI app)", "server"),
-                      ("maps.objects (service)", "service")):
+                      ("maps.objects_json (service, cached per map version)", "service")):
         table.add_row(name, f"{out[key]['p50_ms']:.2f} ms", f"{out[key]['p95_ms']:.2f} ms",
                       f"{out[key]['mean_ms']:.2f} ms")
     console.print(table)

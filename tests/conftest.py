@@ -11,6 +11,7 @@ import os
 import time
 import uuid
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -75,6 +76,30 @@ def new_database_url(kind: str, tmp_path: Path, postgres_available: bool) -> Ite
         yield f"{PG_SERVER}/{name}"
     finally:
         _pg_execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+@contextmanager
+def migrated_database(kind: str, tmp_path: Path, postgres_available: bool) -> Iterator[str]:
+    """A fresh database of ``kind`` at the schema head, dropped when the block ends."""
+    urls = new_database_url(kind, tmp_path, postgres_available)
+    url = next(urls)
+    try:
+        upgrade(url)
+        yield url
+    finally:
+        urls.close()
+
+
+@contextmanager
+def serve(data_dir: Path, url: str, **overrides: Any) -> Iterator[TestClient]:
+    """The app over ``url`` with its worker, as a test client, for the block."""
+    settings = make_settings(data_dir, url, **overrides)
+    database = Database.connect(settings.resolved_database_url)
+    try:
+        with TestClient(create_app(settings, database)) as client:
+            yield client
+    finally:
+        database.dispose()
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])

@@ -13,7 +13,7 @@ import tarfile
 import uuid
 import zipfile
 from collections.abc import Callable, Iterator
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,11 +22,9 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 
-from app.api.app import create_app
 from app.db.database import Database
-from app.db.migrate import upgrade
 from app.db.models import Job
-from tests.conftest import ADMIN_HEADERS, make_settings, new_database_url, wait_for_job
+from tests.conftest import ADMIN_HEADERS, migrated_database, serve, wait_for_job
 from tests.factories import CAMERA, manifest
 
 SENTINEL = 12345.678
@@ -50,25 +48,9 @@ def raw(doc: Doc) -> bytes:
 @pytest.fixture(scope="module", params=["sqlite", "postgresql"])
 def backend(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory,
             postgres_available: bool) -> Iterator[str]:
-    urls = new_database_url(request.param, tmp_path_factory.mktemp(request.param),
-                            postgres_available)
-    url = next(urls)
-    try:
-        upgrade(url)
+    with migrated_database(request.param, tmp_path_factory.mktemp(request.param),
+                           postgres_available) as url:
         yield url
-    finally:
-        urls.close()
-
-
-@contextmanager
-def serve(data_dir: Path, url: str, **overrides: Any) -> Iterator[TestClient]:
-    settings = make_settings(data_dir, url, **overrides)
-    database = Database.connect(settings.resolved_database_url)
-    try:
-        with TestClient(create_app(settings, database)) as client:
-            yield client
-    finally:
-        database.dispose()
 
 
 @pytest.fixture(scope="module")

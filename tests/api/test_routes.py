@@ -25,7 +25,7 @@ from fastapi.testclient import TestClient
 from app.api.app import create_app
 from app.db.database import Database
 from app.db.migrate import head_revision, upgrade
-from tests.conftest import ADMIN_HEADERS, make_settings, new_database_url, wait_for_job
+from tests.conftest import ADMIN_HEADERS, make_settings, migrated_database, serve, wait_for_job
 from tests.factories import manifest
 
 H = ADMIN_HEADERS
@@ -88,18 +88,8 @@ def server(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFact
            postgres_available: bool) -> Iterator[TestClient]:
     """One app and database per backend for the module; tests use sites of their own."""
     tmp = tmp_path_factory.mktemp(f"routes-{request.param}")
-    urls = new_database_url(request.param, tmp, postgres_available)
-    url = next(urls)
-    try:
-        upgrade(url)
-        database = Database.connect(url)
-        try:
-            with TestClient(create_app(make_settings(tmp, url), database)) as client:
-                yield client
-        finally:
-            database.dispose()
-    finally:
-        urls.close()
+    with migrated_database(request.param, tmp, postgres_available) as url, serve(tmp, url) as c:
+        yield c
 
 
 @pytest.fixture(scope="module")

@@ -19,8 +19,7 @@ from fastapi.testclient import TestClient
 
 from app.api.app import create_app
 from app.db.database import Database
-from app.db.migrate import upgrade
-from tests.conftest import ADMIN_HEADERS, make_settings, new_database_url, wait_for_job
+from tests.conftest import ADMIN_HEADERS, make_settings, migrated_database, serve, wait_for_job
 from tests.factories import manifest
 
 API = "/api/v1"
@@ -126,22 +125,13 @@ def make_tenant(client: TestClient, site: str) -> Tenant:
 def world(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory,
           postgres_available: bool) -> Iterator[World]:
     tmp = tmp_path_factory.mktemp(f"tenancy-{request.param}")
-    urls = new_database_url(request.param, tmp, postgres_available)
-    url = next(urls)
-    try:
-        upgrade(url)
-        database = Database.connect(url)
-        try:
-            with TestClient(create_app(make_settings(tmp, url), database)) as client:
-                a, b = make_tenant(client, "a"), make_tenant(client, "b")
-                # B's chosen object is one that A does not have, so that /sites/a/objects/{id}
-                # cannot answer with an object of A's by coincidence
-                assert b.object_id not in a.object_ids
-                yield World(client, a, b)
-        finally:
-            database.dispose()
-    finally:
-        urls.close()
+    with migrated_database(request.param, tmp, postgres_available) as url, \
+            serve(tmp, url) as client:
+        a, b = make_tenant(client, "a"), make_tenant(client, "b")
+        # B's chosen object is one that A does not have, so that /sites/a/objects/{id}
+        # cannot answer with an object of A's by coincidence
+        assert b.object_id not in a.object_ids
+        yield World(client, a, b)
 
 
 # ---------------------------------------------------------------- one case per route
