@@ -45,6 +45,34 @@ def version(db: Session, session_id: str) -> datetime | None:
     )
 
 
+def snapshots_of(db: Session, session_ids: list[str]) -> list[MapState | None]:
+    """Light snapshots of several sessions: one query for their versions, one for the
+    blobs the cache does not hold."""
+    stamps = dict(db.execute(
+        select(SessionResult.session_id, SessionResult.processed_at)
+        .where(SessionResult.session_id.in_(session_ids))
+    ).all())
+    found: dict[str, MapState] = {}
+    with _cache_lock:
+        for sid, stamp in stamps.items():
+            cached = _cache.get((sid, stamp))
+            if cached is not None:
+                _cache.move_to_end((sid, stamp))
+                found[sid] = cached
+    missing = [sid for sid in stamps if sid not in found]
+    if missing:
+        rows = db.execute(
+            select(SessionResult.session_id, SessionResult.processed_at, SessionResult.snapshot)
+            .where(SessionResult.session_id.in_(missing))
+        ).all()
+        with _cache_lock:
+            for sid, stamp, blob in rows:
+                found[sid] = _cache[(sid, stamp)] = snapshots.load(blob)
+            while len(_cache) > _CACHE_SIZE:
+                _cache.popitem(last=False)
+    return [found.get(sid) for sid in session_ids]
+
+
 def snapshot(db: Session, session_id: str, with_observers: bool = False) -> MapState | None:
     """The map after the session. The light form (no observer sets) is cached per process,
     keyed by the result's version, so repeated diffs and listings skip the blob."""

@@ -5,7 +5,6 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any
 
-import numpy as np
 from sqlalchemy.orm import Session
 
 from app.db import results, sessions
@@ -35,13 +34,14 @@ def diff_between(db: Session, site: Site, before: SessionRecord, after: SessionR
     str, Any
 ]:
     """The diff document from the map after ``before`` to the map after ``after``."""
-    a = results.snapshot(db, before.id)
-    b = results.snapshot(db, after.id)
+    a, b = results.snapshots_of(db, [before.id, after.id])
     if a is None or b is None:
         raise Problem(409, "session-not-finished", "Session not finished",
                       "the map of one of the sessions is being recomputed; retry shortly")
     observed = None
-    if np.setdiff1d(a.number, b.number).size:
+    # objects are only ever added, so `from` holds objects that `to` lacks exactly when it
+    # holds one numbered after all of `to`'s (a diff backwards in time)
+    if len(a) and int(a.number[-1]) >= b.next_number:
         # backwards in time: some objects of `from` did not exist yet after `to`; whether
         # `to` looked at their places decides between missing and unobserved
         full = results.snapshot(db, before.id, with_observers=True)

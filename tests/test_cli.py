@@ -1,0 +1,82 @@
+"""The ``objmap`` command against a real server on loopback: upload with progress, tables
+and JSON for diffs and changes, token management on the database."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from collections.abc import Callable
+from datetime import UTC, datetime
+from pathlib import Path
+
+import orjson
+import pytest
+
+from tests.factories import manifest
+from tests.servers import OBJMAP, TOKEN, Server, servers
+
+__all__ = ["servers"]  # the fixture
+
+pytestmark = pytest.mark.slow
+
+
+def run(server: Server, *args: str) -> subprocess.CompletedProcess[str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("OBJMAP_")}
+    env.update({"OBJMAP_URL": server.base_url, "OBJMAP_TOKEN": TOKEN,
+                "OBJMAP_DATA_DIR": str(server.root / "data"),
+                "OBJMAP_DATABASE_URL": server.database_url, "COLUMNS": "160"})
+    return subprocess.run([str(OBJMAP), *args], env=env, capture_output=True, text=True,
+                          timeout=60, check=False)
+
+
+def test_upload_diff_changes_and_tokens(servers: Callable[[str], Server], tmp_path: Path) -> None:
+    server = servers("cli")
+    server.start()
+    folder = tmp_path / "patrols"
+    folder.mkdir()
+    morning = manifest(objects=[("cup", [2.0, 0.0, 0.8]), ("laptop", [2.5, 0.5, 0.8])],
+                       start=datetime(2026, 12, 1, 8, tzinfo=UTC), name="morning")
+    evening = manifest(objects=[("cup", [2.0, 0.0, 0.8])],
+                       start=datetime(2026, 12, 1, 19, tzinfo=UTC), name="evening")
+    (folder / "001.json").write_bytes(orjson.dumps(morning))
+    (folder / "002.json").write_bytes(orjson.dumps(evening))
+    with server.client() as c:
+        assert c.put("/api/v1/sites/home", json={"name": "Home"}).status_code == 201
+
+    uploaded = run(server, "upload", str(folder), "--site", "home")
+    assert uploaded.returncode == 0, uploaded.stderr
+    assert "2 session(s) uploaded" in uploaded.stdout
+
+    with server.client() as c:
+        sessions = c.get("/api/v1/sites/home/sessions").json()
+    assert [(s["name"], s["status"]) for s in sessions] == [("morning", "processed"),
+                                                            ("evening", "processed")]
+
+    as_json = run(server, "diff", sessions[0]["id"], sessions[1]["id"], "--site", "home",
+                  "--json")
+    assert as_json.returncode == 0, as_json.stderr
+    doc = json.loads(as_json.stdout)
+    assert [(c["type"], c["label"]) for c in doc["changes"]] == [("missing", "laptop")]
+
+    table = run(server, "changes", "--site", "home", "--since", "2026-12-01T12:00:00Z")
+    assert table.returncode == 0, table.stderr
+    assert "missing" in table.stdout and "laptop" in table.stdout
+
+    bad = run(server, "changes", "--site", "home", "--since", "someday")
+    assert bad.returncode == 1
+    assert "422" in bad.stderr and "since" in bad.stderr
+
+    created = run(server, "token", "create", "home", "--name", "robot")
+    assert created.returncode == 0, created.stderr
+    secret = created.stdout.split(": ")[1].split()[0]
+    with server.client() as c:
+        ok = c.get("/api/v1/sites/home", headers={"Authorization": f"Bearer {secret}"})
+    assert ok.status_code == 200
+    listed = run(server, "token", "list", "home")
+    assert "robot" in listed.stdout and secret not in listed.stdout
+    token_id = created.stdout.split()[1]
+    assert run(server, "token", "revoke", "home", token_id).returncode == 0
+    with server.client() as c:
+        gone = c.get("/api/v1/sites/home", headers={"Authorization": f"Bearer {secret}"})
+    assert gone.status_code == 401
