@@ -38,18 +38,20 @@ def _settings() -> Settings:
     return Settings()
 
 
-def _admin_token(settings: Settings) -> str:
-    """The configured admin token, or one generated once and kept in the data directory."""
+def _admin_token(settings: Settings) -> tuple[str, bool]:
+    """The configured admin token, or one generated once and kept in the data directory
+    (readable by its owner only); and whether it was just generated."""
     if settings.admin_token:
-        return settings.admin_token
+        return settings.admin_token, False
     path = settings.data_dir / "admin-token"
     if path.exists():
-        return path.read_text().strip()
+        return path.read_text().strip(), False
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     token = "om_admin_" + secrets.token_urlsafe(24)
-    path.write_text(token + "\n")
-    path.chmod(0o600)
-    return token
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as handle:
+        handle.write(token + "\n")
+    return token, True
 
 
 def _migrate(settings: Settings) -> None:
@@ -62,9 +64,12 @@ def _migrate(settings: Settings) -> None:
 @cli.command()
 def migrate() -> None:
     """Upgrade the database schema to the latest revision."""
+    from sqlalchemy import make_url
+
     settings = _settings()
     _migrate(settings)
-    console.print(f"[green]schema up to date[/] ({settings.resolved_database_url})")
+    url = make_url(settings.resolved_database_url).render_as_string(hide_password=True)
+    console.print(f"[green]schema up to date[/] ({url})")
 
 
 def _run_server(settings: Settings, host: str, port: int) -> None:
@@ -85,10 +90,11 @@ def serve(
     """Run the API (and, by default, its worker) after upgrading the schema."""
     settings = _settings()
     _migrate(settings)
-    token = _admin_token(settings)
+    token, generated = _admin_token(settings)
     in_process = settings.in_process_worker if worker is None else worker
     settings = settings.model_copy(update={"admin_token": token, "in_process_worker": in_process})
-    err.print(f"admin token: [bold]{token}[/]")
+    if generated:
+        err.print(f"admin token (kept in {settings.data_dir / 'admin-token'}): [bold]{token}[/]")
     _run_server(settings, host, port)
 
 
@@ -127,7 +133,7 @@ def demo(
 
     settings = _settings()
     _migrate(settings)
-    token = _admin_token(settings)
+    token, _ = _admin_token(settings)
     settings = settings.model_copy(update={"admin_token": token})
     ids = load_demo(settings, console)
     base = f"http://{host}:{port}"
@@ -350,7 +356,16 @@ def token_revoke(site: Annotated[str, typer.Argument(help="site slug")],
 @token_cli.command("admin")
 def token_admin() -> None:
     """Print the admin token (OBJMAP_ADMIN_TOKEN, or the one kept in the data directory)."""
-    console.print(_admin_token(_settings()))
+    settings = _settings()
+    path = settings.data_dir / "admin-token"
+    if settings.admin_token:
+        print(settings.admin_token)
+    elif path.exists():
+        print(path.read_text().strip())
+    else:
+        err.print(f"[red]no admin token:[/] OBJMAP_ADMIN_TOKEN is unset and {path} does not "
+                  "exist (start `objmap serve` or `objmap demo` once, or set OBJMAP_DATA_DIR)")
+        raise typer.Exit(1)
 
 
 @cli.command()

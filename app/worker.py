@@ -116,10 +116,11 @@ class Worker:
         try:
             outcome = process_site(self.database, site_id, self.params, progress)
         except Exception as exc:
-            log.exception("job %s failed", job_id)
+            log.exception("processing site %s failed (job %s)", site_id, job_id)
             with self.database.writing() as db:
-                jobs.finish(db, jobs.running_for(db, site_id, self.name), jobs.FAILED,
-                            error=f"{type(exc).__name__}: {exc}")
+                jobs.retry_or_fail(db, jobs.running_for(db, site_id, self.name),
+                                   self.settings.job_max_attempts,
+                                   f"{type(exc).__name__}: {exc}")
             return
         result = {"replayed_sessions": outcome.replayed, "from_seq": outcome.from_seq}
         with self.database.writing() as db:

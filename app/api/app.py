@@ -13,6 +13,7 @@ from starlette.concurrency import run_in_threadpool
 
 from app import __version__
 from app.api import problems
+from app.api.body_limit import BodyLimit
 from app.api.deps import reject_nul
 from app.api.routes import alarms, diffs, health, objects, sessions, sites
 from app.db.database import Database
@@ -20,6 +21,8 @@ from app.settings import Settings
 from app.worker import Worker
 
 log = logging.getLogger(__name__)
+
+MAX_BODY_BYTES = 1 << 20
 SHUTDOWN_SECONDS = 30.0
 
 DESCRIPTION = """Long-term object maps for home and service robots: upload patrols, ask
@@ -62,6 +65,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     app.state.settings = settings
     app.state.database = database
     app.state.worker = None
+    app.add_middleware(BodyLimit, limit=MAX_BODY_BYTES)
     problems.install(app)
     for module in (health, sites, sessions, objects, diffs, alarms):
         app.include_router(module.router, dependencies=[Depends(reject_nul)])

@@ -31,20 +31,23 @@ def get_database(request: Request) -> Database:
 
 
 def read_db(database: Annotated[Database, Depends(get_database)]) -> Iterator[Session]:
+    """A read transaction, closed when the handler returns (not after the response has
+    been streamed to a slow client)."""
     with database.reading() as db:
         yield db
 
 
 def write_db(database: Annotated[Database, Depends(get_database)]) -> Iterator[Session]:
-    """One transaction per request, committed at the edge when the handler returns."""
+    """One transaction per request, committed when the handler returns, so the answer is
+    sent only after the commit has succeeded (a failed commit is a 5xx, not a 201)."""
     with database.writing() as db:
         yield db
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 DatabaseDep = Annotated[Database, Depends(get_database)]
-ReadDB = Annotated[Session, Depends(read_db)]
-WriteDB = Annotated[Session, Depends(write_db)]
+ReadDB = Annotated[Session, Depends(read_db, scope="function")]
+WriteDB = Annotated[Session, Depends(write_db, scope="function")]
 
 
 @dataclass(frozen=True)

@@ -86,6 +86,16 @@ def heartbeat(db: Session, site_id: str, worker_id: str, progress: float) -> Non
     )
 
 
+def retry_or_fail(db: Session, job_ids: list[str], max_attempts: int, error: str) -> None:
+    """After a failed run: jobs with attempts left go back to the queue, the rest fail."""
+    for job in db.scalars(select(Job).where(Job.id.in_(job_ids))):
+        if job.attempts >= max_attempts:
+            job.status, job.error, job.finished_at = FAILED, error, utcnow()
+        else:
+            job.status, job.worker_id, job.error = QUEUED, None, error
+    db.flush()
+
+
 def running_for(db: Session, site_id: str, worker_id: str) -> list[str]:
     return list(db.scalars(select(Job.id).where(
         Job.site_id == site_id, Job.worker_id == worker_id, Job.status == RUNNING)))

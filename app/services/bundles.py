@@ -13,6 +13,7 @@ import tarfile
 import zipfile
 import zlib
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import IO
@@ -87,6 +88,7 @@ class Bundle:
 
     def _index(self) -> dict[str, Entry]:
         entries: dict[str, Entry] = {}
+        self._folders: set[str] = set()
         if self.kind == "zip":
             with zipfile.ZipFile(self.path) as archive:
                 for info in archive.infolist():
@@ -96,7 +98,8 @@ class Bundle:
                     if (info.external_attr >> 16) & 0o170000 == 0o120000:
                         raise _bad_bundle(f"bundle[{name!r}]", "symbolic links are not allowed",
                                           "unsafe-path")
-                    entries[name] = Entry(name, info.file_size, info.compress_size)
+                    entries[name] = self._checked(entries, name, info.file_size,
+                                                  info.compress_size)
         else:
             with tarfile.open(self.path, "r:*") as archive:
                 for member in archive:
@@ -107,8 +110,21 @@ class Bundle:
                         raise _bad_bundle(f"bundle[{name!r}]",
                                           "only regular files are allowed (no links or devices)",
                                           "unsafe-path")
-                    entries[name] = Entry(name, member.size, 0)
+                    entries[name] = self._checked(entries, name, member.size, 0)
         return entries
+
+    def _checked(self, entries: dict[str, Entry], name: str, size: int,
+                 compressed: int) -> Entry:
+        """An entry whose name neither repeats another nor is a folder of another."""
+        if name in entries:
+            raise _bad_bundle(f"bundle[{name!r}]", "the archive holds this path twice",
+                              "duplicate-path")
+        parents = {str(p) for p in PurePosixPath(name).parents}
+        if name in self._folders or parents & entries.keys():
+            raise _bad_bundle(f"bundle[{name!r}]", "a path is both a file and a folder",
+                              "duplicate-path")
+        self._folders |= parents
+        return Entry(name, size, compressed)
 
     def read_manifest(self) -> bytes:
         size = self.entries[MANIFEST].size
@@ -157,18 +173,50 @@ class Bundle:
         raise _bad_bundle(f"bundle[{name!r}]", "entry not found")
 
     def extract(self, target: Path) -> None:
-        """Write every entry under ``target``, enforcing the sizes the index declared."""
+        """Write every entry under ``target`` in one pass over the archive, enforcing the
+        sizes the index declared (a compressed tar is decompressed once, not per entry)."""
         target.mkdir(parents=True, exist_ok=True)
-        budget = self.limits.max_unpacked_bytes
-        for name, entry in self.entries.items():
-            destination = target / name
-            destination.parent.mkdir(parents=True, exist_ok=True)
-            with destination.open("wb") as out:
-                for chunk in self._stream(name, entry.size):
-                    budget -= len(chunk)
-                    if budget < 0:
-                        raise _bad_bundle("body", "unpacks to more than allowed", "too-large", 413)
-                    out.write(chunk)
+        budget = [self.limits.max_unpacked_bytes]
+        if self.kind == "zip":
+            with zipfile.ZipFile(self.path) as archive:
+                for info in archive.infolist():
+                    if not info.is_dir():
+                        name = safe_name(info.filename)
+                        with _entry_errors(name), archive.open(info) as handle:
+                            self._copy(handle, name, target, budget)
+        else:
+            with tarfile.open(self.path, "r:*") as tar:
+                for member in tar:
+                    handle = tar.extractfile(member) if member.isfile() else None
+                    if handle is not None:
+                        name = safe_name(member.name)
+                        with _entry_errors(name), handle:
+                            self._copy(handle, name, target, budget)
+
+    def _copy(self, handle: IO[bytes], name: str, target: Path, budget: list[int]) -> None:
+        limit = self.entries[name].size
+        destination = target / name
+        destination.parent.mkdir(parents=True, exist_ok=True)
+        written = 0
+        with destination.open("wb") as out:
+            while chunk := handle.read(CHUNK):
+                written += len(chunk)
+                budget[0] -= len(chunk)
+                if written > limit:
+                    raise _bad_bundle(f"bundle[{name!r}]", "entry larger than declared",
+                                      "too-large", 413)
+                if budget[0] < 0:
+                    raise _bad_bundle("body", "unpacks to more than allowed", "too-large", 413)
+                out.write(chunk)
+
+
+@contextmanager
+def _entry_errors(name: str) -> Iterator[None]:
+    """A bad CRC, a truncated stream, an encrypted entry, an unknown compression: 422."""
+    try:
+        yield
+    except UNREADABLE as exc:
+        raise _bad_bundle(f"bundle[{name!r}]", f"unreadable archive entry ({exc})") from exc
 
 
 class _Closing:

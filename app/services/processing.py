@@ -33,7 +33,7 @@ CHUNK_SESSIONS = 16
 
 @dataclass(frozen=True)
 class Outcome:
-    """What one run did: sessions recomputed, failed, and the job ids it finished."""
+    """What one run did: how many sessions it recomputed, which failed, and where it began."""
 
     replayed: int
     failed: list[str]

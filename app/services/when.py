@@ -29,14 +29,20 @@ def parse_since(value: str, now: datetime, zone: ZoneInfo) -> datetime:
             duration = isodate.parse_duration(text.upper())
         except (isodate.ISO8601Error, ValueError) as exc:
             raise _bad(value, f"not an ISO 8601 duration: {exc}") from exc
-        return (now - duration).astimezone(UTC)
+        try:
+            return (now - duration).astimezone(UTC)
+        except (OverflowError, ValueError) as exc:
+            raise _bad(value, "the duration reaches before year 1") from exc
     try:
         instant = datetime.fromisoformat(text.replace("z", "Z"))
     except ValueError as exc:
         raise _bad(value, "expected an RFC 3339 time, an ISO 8601 duration or 'yesterday'") from exc
     if instant.tzinfo is None:
         raise _bad(value, "an RFC 3339 time needs a zone offset (Z or ±hh:mm)")
-    return instant.astimezone(UTC)
+    try:
+        return instant.astimezone(UTC)
+    except (OverflowError, ValueError) as exc:
+        raise _bad(value, "the time is out of range in UTC") from exc
 
 
 def _bad(value: str, message: str) -> Problem:

@@ -450,6 +450,10 @@ INVALID_BUNDLES = [
      "frames[1].pose.orientation"),
     ("manifest-malformed-in-bundle", _bundle_with_manifest(b'{"format": '), "application/zip",
      400, None),
+    ("file-and-folder", make_zip({**GOOD_FILES, "extra": b"x", "extra/inner": b"y"}),
+     "application/zip", 422, "bundle['extra/inner']"),
+    ("same-path-twice", make_tar({**GOOD_FILES, "extra/a": b"x", "extra/./a": b"y"}),
+     "application/gzip", 422, "bundle['extra/a']"),
     ("empty-zip-body", b"", "application/zip", 400, "body"),
     ("empty-tar-body", b"", "application/gzip", 400, "body"),
 ]

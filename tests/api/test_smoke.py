@@ -37,3 +37,10 @@ def test_upload_process_and_diff(client: TestClient) -> None:
     objects = client.get("/api/v1/sites/home/objects", headers=ADMIN_HEADERS).json()
     states = {o["label"]: o["state"] for o in objects}
     assert states == {"cup": "active", "laptop": "inactive"}
+
+
+def test_small_json_bodies_are_bounded(client: TestClient) -> None:
+    r = client.put("/api/v1/sites/big", json={"name": "x" * (2 << 20)}, headers=ADMIN_HEADERS)
+    assert r.status_code == 413
+    assert r.headers["content-type"].startswith("application/problem+json")
+    assert client.get("/api/v1/sites/big", headers=ADMIN_HEADERS).status_code == 404

@@ -36,7 +36,8 @@ def test_yesterday_is_a_local_calendar_day() -> None:
         2026, 12, 12, 8, 0, tzinfo=UTC)
 
 
-@pytest.mark.parametrize("text", ["soon", "P", "PXD", "2026-12-13T07:30:00", "2026-13-01T00:00Z"])
+@pytest.mark.parametrize("text", ["soon", "P", "PXD", "2026-12-13T07:30:00", "2026-13-01T00:00Z",
+                                  "P999999999D", "P99999Y", "9999-12-31T23:59:59-01:00"])
 def test_invalid_values_name_the_parameter(text: str) -> None:
     with pytest.raises(Problem) as caught:
         parse_since(text, NOW, ZoneInfo("UTC"))

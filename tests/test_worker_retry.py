@@ -1,0 +1,71 @@
+"""A run that fails (a transient error) puts its jobs back in the queue until the attempts
+run out, so no session is left queued without a job."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import Any
+
+import orjson
+import pytest
+
+from app import worker as app_worker
+from app.db import jobs, sites
+from app.db.database import Database
+from app.db.migrate import upgrade
+from app.services import ingest
+from app.worker import Worker
+from tests.conftest import make_settings
+from tests.factories import manifest
+
+
+def test_failed_run_is_retried_then_fails(tmp_path: Path, sqlite_url: str,
+                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    upgrade(sqlite_url)
+    settings = make_settings(tmp_path, sqlite_url, job_max_attempts=2, in_process_worker=False)
+    database = Database.connect(sqlite_url)
+    try:
+        with database.writing() as db:
+            site = sites.create(db, "home", "Home", 0.3)
+        path = tmp_path / "s.json"
+        raw = orjson.dumps(manifest(objects=[("cup", [2.0, 0.0, 0.8])]))
+        path.write_bytes(raw)
+        _, job, _ = ingest.store(database, site, ingest.stage(path, "application/json", settings),
+                                 sha256=hashlib.sha256(raw).hexdigest(), idempotency_key=None,
+                                 settings=settings)
+        real = app_worker.process_site
+
+        def flaky(*args: Any, **kwargs: Any) -> Any:
+            raise OSError("database is locked")
+
+        monkeypatch.setattr(app_worker, "process_site", flaky)
+        assert Worker(database, settings).run_once()
+        with database.reading() as db:
+            record = jobs.get(db, job.id)
+            assert record is not None
+            assert (record.status, record.attempts) == ("queued", 1)
+            assert record.error == "OSError: database is locked"
+
+        monkeypatch.setattr(app_worker, "process_site", real)
+        assert Worker(database, settings).run_once()
+        with database.reading() as db:
+            record = jobs.get(db, job.id)
+            assert record is not None and record.status == "succeeded"
+
+        monkeypatch.setattr(app_worker, "process_site", flaky)
+        raw2 = orjson.dumps(manifest(objects=[("cup", [2.0, 0.0, 0.8])], name="second"))
+        path.write_bytes(raw2)
+        _, job2, _ = ingest.store(database, site, ingest.stage(path, "application/json",
+                                                               settings),
+                                  sha256=hashlib.sha256(raw2).hexdigest(), idempotency_key=None,
+                                  settings=settings)
+        worker = Worker(database, settings)
+        while worker.run_once():
+            pass
+        with database.reading() as db:
+            record = jobs.get(db, job2.id)
+            assert record is not None
+            assert (record.status, record.attempts) == ("failed", 2)
+    finally:
+        database.dispose()
