@@ -11,10 +11,14 @@ For an object present after ``before`` (last seen at its place, not missed since
   (``observed_in_to``, see ``map_update.observed_places``), otherwise ``unobserved``.
 
 An object active in ``after`` that was not present after ``before`` (never mapped, or
-believed gone) is ``new``. A missing
-object and a new one of another label at the same place are a replacement, linked by
-``replaces`` / ``replaced_by``. The comparison is a lookup over two stored map states: no
-session is replayed, so its cost does not depend on how far apart the sessions are.
+believed gone) is ``new``. ``new`` and ``moved`` thus need the ``to`` session to have seen
+the object: a change that an intermediate session saw and ``to`` did not confirm is
+reported by what ``to`` observed (``missing`` or ``unobserved``), which is what a user
+asking "what changed since yesterday?" can act on, and what sim-public's ground truth
+counts. A missing object and a new one of another label at the same place are a
+replacement, linked by ``replaces`` / ``replaced_by``. The comparison is a lookup over two
+stored map states: no session is replayed, so its cost does not depend on how far apart
+the sessions are.
 """
 
 from __future__ import annotations
