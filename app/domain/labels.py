@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from functools import lru_cache
 
 UNKNOWN_LABEL = "unknown"
 
@@ -44,6 +45,7 @@ ALIASES: dict[str, str] = {
 _SEPARATORS = re.compile(r"[\s_\-]+")
 
 
+@lru_cache(maxsize=4096)
 def normalise_label(label: str) -> str:
     """The canonical COCO name for ``label``: lower case, single spaces, aliases resolved."""
     cleaned = _SEPARATORS.sub(" ", label.strip().lower())

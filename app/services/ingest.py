@@ -98,6 +98,24 @@ def _loads(raw: bytes) -> tuple[Any, bool]:
 
 
 def parse_manifest(raw: bytes) -> SessionManifest:
+    """The validated manifest, or a problem naming the first offending field.
+
+    A valid manifest is parsed straight from the bytes by pydantic (no intermediate dict:
+    for 50 000 detections that saves building and freeing millions of objects). Anything
+    it refuses goes through the careful path below, which decides the answer.
+    """
+    if b"\\u0000" not in raw:
+        try:
+            manifest = SessionManifest.model_validate_json(raw)
+        except ValidationError:
+            pass
+        else:
+            if not consistency_issues(manifest):
+                return manifest
+    return _parse_carefully(raw)
+
+
+def _parse_carefully(raw: bytes) -> SessionManifest:
     data, suspect = _loads(raw)
     if not isinstance(data, dict):
         raise invalid([FieldError("body", "the manifest must be a JSON object", "type")])
