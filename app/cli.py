@@ -185,14 +185,18 @@ def _uploads(path: Path) -> list[tuple[Path, str, bool]]:
     if path.is_dir():
         if (path / "manifest.json").exists():
             return [(_bundle_folder(path), "application/zip", True)]
-        items = sorted(p for p in path.iterdir() if p.suffix in (".json", ".zip", ".tar", ".gz"))
+        items = sorted(
+            p for p in path.iterdir()
+            if (p.is_dir() and (p / "manifest.json").exists())
+            or p.name.lower().endswith((".json", ".zip", ".tar", ".tar.gz", ".tgz"))
+        )
         return [u for p in items for u in _uploads(p)]
     suffix = path.name.lower()
     if suffix.endswith(".json"):
         return [(path, "application/json", False)]
     if suffix.endswith(".zip"):
         return [(path, "application/zip", False)]
-    if suffix.endswith((".tar.gz", ".tgz", ".gz")):
+    if suffix.endswith((".tar.gz", ".tgz")):
         return [(path, "application/gzip", False)]
     if suffix.endswith(".tar"):
         return [(path, "application/x-tar", False)]
@@ -214,24 +218,27 @@ def upload(
         TextColumn("{task.description}"), BarColumn(), DownloadColumn(), TimeRemainingColumn(),
         console=console,
     ) as progress:
-        for file, content_type, temporary in _uploads(path):
-            size = file.stat().st_size
-            task = progress.add_task(f"upload {file.name}", total=size)
+        uploads = _uploads(path)
+        try:
+            for file, content_type, _ in uploads:
+                size = file.stat().st_size
+                task = progress.add_task(f"upload {file.name}", total=size)
 
-            def chunks(f: Path = file, t: Any = task) -> Any:
-                with f.open("rb") as handle:
-                    while chunk := handle.read(1 << 20):
-                        progress.advance(t, len(chunk))
-                        yield chunk
+                def chunks(f: Path = file, t: Any = task) -> Any:
+                    with f.open("rb") as handle:
+                        while chunk := handle.read(1 << 20):
+                            progress.advance(t, len(chunk))
+                            yield chunk
 
-            response = client.post(
-                f"/api/v1/sites/{site}/sessions", content=chunks(),
-                headers={"Content-Type": content_type, "Content-Length": str(size)},
-            )
-            if temporary:
-                file.unlink(missing_ok=True)
-            doc = _check(response)
-            job_ids.append(doc["job"]["id"])
+                response = client.post(
+                    f"/api/v1/sites/{site}/sessions", content=chunks(),
+                    headers={"Content-Type": content_type, "Content-Length": str(size)},
+                )
+                job_ids.append(_check(response)["job"]["id"])
+        finally:
+            for file, _, temporary in uploads:
+                if temporary:
+                    file.unlink(missing_ok=True)
         if wait:
             _follow(client, progress, job_ids)
     console.print(f"[green]{len(job_ids)} session(s) uploaded[/]")

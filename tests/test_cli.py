@@ -41,17 +41,22 @@ def test_upload_diff_changes_and_tokens(servers: Callable[[str], Server], tmp_pa
                        start=datetime(2026, 12, 1, 19, tzinfo=UTC), name="evening")
     (folder / "001.json").write_bytes(orjson.dumps(morning))
     (folder / "002.json").write_bytes(orjson.dumps(evening))
+    night = manifest(objects=[("cup", [2.0, 0.0, 0.8])],
+                     start=datetime(2026, 12, 1, 23, tzinfo=UTC), name="night")
+    (folder / "003").mkdir()  # a bundle folder: zipped and sent as application/zip
+    (folder / "003" / "manifest.json").write_bytes(orjson.dumps(night))
     with server.client() as c:
         assert c.put("/api/v1/sites/home", json={"name": "Home"}).status_code == 201
 
     uploaded = run(server, "upload", str(folder), "--site", "home")
     assert uploaded.returncode == 0, uploaded.stderr
-    assert "2 session(s) uploaded" in uploaded.stdout
+    assert "3 session(s) uploaded" in uploaded.stdout
 
     with server.client() as c:
         sessions = c.get("/api/v1/sites/home/sessions").json()
-    assert [(s["name"], s["status"]) for s in sessions] == [("morning", "processed"),
-                                                            ("evening", "processed")]
+    assert [(s["name"], s["status"], s["source"]) for s in sessions] == [
+        ("morning", "processed", "json"), ("evening", "processed", "json"),
+        ("night", "processed", "bundle")]
 
     as_json = run(server, "diff", sessions[0]["id"], sessions[1]["id"], "--site", "home",
                   "--json")
