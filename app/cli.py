@@ -104,13 +104,17 @@ def worker_command(
 ) -> None:
     """Run a worker process (several may share one PostgreSQL database)."""
     from app.db.database import Database
-    from app.worker import Worker
+    from app.worker import Worker, WorkerBusy
 
     settings = _settings()
     database = Database.connect(settings.resolved_database_url)
     w = Worker(database, settings)
-    if once:
+    try:
         w.recover()
+    except WorkerBusy as exc:
+        err.print(f"[red]{exc}[/]")
+        raise typer.Exit(1) from exc
+    if once:
         while w.run_once():
             pass
         return

@@ -10,6 +10,7 @@ starts from the first session that is not stored.
 
 from __future__ import annotations
 
+import fcntl
 import logging
 import os
 import socket
@@ -30,6 +31,33 @@ from app.settings import Settings
 log = logging.getLogger(__name__)
 
 _local_locks: dict[str, threading.Lock] = {}
+_held_files: dict[str, int] = {}
+
+
+class WorkerBusy(RuntimeError):
+    """Another process already runs the worker of this SQLite database."""
+
+
+def hold_sqlite_worker_lock(database_path: str | None) -> None:
+    """SQLite has one worker process: the first to start holds an exclusive lock on a file
+    beside the database until it exits, and any other process refuses to start, rather
+    than requeue the jobs the first one is running. Held once per process."""
+    if not database_path or database_path == ":memory:":
+        return
+    path = f"{database_path}.worker-lock"
+    with _local_guard:
+        if path in _held_files:
+            return
+        fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o600)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise WorkerBusy(
+                f"another process runs the worker of {database_path}; SQLite has one worker "
+                "(use PostgreSQL for several)"
+            ) from None
+        _held_files[path] = fd
 _local_guard = threading.Lock()
 
 
@@ -57,6 +85,7 @@ class Worker:
                     db, timedelta(seconds=self.settings.job_stale_seconds),
                     self.settings.job_max_attempts,
                 )
+            hold_sqlite_worker_lock(self.database.engine.url.database)
             return jobs.requeue_all_running(db)
 
     @contextmanager

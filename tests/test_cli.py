@@ -72,6 +72,10 @@ def test_upload_diff_changes_and_tokens(servers: Callable[[str], Server], tmp_pa
     assert bad.returncode == 1
     assert "422" in bad.stderr and "since" in bad.stderr
 
+    second = run(server, "worker", "--once")
+    assert second.returncode == 1
+    assert "another process runs the worker" in second.stderr
+
     created = run(server, "token", "create", "home", "--name", "robot")
     assert created.returncode == 0, created.stderr
     secret = created.stdout.split(": ")[1].split()[0]

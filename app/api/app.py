@@ -44,6 +44,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
         worker = thread = None
         if settings.in_process_worker:
             worker = Worker(database, settings)
+            worker.recover()  # fails here, loudly, if another process runs the worker
             app.state.worker = worker
             thread = worker.start_thread()
         try:
