@@ -5,13 +5,26 @@ from __future__ import annotations
 import hashlib
 import secrets
 
-from sqlalchemy import select, update
+from sqlalchemy import select, text, update
 from sqlalchemy.orm import Session
 
 from app.db.ids import new_id, utcnow
 from app.db.models import Site, SiteToken
 
 TOKEN_PREFIX = "om_"
+
+
+def serialise_writes(db: Session, site_id: str) -> None:
+    """Make this transaction the only writer of the site's log until it ends.
+
+    Uploads and alarms check for an earlier one with the same key or content before they
+    insert; on PostgreSQL (READ COMMITTED) two of them at once could both pass that check,
+    so they queue on a transaction-level advisory lock. SQLite's BEGIN IMMEDIATE already
+    lets one writer in at a time.
+    """
+    if db.get_bind().dialect.name == "postgresql":
+        db.execute(text("SELECT pg_advisory_xact_lock(hashtext(:key))"),
+                   {"key": f"objmap-site-writes:{site_id}"})
 
 
 def get(db: Session, site_id: str) -> Site | None:

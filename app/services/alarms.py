@@ -26,6 +26,7 @@ def record(
     details: dict[str, Any] | None, idempotency_key: str | None,
 ) -> tuple[Alarm, bool]:
     """Store the alarm (or find the one with the same key); answer it if a patrol is in."""
+    sites.serialise_writes(db, site.id)
     if idempotency_key:
         existing = alarms.by_idempotency_key(db, site.id, idempotency_key)
         if existing is not None:

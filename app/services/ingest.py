@@ -16,7 +16,7 @@ from typing import Any
 import orjson
 from pydantic import ValidationError
 
-from app.db import jobs, sessions
+from app.db import jobs, sessions, sites
 from app.db.database import Database
 from app.db.ids import new_id, utcnow
 from app.db.models import Job, SessionRecord, Site
@@ -234,6 +234,7 @@ def _store(
         if staged.bundle is not None:
             staged.bundle.extract(staging)
         with database.writing() as db:
+            sites.serialise_writes(db, site.id)
             previous = _previous(db, site.id, sha256, idempotency_key)
             if previous is not None:
                 remove_tree(staging)

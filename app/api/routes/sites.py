@@ -33,6 +33,8 @@ def list_sites(db: ReadDB, who: PrincipalDep) -> JSON:
             summary="Create the site, or return it as it is (idempotent)")
 def put_site(site: SiteSlug, body: SiteIn, db: WriteDB, who: PrincipalDep,
              settings: SettingsDep) -> JSON:
+    if who.admin:
+        sites.serialise_writes(db, site)  # two PUTs of a new site: one creates it
     existing = sites.get(db, site) if who.may_see(site) else None
     if existing is not None:
         return JSON(site_doc(existing))
