@@ -15,7 +15,14 @@ from typing import Annotated, Any
 import httpx
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.progress import (
+    BarColumn,
+    DownloadColumn,
+    Progress,
+    TaskProgressColumn,
+    TextColumn,
+    TimeRemainingColumn,
+)
 from rich.table import Table
 
 from app.settings import Settings
@@ -218,33 +225,34 @@ def upload(
 ) -> None:
     """Upload sessions with a progress bar, then follow their jobs."""
     job_ids: list[str] = []
-    with _client(url, token) as client, Progress(
-        TextColumn("{task.description}"), BarColumn(), DownloadColumn(), TimeRemainingColumn(),
-        console=console,
-    ) as progress:
-        uploads = _uploads(path)
-        try:
-            for file, content_type, _ in uploads:
-                size = file.stat().st_size
-                task = progress.add_task(f"upload {file.name}", total=size)
+    with _client(url, token) as client:
+        with Progress(TextColumn("{task.description}"), BarColumn(), DownloadColumn(),
+                      TimeRemainingColumn(), console=console) as progress:
+            uploads = _uploads(path)
+            try:
+                for file, content_type, _ in uploads:
+                    size = file.stat().st_size
+                    task = progress.add_task(f"upload {file.name}", total=size)
 
-                def chunks(f: Path = file, t: Any = task) -> Any:
-                    with f.open("rb") as handle:
-                        while chunk := handle.read(1 << 20):
-                            progress.advance(t, len(chunk))
-                            yield chunk
+                    def chunks(f: Path = file, t: Any = task) -> Any:
+                        with f.open("rb") as handle:
+                            while chunk := handle.read(1 << 20):
+                                progress.advance(t, len(chunk))
+                                yield chunk
 
-                response = client.post(
-                    f"/api/v1/sites/{site}/sessions", content=chunks(),
-                    headers={"Content-Type": content_type, "Content-Length": str(size)},
-                )
-                job_ids.append(_check(response)["job"]["id"])
-        finally:
-            for file, _, temporary in uploads:
-                if temporary:
-                    file.unlink(missing_ok=True)
+                    response = client.post(
+                        f"/api/v1/sites/{site}/sessions", content=chunks(),
+                        headers={"Content-Type": content_type, "Content-Length": str(size)},
+                    )
+                    job_ids.append(_check(response)["job"]["id"])
+            finally:
+                for file, _, temporary in uploads:
+                    if temporary:
+                        file.unlink(missing_ok=True)
         if wait:
-            _follow(client, progress, job_ids)
+            with Progress(TextColumn("{task.description}"), BarColumn(),
+                          TaskProgressColumn(), console=console) as progress:
+                _follow(client, progress, job_ids)
     console.print(f"[green]{len(job_ids)} session(s) uploaded[/]")
 
 
