@@ -139,11 +139,13 @@ class SessionResult(Base):
     )
     site_id: Mapped[str] = mapped_column(ForeignKey("sites.id", ondelete="CASCADE"))
     seq: Mapped[int] = mapped_column(Integer)
-    snapshot: Mapped[bytes] = mapped_column(LargeBinary)
-    observers: Mapped[bytes] = mapped_column(LargeBinary)
-    detection_objects: Mapped[bytes] = mapped_column(LargeBinary)
-    counts: Mapped[dict[str, Any]]
     processed_at: Mapped[datetime]
+    counts: Mapped[dict[str, Any]]
+    # the blobs come last, the one read most first: SQLite walks a row's overflow pages up
+    # to the column it reads, so a small column after a 1 MB blob costs a 1 MB read
+    snapshot: Mapped[bytes] = mapped_column(LargeBinary)
+    detection_objects: Mapped[bytes] = mapped_column(LargeBinary)
+    observers: Mapped[bytes] = mapped_column(LargeBinary)
 
     __table_args__ = (Index("ix_session_results_site_seq", "site_id", "seq"),)
 

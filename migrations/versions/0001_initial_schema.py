@@ -2,7 +2,7 @@
 
 Revision ID: 0001
 Revises:
-Create Date: 2026-12-14 03:59:51.901707
+Create Date: 2026-12-14 05:28:24.546790
 """
 
 from collections.abc import Sequence
@@ -202,11 +202,11 @@ def upgrade() -> None:
     sa.Column('session_id', sa.String(length=32), nullable=False),
     sa.Column('site_id', sa.String(length=63), nullable=False),
     sa.Column('seq', sa.Integer(), nullable=False),
-    sa.Column('snapshot', sa.LargeBinary(), nullable=False),
-    sa.Column('observers', sa.LargeBinary(), nullable=False),
-    sa.Column('detection_objects', sa.LargeBinary(), nullable=False),
-    sa.Column('counts', sa.JSON(), nullable=False),
     sa.Column('processed_at', app.db.types.UTCDateTime(timezone=True), nullable=False),
+    sa.Column('counts', sa.JSON(), nullable=False),
+    sa.Column('snapshot', sa.LargeBinary(), nullable=False),
+    sa.Column('detection_objects', sa.LargeBinary(), nullable=False),
+    sa.Column('observers', sa.LargeBinary(), nullable=False),
     sa.ForeignKeyConstraint(['session_id'], ['sessions.id'], name=op.f('fk_session_results_session_id_sessions'), ondelete='CASCADE'),
     sa.ForeignKeyConstraint(['site_id'], ['sites.id'], name=op.f('fk_session_results_site_id_sites'), ondelete='CASCADE'),
     sa.PrimaryKeyConstraint('session_id', name=op.f('pk_session_results'))
