@@ -28,7 +28,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -56,7 +55,7 @@ from app.domain.registration import (
 from app.domain.tracking import (
     ALPHA,
     Tracks,
-    assign,
+    assign_by_label,
     assign_sparse,
     influence_radius,
     size_spread,
@@ -174,40 +173,6 @@ def _blend_sizes(
     w_new = new_weight[:, None]
     log_mean = (w_old * log_old + w_new * log_new) / np.maximum(w_old + w_new, 1e-9)
     return np.asarray(np.exp(log_mean), dtype=np.float64)
-
-
-def _match_by_label(
-    labels_a: NDArray[np.str_],
-    labels_b: NDArray[np.str_],
-    gate_cost: Callable[[IntArray, IntArray], tuple[BoolArray, FloatArray]],
-) -> tuple[IntArray, IntArray]:
-    """One-to-one assignment within each label; ``gate_cost(ia, ib)`` gives (gate, cost).
-
-    Labels are grouped with one sort each (no scan of the whole map per label), so the
-    cost is O(N log N) plus the per-label assignments.
-    """
-    rows: list[IntArray] = []
-    cols: list[IntArray] = []
-    if labels_a.size == 0 or labels_b.size == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    order_a = np.argsort(labels_a, kind="stable")
-    order_b = np.argsort(labels_b, kind="stable")
-    sorted_a, sorted_b = labels_a[order_a], labels_b[order_b]
-    common = np.intersect1d(sorted_a, sorted_b)
-    start_a = np.searchsorted(sorted_a, common, side="left")
-    end_a = np.searchsorted(sorted_a, common, side="right")
-    start_b = np.searchsorted(sorted_b, common, side="left")
-    end_b = np.searchsorted(sorted_b, common, side="right")
-    for k in range(common.size):
-        ia = order_a[start_a[k] : end_a[k]].astype(np.int64)
-        ib = order_b[start_b[k] : end_b[k]].astype(np.int64)
-        gate, cost = gate_cost(ia, ib)
-        r, c = assign(gate, cost)
-        rows.append(ia[r])
-        cols.append(ib[c])
-    if not rows:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    return np.concatenate(rows), np.concatenate(cols)
 
 
 def _near_candidates(
@@ -479,7 +444,7 @@ def apply_session(
         dist = np.linalg.norm(tracks.center[ti][:, None] - state.position[mi][None], axis=2)
         return gate, _TIER * tier[mi][None, :] + chi2 + params.move_distance_cost * dist
 
-    r, c = _match_by_label(tracks.label[cand_t], state.label[cand_m], move_gate)
+    r, c = assign_by_label(tracks.label[cand_t], state.label[cand_m], move_gate)
     t_move, m_move = cand_t[r], cand_m[c]
 
     # 6. probabilities, states, places (seed 003 eqs. 3-5)

@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from app.domain.observations import Detections, Frames, SessionObservations
-from app.domain.tracking import Tracks, assign
+from app.domain.tracking import Tracks, assign_by_label
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -106,18 +106,12 @@ def _pairs(
     gate: float,
 ) -> tuple[IntArray, IntArray]:
     """One-to-one same-label pairs within ``gate`` metres, nearest first."""
-    rows: list[IntArray] = []
-    cols: list[IntArray] = []
-    for label in np.intersect1d(session_label, map_label):
-        ia = np.flatnonzero(session_label == label)
-        ib = np.flatnonzero(map_label == label)
+
+    def gate_cost(ia: IntArray, ib: IntArray) -> tuple[BoolArray, FloatArray]:
         dist = np.linalg.norm(session_xy[ia][:, None] - map_xy[ib][None], axis=2)
-        r, c = assign(dist <= gate, dist)
-        rows.append(ia[r])
-        cols.append(ib[c])
-    if not rows:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    return np.concatenate(rows), np.concatenate(cols)
+        return dist <= gate, dist
+
+    return assign_by_label(session_label, map_label, gate_cost)
 
 
 def _rotation(yaw: float) -> FloatArray:

@@ -28,6 +28,7 @@ both are seen in the same images.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,6 +43,7 @@ from app.domain.observations import Detections
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
 
 ALPHA = 0.9
 MAX_INFLUENCE = 0.3
@@ -116,6 +118,40 @@ def assign(gate: NDArray[np.bool_], cost: FloatArray) -> tuple[IntArray, IntArra
     rows, cols = linear_sum_assignment(np.where(gate, cost, UNASSIGNABLE))
     ok = gate[rows, cols]
     return rows[ok].astype(np.int64), cols[ok].astype(np.int64)
+
+
+def assign_by_label(
+    labels_a: NDArray[np.str_],
+    labels_b: NDArray[np.str_],
+    gate_cost: Callable[[IntArray, IntArray], tuple[BoolArray, FloatArray]],
+) -> tuple[IntArray, IntArray]:
+    """One-to-one assignment within each label; ``gate_cost(ia, ib)`` gives (gate, cost).
+
+    Labels are grouped with one sort each (no scan of the whole map per label), so the
+    cost is O(N log N) plus the per-label assignments.
+    """
+    rows: list[IntArray] = []
+    cols: list[IntArray] = []
+    if labels_a.size == 0 or labels_b.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    order_a = np.argsort(labels_a, kind="stable")
+    order_b = np.argsort(labels_b, kind="stable")
+    sorted_a, sorted_b = labels_a[order_a], labels_b[order_b]
+    common = np.intersect1d(sorted_a, sorted_b)
+    start_a = np.searchsorted(sorted_a, common, side="left")
+    end_a = np.searchsorted(sorted_a, common, side="right")
+    start_b = np.searchsorted(sorted_b, common, side="left")
+    end_b = np.searchsorted(sorted_b, common, side="right")
+    for k in range(common.size):
+        ia = order_a[start_a[k] : end_a[k]].astype(np.int64)
+        ib = order_b[start_b[k] : end_b[k]].astype(np.int64)
+        gate, cost = gate_cost(ia, ib)
+        r, c = assign(gate, cost)
+        rows.append(ia[r])
+        cols.append(ib[c])
+    if not rows:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return np.concatenate(rows), np.concatenate(cols)
 
 
 def assign_sparse(
