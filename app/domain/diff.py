@@ -24,6 +24,7 @@ the sessions are.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,18 +36,16 @@ FloatArray = NDArray[np.float64]
 CHANGE_TYPES = ("new", "missing", "moved", "unobserved")
 
 
-@dataclass(frozen=True)
-class Box:
-    """An object's box in the map frame."""
+class Box(NamedTuple):
+    """An object's box in the map frame (a named tuple: a far-apart diff builds thousands)."""
 
     position: tuple[float, float, float]
     size: tuple[float, float, float]
     yaw: float
 
 
-@dataclass(frozen=True)
-class Change:
-    """One change of the diff document."""
+class Change(NamedTuple):
+    """One change of the diff document (immutable, cheap to build in bulk)."""
 
     type: str
     number: int
@@ -194,8 +193,8 @@ def _link_replacements(changes: list[Change], radius: float) -> list[Change]:
     out = []
     for c in changes:
         if c.type == "missing" and c.number in replaced_by:
-            c = Change(**{**c.__dict__, "replaced_by": replaced_by[c.number]})
+            c = c._replace(replaced_by=replaced_by[c.number])
         elif c.type == "new" and c.number in replaces:
-            c = Change(**{**c.__dict__, "replaces": replaces[c.number]})
+            c = c._replace(replaces=replaces[c.number])
         out.append(c)
     return out
