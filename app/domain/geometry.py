@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 FloatArray = NDArray[np.float64]
 
@@ -140,3 +141,17 @@ def extents_similar(a: FloatArray, b: FloatArray, ratio: float) -> NDArray[np.bo
     sb = np.sort(np.maximum(np.asarray(b, dtype=np.float64), 1e-3), axis=-1)
     close: NDArray[np.bool_] = np.all(np.abs(np.log(sa / sb)) <= np.log(ratio), axis=-1)
     return close
+
+
+def ball_pairs(
+    tree: cKDTree, queries: FloatArray, radius: float | FloatArray
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """All (query i, tree point j) pairs within ``radius`` (scalar or one per query), as two
+    flat index arrays: the k-d tree's lists of lists without a Python loop per pair."""
+    found = tree.query_ball_point(queries, r=radius)
+    lengths = np.fromiter((len(f) for f in found), dtype=np.int64, count=len(found))
+    if lengths.sum() == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    i = np.repeat(np.arange(len(found), dtype=np.int64), lengths)
+    j = np.concatenate([np.asarray(f, dtype=np.int64) for f in found if f])
+    return i, j

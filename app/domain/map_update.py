@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from app.domain.detection_rate import DetectionRateParams, calibrate, miss_probability
-from app.domain.geometry import extents_similar, points_in_boxes
+from app.domain.geometry import ball_pairs, extents_similar, points_in_boxes
 from app.domain.map_state import MAX_OBSERVERS, MapState, ObjectState, merge_observers
 from app.domain.observations import SessionObservations
 from app.domain.permanence import PermanenceParams, permanence, view_weights
@@ -181,13 +181,7 @@ def _near_candidates(
     """Pairs (i, j) with ‖points[i] − targets[j]‖ ≤ radius[j], via a k-d tree."""
     if len(points) == 0 or len(targets) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    tree = cKDTree(targets)
-    found = tree.query_ball_point(points, r=float(np.max(radius)))
-    lengths = np.fromiter((len(f) for f in found), dtype=np.int64, count=len(found))
-    if lengths.sum() == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    i = np.repeat(np.arange(len(points), dtype=np.int64), lengths)
-    j = np.concatenate([np.asarray(f, dtype=np.int64) for f in found if f])
+    i, j = ball_pairs(cKDTree(targets), points, float(np.max(radius)))
     keep = np.linalg.norm(points[i] - targets[j], axis=1) <= radius[j]
     return i[keep], j[keep]
 

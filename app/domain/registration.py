@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from app.domain.geometry import ball_pairs
 from app.domain.observations import Detections, Frames, SessionObservations
 from app.domain.tracking import Tracks, assign_by_label
 
@@ -93,9 +94,7 @@ def kabsch_2d(
     cross = float(np.sum(w * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])))
     dot = float(np.sum(w * (a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1])))
     yaw = float(np.arctan2(cross, dot))
-    c, s = np.cos(yaw), np.sin(yaw)
-    rot = np.array([[c, -s], [s, c]])
-    return yaw, mu_t - rot @ mu_s
+    return yaw, mu_t - _rotation(yaw) @ mu_s
 
 
 def _pairs(
@@ -129,13 +128,7 @@ def _candidates(
     """All same-label (session, map) pairs within ``gate`` metres (not one-to-one)."""
     if len(src) == 0 or len(dst) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    tree = cKDTree(dst)
-    found = tree.query_ball_point(src, r=gate)
-    lengths = np.fromiter((len(f) for f in found), dtype=np.int64, count=len(found))
-    if lengths.sum() == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    i = np.repeat(np.arange(len(src), dtype=np.int64), lengths)
-    j = np.concatenate([np.asarray(f, dtype=np.int64) for f in found if f])
+    i, j = ball_pairs(cKDTree(dst), src, gate)
     same = src_label[i] == dst_label[j]
     return i[same], j[same]
 

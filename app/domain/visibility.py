@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from app.domain.geometry import points_in_boxes, segments_hit_boxes
+from app.domain.geometry import ball_pairs, points_in_boxes, segments_hit_boxes
 from app.domain.observations import Camera, Frames
 
 FloatArray = NDArray[np.float64]
@@ -90,14 +90,10 @@ def frustum_pairs(points: FloatArray, frames: Frames, cameras: tuple[Camera, ...
     """Frame-point pairs with the point inside the image and within the trusted range."""
     if len(points) == 0 or len(frames) == 0:
         return Sightings(np.zeros(0, np.int64), np.zeros(0, np.int64))
-    tree = cKDTree(points)
     max_range = np.array([cameras[c].max_range for c in frames.camera])
-    neighbours = tree.query_ball_point(frames.positions, r=max_range)
-    lengths = np.fromiter((len(n) for n in neighbours), dtype=np.int64, count=len(neighbours))
-    if lengths.sum() == 0:
-        return Sightings(np.zeros(0, np.int64), np.zeros(0, np.int64))
-    frame = np.repeat(np.arange(len(frames), dtype=np.int64), lengths)
-    point = np.concatenate([np.asarray(n, dtype=np.int64) for n in neighbours if n])
+    frame, point = ball_pairs(cKDTree(points), frames.positions, max_range)
+    if frame.size == 0:
+        return Sightings(frame, point)
     camera2map = frames.camera2map[frame]
     offset = points[point] - camera2map[:, :3, 3]
     in_camera = np.einsum("kji,kj->ki", camera2map[:, :3, :3], offset)
@@ -138,13 +134,9 @@ def remove_occluded(
     mid = 0.5 * (starts + ends)
     reach = 0.5 * np.linalg.norm(ends - starts, axis=1)
     occluder_radius = 0.5 * np.linalg.norm(occluders.size, axis=1)
-    tree = cKDTree(occluders.center)
-    near = tree.query_ball_point(mid, r=reach + occluder_radius.max())
-    lengths = np.fromiter((len(n) for n in near), dtype=np.int64, count=len(near))
-    if lengths.sum() == 0:
+    pair, occ = ball_pairs(cKDTree(occluders.center), mid, reach + occluder_radius.max())
+    if pair.size == 0:
         return sightings
-    pair = np.repeat(np.arange(len(near), dtype=np.int64), lengths)
-    occ = np.concatenate([np.asarray(n, dtype=np.int64) for n in near if n])
     other = occluders.owner[occ] != point_owner[sightings.point[pair]]
     pair, occ = pair[other], occ[other]
     # a box around the target is the object itself (or a duplicate of it, or its support):
