@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -151,9 +152,9 @@ def _check_no_half_session(url: str, *, jobs_follow: bool = True) -> dict[str, A
     return {"stored": k, "running": [j.id for j in job_rows if j.status == "running"]}
 
 
-def _uninterrupted(root: Path, manifests: list[dict[str, Any]]) -> dict[str, Any]:
-    """The same uploads through the same ASGI app in this process, then one worker run that
-    nothing interrupts."""
+@contextmanager
+def _home_site(root: Path) -> Iterator[tuple[TestClient, Database, Settings]]:
+    """The app in this process (worker off) over a fresh SQLite file, with site ``home``."""
     url = f"sqlite:///{root / 'objmap.db'}"
     upgrade(url)
     settings = Settings(data_dir=root / "data", database_url=url, admin_token=TOKEN,
@@ -163,16 +164,23 @@ def _uninterrupted(root: Path, manifests: list[dict[str, Any]]) -> dict[str, Any
         with TestClient(create_app(settings, database),
                         headers={"Authorization": f"Bearer {TOKEN}"}) as c:
             assert c.put("/api/v1/sites/home", json={"name": "Home"}).status_code == 201
-            job_ids = [_upload(c, m) for m in manifests]
-            worker = Worker(database, settings)
-            assert worker.run_once()
-            assert not worker.run_once()
-            docs = [c.get(f"/api/v1/jobs/{j}").json() for j in job_ids]
-            assert [d["status"] for d in docs] == ["succeeded"] * N_SESSIONS, docs
-            assert docs[0]["result"] == {"replayed_sessions": N_SESSIONS, "from_seq": 0}
-            return _map(c)
+            yield c, database, settings
     finally:
         database.dispose()
+
+
+def _uninterrupted(root: Path, manifests: list[dict[str, Any]]) -> dict[str, Any]:
+    """The same uploads through the same ASGI app in this process, then one worker run that
+    nothing interrupts."""
+    with _home_site(root) as (c, database, settings):
+        job_ids = [_upload(c, m) for m in manifests]
+        worker = Worker(database, settings)
+        assert worker.run_once()
+        assert not worker.run_once()
+        docs = [c.get(f"/api/v1/jobs/{j}").json() for j in job_ids]
+        assert [d["status"] for d in docs] == ["succeeded"] * N_SESSIONS, docs
+        assert docs[0]["result"] == {"replayed_sessions": N_SESSIONS, "from_seq": 0}
+        return _map(c)
 
 
 def test_kill_during_processing_leaves_whole_sessions_and_the_retry_finishes(
@@ -251,48 +259,39 @@ def test_kill_during_a_recomputation_leaves_no_session_marked_processed_without_
     and the next worker finishes the job."""
     manifests = synthetic_sessions(4, 200, 150, np.random.default_rng(11),
                                    changes_per_session=4)
-    url = f"sqlite:///{tmp_path / 'objmap.db'}"
-    upgrade(url)
-    settings = Settings(data_dir=tmp_path / "data", database_url=url, admin_token=TOKEN,
-                        in_process_worker=False)
-    database = Database.connect(url)
-    try:
-        with TestClient(create_app(settings, database),
-                        headers={"Authorization": f"Bearer {TOKEN}"}) as c:
-            assert c.put("/api/v1/sites/home", json={"name": "Home"}).status_code == 201
-            for m in manifests[1:]:
-                _upload(c, m)
-            worker = Worker(database, settings)
-            while worker.run_once():
-                pass
-            late = _upload(c, manifests[0])
+    with _home_site(tmp_path) as (c, database, settings):
+        url = settings.resolved_database_url
+        for m in manifests[1:]:
+            _upload(c, m)
+        worker = Worker(database, settings)
+        while worker.run_once():
+            pass
+        late = _upload(c, manifests[0])
 
-            real = app_worker.process_site
+        real = app_worker.process_site
 
-            def dies_after_one_session(*args: Any) -> Any:
-                database_, site_id, params, progress = args
+        def dies_after_one_session(*args: Any) -> Any:
+            database_, site_id, params, progress = args
 
-                def then_die(fraction: float) -> None:
-                    progress(fraction)
-                    raise Killed
+            def then_die(fraction: float) -> None:
+                progress(fraction)
+                raise Killed
 
-                return real(database_, site_id, params, then_die)
+            return real(database_, site_id, params, then_die)
 
-            monkeypatch.setattr(app_worker, "process_site", dies_after_one_session)
-            with pytest.raises(Killed):
-                Worker(database, settings).run_once()
-            monkeypatch.setattr(app_worker, "process_site", real)
-            assert c.get(f"/api/v1/jobs/{late}").json()["status"] == "running"
+        monkeypatch.setattr(app_worker, "process_site", dies_after_one_session)
+        with pytest.raises(Killed):
+            Worker(database, settings).run_once()
+        monkeypatch.setattr(app_worker, "process_site", real)
+        assert c.get(f"/api/v1/jobs/{late}").json()["status"] == "running"
 
-            found = _check_no_half_session(url, jobs_follow=False)
-            assert found == {"stored": 0, "running": [late]}
+        found = _check_no_half_session(url, jobs_follow=False)
+        assert found == {"stored": 0, "running": [late]}
 
-            restarted = Worker(database, settings)
-            assert restarted.recover() == 1
-            while restarted.run_once():
-                pass
-            job = c.get(f"/api/v1/jobs/{late}").json()
-            assert (job["status"], job["attempts"]) == ("succeeded", 2), job
-            assert _check_no_half_session(url)["stored"] == len(manifests)
-    finally:
-        database.dispose()
+        restarted = Worker(database, settings)
+        assert restarted.recover() == 1
+        while restarted.run_once():
+            pass
+        job = c.get(f"/api/v1/jobs/{late}").json()
+        assert (job["status"], job["attempts"]) == ("succeeded", 2), job
+        assert _check_no_half_session(url)["stored"] == len(manifests)
