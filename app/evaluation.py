@@ -116,8 +116,31 @@ class Match:
         }
 
 
+class _Totals:
+    """Overall counts and F1 of anything with per-type scores."""
+
+    per_type: Mapping[str, TypeScore]
+
+    @property
+    def overall(self) -> TypeScore:
+        """Micro-summed counts over new + missing + moved."""
+        return _sum_types(self.per_type, OVERALL_TYPES)
+
+    @property
+    def f1(self) -> float:
+        """Overall (micro) F1 over new + missing + moved."""
+        return self.overall.f1
+
+    def _totals_dict(self) -> dict[str, Any]:
+        return {
+            "f1": self.f1,
+            "overall": self.overall.as_dict(),
+            "per_type": {t: s.as_dict() for t, s in self.per_type.items()},
+        }
+
+
 @dataclass(frozen=True)
-class PairScore:
+class PairScore(_Totals):
     """Result of one evaluation pair.
 
     ``false_positives`` and ``ignored`` hold indices into the diff's ``changes``;
@@ -141,25 +164,13 @@ class PairScore:
         """Predicted ``missing`` where the ground truth says unobserved or unchanged."""
         return len(self.false_missing_gt_ids)
 
-    @property
-    def overall(self) -> TypeScore:
-        """Micro-summed counts over new + missing + moved."""
-        return _sum_types(self.per_type, OVERALL_TYPES)
-
-    @property
-    def f1(self) -> float:
-        """Overall F1 over new + missing + moved."""
-        return self.overall.f1
-
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
         return {
             "from": self.from_session,
             "to": self.to_session,
             "kind": self.kind,
-            "f1": self.f1,
-            "overall": self.overall.as_dict(),
-            "per_type": {t: s.as_dict() for t, s in self.per_type.items()},
+            **self._totals_dict(),
             "false_missing": self.false_missing,
             "false_missing_gt_ids": list(self.false_missing_gt_ids),
             "matches": [m.as_dict() for m in self.matches],
@@ -178,21 +189,11 @@ class PairScore:
 
 
 @dataclass(frozen=True)
-class Score:
+class Score(_Totals):
     """Result over several evaluation pairs (counts summed across pairs)."""
 
     per_type: Mapping[str, TypeScore]
     pairs: tuple[PairScore, ...] = field(default=())
-
-    @property
-    def overall(self) -> TypeScore:
-        """Micro-summed counts over new + missing + moved."""
-        return _sum_types(self.per_type, OVERALL_TYPES)
-
-    @property
-    def f1(self) -> float:
-        """Overall micro F1 over new + missing + moved."""
-        return self.overall.f1
 
     @property
     def false_missing(self) -> int:
@@ -202,9 +203,7 @@ class Score:
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready dict, including the per-pair breakdown."""
         return {
-            "f1": self.f1,
-            "overall": self.overall.as_dict(),
-            "per_type": {t: s.as_dict() for t, s in self.per_type.items()},
+            **self._totals_dict(),
             "false_missing": self.false_missing,
             "pairs": [p.as_dict() for p in self.pairs],
         }
