@@ -22,10 +22,6 @@ class ObjectState(IntEnum):
     INACTIVE = 1
     UNKNOWN = 2
 
-    @property
-    def name_lower(self) -> str:
-        return self.name.lower()
-
 
 STATE_NAMES = tuple(s.name.lower() for s in ObjectState)
 
