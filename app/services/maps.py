@@ -20,7 +20,11 @@ from app.services.documents import objects_doc, parse_object_id, session_ref
 def objects(db: Session, site_id: str, *, present: bool | None = None,
             label: str | None = None) -> list[dict[str, Any]]:
     """The contract's object list after the latest finished session."""
-    latest = results.latest_session_id(db, site_id)
+    return _objects_after(db, results.latest_session_id(db, site_id), present, label)
+
+
+def _objects_after(db: Session, latest: str | None, present: bool | None,
+                   label: str | None) -> list[dict[str, Any]]:
     state = results.snapshot(db, latest) if latest else None
     if state is None:
         return []
@@ -48,7 +52,7 @@ def objects_json(db: Session, site_id: str, *, present: bool | None = None,
         if cached is not None:
             _rendered.move_to_end(key)
             return cached
-    body = orjson.dumps(objects(db, site_id, present=present, label=label))
+    body = orjson.dumps(_objects_after(db, latest, present, label))
     with _rendered_lock:
         _rendered[key] = body
         while len(_rendered) > 16:
