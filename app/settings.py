@@ -31,6 +31,14 @@ class Settings(BaseSettings):
     worker_poll_seconds: float = Field(1.0, gt=0)
     job_stale_seconds: float = Field(120.0, gt=0)
     job_max_attempts: int = Field(3, gt=0)
+    public_url: str = "http://127.0.0.1:8000"
+    secret_key: str | None = None
+    notify_poll_seconds: float = Field(1.0, gt=0)
+    delivery_lease_seconds: float = Field(60.0, gt=0)
+    webhook_timeout_seconds: float = Field(10.0, gt=0)
+    webhook_retry_schedule: str = "5s,5m,30m,2h,5h,10h,10h"
+    secret_rotation_overlap_seconds: float = Field(24 * 3600.0, ge=0)
+    alarm_answer_timeout_seconds: float = Field(3600.0, gt=0)
 
     @field_validator("timezone")
     @classmethod

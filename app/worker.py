@@ -25,6 +25,7 @@ from app.db import jobs
 from app.db.database import Database
 from app.db.ids import new_id
 from app.domain.map_update import MapParams
+from app.notify.events import EventSettings
 from app.services.processing import process_site
 from app.settings import Settings
 
@@ -143,7 +144,8 @@ class Worker:
                 jobs.heartbeat(db, site_id, self.name, fraction)
 
         try:
-            outcome = process_site(self.database, site_id, self.params, progress)
+            outcome = process_site(self.database, site_id, self.params, progress,
+                                   EventSettings.from_settings(self.settings))
         except Exception as exc:
             log.exception("processing site %s failed (job %s)", site_id, job_id)
             with self.database.writing() as db:

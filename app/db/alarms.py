@@ -23,7 +23,7 @@ def add(
         id=new_id(), site_id=site_id, fired_at=fired_at, source=source, kind=kind,
         details=details, status=WAITING, idempotency_key=idempotency_key,
         reference_session_id=reference_session_id, answer_session_id=None, answer=None,
-        created_at=utcnow(), answered_at=None,
+        created_at=utcnow(), answered_at=None, unanswered_at=None,
     )
     db.add(alarm)
     db.flush()

@@ -17,6 +17,8 @@ from app.db.ids import utcnow
 from app.db.models import Alarm, Site
 from app.domain.diff import diff
 from app.domain.map_state import MapState
+from app.notify.events import EventSettings
+from app.services import events
 from app.services.diffs import first_after, reference_before
 from app.services.documents import alarm_doc, diff_doc
 
@@ -24,8 +26,11 @@ from app.services.documents import alarm_doc, diff_doc
 def record(
     db: Session, site: Site, *, fired_at: datetime, source: str | None, kind: str | None,
     details: dict[str, Any] | None, idempotency_key: str | None,
+    notify: EventSettings | None = None,
 ) -> tuple[Alarm, bool]:
-    """Store the alarm (or find the one with the same key); answer it if a patrol is in."""
+    """Store the alarm (or find the one with the same key) and emit ``patrol.requested``;
+    answer it at once if its patrol is already in."""
+    notify = notify or EventSettings()
     sites.serialise_writes(db, site.id)
     if idempotency_key:
         existing = alarms.by_idempotency_key(db, site.id, idempotency_key)
@@ -37,12 +42,15 @@ def record(
         idempotency_key=idempotency_key,
         reference_session_id=reference.id if reference else None,
     )
-    answer_waiting(db, site.id)
+    events.patrol_requested(db, notify, alarm, reference)
+    answer_waiting(db, site.id, notify)
     return alarm, True
 
 
-def answer_waiting(db: Session, site_id: str) -> int:
-    """Answer every waiting alarm of the site whose patrol has finished."""
+def answer_waiting(db: Session, site_id: str, notify: EventSettings | None = None) -> int:
+    """Answer every waiting alarm of the site whose patrol has finished, and emit
+    ``alarm.answered`` for each."""
+    notify = notify or EventSettings()
     site = sites.get(db, site_id)
     if site is None:
         return 0
@@ -68,6 +76,7 @@ def answer_waiting(db: Session, site_id: str) -> int:
         alarm.answer = answer
         alarm.status = alarms.ANSWERED
         alarm.answered_at = utcnow()
+        events.alarm_answered(db, notify, alarm, reference, patrol)
         answered += 1
     db.flush()
     return answered

@@ -23,7 +23,9 @@ from app.domain.diff import diff
 from app.domain.map_state import MapState
 from app.domain.map_update import MapParams, apply_session
 from app.domain.movability import ClassMovability, movability
-from app.services import alarms
+from app.notify.events import EventSettings
+from app.services import alarms, events
+from app.services.documents import diff_doc
 
 log = logging.getLogger(__name__)
 
@@ -51,6 +53,7 @@ def _first_stale(order: list[SessionRecord], done: dict[str, int]) -> int:
 class _Applied:
     seq: int
     record: SessionRecord
+    previous: SessionRecord | None
     before: MapState
     after: MapState
     detection_objects: np.ndarray
@@ -62,9 +65,15 @@ def process_site(
     site_id: str,
     params: MapParams | None = None,
     progress: Progress | None = None,
+    notify: EventSettings | None = None,
 ) -> Outcome:
-    """Recompute the site's map from the first stale session on. Caller holds the site lock."""
+    """Recompute the site's map from the first stale session on. Caller holds the site lock.
+
+    Sessions whose job finishes here emit ``session.processed`` (and ``changes.detected``);
+    sessions only recomputed after a late upload do not emit again.
+    """
     params = params or MapParams()
+    notify = notify or EventSettings()
     with database.reading() as db:
         site = sites.get(db, site_id)
         move_threshold = site.move_threshold if site else 0.3
@@ -89,6 +98,7 @@ def process_site(
     failed: list[str] = []
     pending: list[_Applied] = []
     seq = k
+    previous = order[k - 1] if k > 0 else None
     for n, record in enumerate(todo):
         with database.reading() as db:
             arrays = sessions.load_arrays(db, record)
@@ -103,18 +113,18 @@ def process_site(
         attributed = np.zeros(arrays.n_detections, np.int64)
         attributed[~np.isnan(arrays.det_center[:, 0])] = update.detection_object
         pending.append(_Applied(
-            seq, record, state, update.state, attributed,
+            seq, record, previous, state, update.state, attributed,
             movability(update.state.label, update.state.probability),
         ))
         seq += 1
-        state = update.state
+        state, previous = update.state, record
         if len(pending) >= CHUNK_SESSIONS:
-            _write(database, site_id, pending, move_threshold)
+            _write(database, site_id, pending, move_threshold, notify)
             pending = []
         if progress is not None:
             progress((n + 1) / len(todo))
     if pending:
-        _write(database, site_id, pending, move_threshold)
+        _write(database, site_id, pending, move_threshold, notify)
     return Outcome(replayed=len(todo) - len(failed), failed=failed, from_seq=k)
 
 
@@ -127,18 +137,24 @@ def _fail(database: Database, site_id: str, session_id: str, error: str) -> None
 
 def _write(
     database: Database, site_id: str, pending: list[_Applied], move_threshold: float,
+    notify: EventSettings,
 ) -> None:
-    """Store whole sessions, answer alarms and finish their jobs, in one transaction."""
+    """Store whole sessions, answer alarms, finish their jobs and write their events, in
+    one transaction."""
     ids = {p.record.id for p in pending}
     with database.writing() as db:
+        open_jobs = [j for j in jobs.open_for_site(db, site_id) if j.session_id in ids]
+        first_time = {j.session_id for j in open_jobs}
         for p in pending:
-            counts = diff(p.before, p.after, move_threshold).counts
+            d = diff(p.before, p.after, move_threshold)
             results.store(
                 db, site_id=site_id, session_id=p.record.id, seq=p.seq, state=p.after,
                 previous=p.before, detection_objects=p.detection_objects,
-                movability=p.movability, diff_counts=counts,
+                movability=p.movability, diff_counts=d.counts,
             )
+            if p.record.id in first_time:
+                doc = diff_doc(site_id, p.previous or p.record, p.record, d)
+                events.session_processed(db, notify, site_id, p.record, p.previous, doc)
         sessions.set_status(db, list(ids), "processed")
-        alarms.answer_waiting(db, site_id)
-        done_jobs = [j.id for j in jobs.open_for_site(db, site_id) if j.session_id in ids]
-        jobs.finish(db, done_jobs, jobs.SUCCEEDED)
+        alarms.answer_waiting(db, site_id, notify)
+        jobs.finish(db, [j.id for j in open_jobs], jobs.SUCCEEDED)

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Header
 
-from app.api.deps import PrincipalDep, ReadDB, SiteSlug, WriteDB, visible_site
+from app.api.deps import PrincipalDep, ReadDB, SettingsDep, SiteSlug, WriteDB, visible_site
 from app.api.responses import JSON
 from app.api.schemas import PROBLEMS, AlarmCreated, AlarmIn, AlarmOut
 from app.db import alarms as alarm_repo
 from app.errors import not_found
+from app.notify.events import EventSettings
 from app.services import alarms
 
 router = APIRouter(prefix="/api/v1", tags=["alarms"], responses=PROBLEMS)
@@ -17,7 +18,7 @@ router = APIRouter(prefix="/api/v1", tags=["alarms"], responses=PROBLEMS)
 @router.post("/sites/{site}/alarms", status_code=202, response_model=AlarmCreated,
              summary="Record an alarm; it is answered by the next patrol")
 def post_alarm(
-    site: SiteSlug, body: AlarmIn, db: WriteDB, who: PrincipalDep,
+    site: SiteSlug, body: AlarmIn, db: WriteDB, who: PrincipalDep, settings: SettingsDep,
     idempotency_key: str | None = Header(None, max_length=200),
 ) -> JSON:
     record = visible_site(db, who, site)
@@ -26,6 +27,7 @@ def post_alarm(
         details=body.details,
         # an empty key is no key (it would otherwise be stored and then collide)
         idempotency_key=idempotency_key or body.event_id or None,
+        notify=EventSettings.from_settings(settings),
     )
     return JSON({"alarm": alarms.document(db, alarm)}, status_code=202,
                 headers={"Location": f"/api/v1/sites/{site}/alarms/{alarm.id}",

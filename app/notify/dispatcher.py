@@ -1,0 +1,108 @@
+"""The dispatcher: claims due deliveries from the outbox, sends them, settles them.
+
+Runs beside the job worker (a thread of ``objmap serve``, or ``objmap worker``). Sending
+happens outside any database transaction; each outcome is recorded with the retry
+schedule (``app.notify.retry``), so a restart resumes exactly where the outbox says.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable, Sequence
+from datetime import timedelta
+
+from app.db import outbox
+from app.db.database import Database
+from app.db.ids import utcnow
+from app.notify.channel import Channel, Outcome
+from app.notify.retry import next_attempt, parse_schedule
+from app.settings import Settings
+from app.worker import worker_name
+
+log = logging.getLogger(__name__)
+
+Periodic = Callable[[Database], None]
+
+
+class Dispatcher:
+    """Delivers the outbox through its channels until stopped; ``run_once`` does one pass."""
+
+    def __init__(self, database: Database, settings: Settings, channels: Sequence[Channel],
+                 periodic: Sequence[Periodic] = ()) -> None:
+        self.database = database
+        self.settings = settings
+        self.channels = list(channels)
+        self.periodic = list(periodic)
+        self.schedule = parse_schedule(settings.webhook_retry_schedule)
+        self.lease = timedelta(seconds=settings.delivery_lease_seconds)
+        self.name = worker_name()
+        self.wake = threading.Event()
+        self.stopping = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def run_once(self) -> int:
+        """Run the periodic tasks, then send every due delivery of every channel once."""
+        for task in self.periodic:
+            try:
+                task(self.database)
+            except Exception:
+                log.exception("periodic notification task failed")
+        sent = 0
+        for channel in self.channels:
+            with self.database.writing() as db:
+                due = outbox.claim_due(db, channel.name, self.name, self.lease)
+            for item in due:
+                self._deliver(channel, item)
+                sent += 1
+        return sent
+
+    def _deliver(self, channel: Channel, due: outbox.Due) -> None:
+        began = time.perf_counter()
+        try:
+            outcome = channel.send(due)
+        except Exception as exc:  # a channel bug must not stop the others
+            log.exception("channel %s failed on delivery %s", channel.name, due.id)
+            outcome = Outcome(False, error=f"{type(exc).__name__}")
+        duration_ms = (time.perf_counter() - began) * 1000.0
+        retry_at = None
+        if not outcome.delivered and not outcome.permanent and not outcome.disable:
+            retry_at = next_attempt(self.schedule, due.attempts + 1, utcnow(),
+                                    outcome.retry_after, forever=channel.retries_forever)
+        with self.database.writing() as db:
+            outbox.settle(
+                db, due.id, self.name, delivered=outcome.delivered,
+                status_code=outcome.status_code, error=outcome.error,
+                duration_ms=duration_ms, retry_at=retry_at,
+                disable_webhook=due.webhook_id if outcome.disable else None,
+            )
+
+    def run_forever(self) -> None:
+        for channel in self.channels:
+            channel.start()
+        try:
+            while not self.stopping.is_set():
+                try:
+                    busy = self.run_once() > 0
+                except Exception:
+                    log.exception("dispatcher loop error")
+                    busy = False
+                if not busy:
+                    self.wake.wait(self.settings.notify_poll_seconds)
+                    self.wake.clear()
+        finally:
+            for channel in self.channels:
+                channel.stop()
+
+    def start_thread(self) -> threading.Thread:
+        self._thread = threading.Thread(target=self.run_forever, name="objmap-notify",
+                                        daemon=True)
+        self._thread.start()
+        return self._thread
+
+    def stop(self, timeout: float = 10.0) -> None:
+        self.stopping.set()
+        self.wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout)

@@ -1,0 +1,87 @@
+"""Event types, their envelope ``{type, timestamp, data}`` and the size bound of a payload.
+
+Payloads stay under ``MAX_PAYLOAD_BYTES`` (20 kB): long change lists are cut, with the
+total count and a link to the full document kept, and images are always links.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Any
+
+import orjson
+
+from app.settings import Settings
+
+SESSION_PROCESSED = "session.processed"
+CHANGES_DETECTED = "changes.detected"
+PATROL_REQUESTED = "patrol.requested"
+ALARM_ANSWERED = "alarm.answered"
+ALARM_UNANSWERED = "alarm.unanswered"
+TYPES = (SESSION_PROCESSED, CHANGES_DETECTED, PATROL_REQUESTED, ALARM_ANSWERED,
+         ALARM_UNANSWERED)
+
+MAX_PAYLOAD_BYTES = 20_000
+
+
+@dataclass(frozen=True)
+class EventSettings:
+    """What event producers need: the public base URL for links, and whether MQTT is on."""
+
+    base_url: str = "http://127.0.0.1:8000"
+    mqtt: bool = False
+
+    @classmethod
+    def from_settings(cls, settings: Settings) -> EventSettings:
+        return cls(base_url=settings.public_url, mqtt=bool(settings.mqtt_url))
+
+    def link(self, path: str) -> str:
+        return self.base_url.rstrip("/") + path
+
+
+def timestamp(value: datetime) -> str:
+    return value.isoformat().replace("+00:00", "Z")
+
+
+def envelope(event_type: str, data: dict[str, Any], at: datetime) -> dict[str, Any]:
+    """The delivered document (CONTRACT.md "Notifications"), bounded in size."""
+    return fit({"type": event_type, "timestamp": timestamp(at), "data": data})
+
+
+def size(payload: dict[str, Any]) -> int:
+    return len(orjson.dumps(payload))
+
+
+def fit(payload: dict[str, Any], limit: int = MAX_PAYLOAD_BYTES) -> dict[str, Any]:
+    """Cut the longest ``changes`` lists until the payload fits; mark what was cut.
+
+    Change lists are already ranked (most important first), so the cut keeps the head.
+    """
+    if size(payload) <= limit:
+        return payload
+    lists = list(_change_lists(payload))
+    for holder in lists:
+        holder["changes_total"] = len(holder["changes"])
+    while size(payload) > limit:
+        longest = max(lists, key=lambda h: len(h["changes"]), default=None)
+        if longest is None or not longest["changes"]:
+            raise ValueError(f"event payload of {size(payload)} bytes cannot be cut to {limit}")
+        keep = len(longest["changes"]) // 2
+        longest["changes"] = longest["changes"][:keep]
+        longest["truncated"] = True
+    return payload
+
+
+def _change_lists(node: Any) -> list[dict[str, Any]]:
+    """Every dict in ``node`` that holds a ``changes`` list."""
+    found: list[dict[str, Any]] = []
+    if isinstance(node, dict):
+        if isinstance(node.get("changes"), list):
+            found.append(node)
+        for value in node.values():
+            found.extend(_change_lists(value))
+    elif isinstance(node, list):
+        for value in node:
+            found.extend(_change_lists(value))
+    return found
