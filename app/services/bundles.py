@@ -101,6 +101,10 @@ class Bundle:
                     entries[name] = self._checked(entries, name, info.file_size,
                                                   info.compress_size)
         else:
+            # a tar has no per-entry compressed size: the whole archive's ratio is bounded
+            # instead, checked at each header, before the member's data is decompressed
+            packed = max(self.path.stat().st_size, 1)
+            unpacked = 0
             with tarfile.open(self.path, "r:*") as archive:
                 for member in archive:
                     if member.isdir():
@@ -110,6 +114,13 @@ class Bundle:
                         raise _bad_bundle(f"bundle[{name!r}]",
                                           "only regular files are allowed (no links or devices)",
                                           "unsafe-path")
+                    unpacked += member.size
+                    if unpacked > CHUNK and unpacked / packed > self.limits.max_ratio:
+                        raise _bad_bundle(
+                            f"bundle[{name!r}]",
+                            f"the archive unpacks to more than {self.limits.max_ratio:.0f} "
+                            "times its size (tar bomb?)", "too-large", 413,
+                        )
                     entries[name] = self._checked(entries, name, member.size, 0)
         return entries
 

@@ -518,6 +518,14 @@ def test_zip_bomb_ratio_is_refused(limited: Callable[..., Home]) -> None:
     home.assert_stored_nothing()
 
 
+def test_tar_bomb_ratio_is_refused_before_unpacking(limited: Callable[..., Home]) -> None:
+    home = limited(max_compression_ratio=20)
+    body = make_tar({**GOOD_FILES, "rgb/zeros.bin": ZEROS})
+    assert len(body) < 50_000
+    assert_problem(home.post(body, "application/gzip"), 413, "bundle['rgb/zeros.bin']")
+    home.assert_stored_nothing()
+
+
 @pytest.mark.parametrize("kind", ["zip", "tar.gz"])
 def test_bundle_unpacking_beyond_the_size_limit_is_refused(
     limited: Callable[..., Home], kind: str,
