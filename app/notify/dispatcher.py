@@ -53,12 +53,16 @@ class Dispatcher:
         for channel in self.channels:
             with self.database.writing() as db:
                 due = outbox.claim_due(db, channel.name, self.name, self.lease)
+            stopped: set[str] = set()
             for item in due:
-                self._deliver(channel, item)
+                if item.webhook_id in stopped:
+                    continue  # its subscription was disabled by an earlier item of the batch
+                if self._deliver(channel, item).disable and item.webhook_id:
+                    stopped.add(item.webhook_id)
                 sent += 1
         return sent
 
-    def _deliver(self, channel: Channel, due: outbox.Due) -> None:
+    def _deliver(self, channel: Channel, due: outbox.Due) -> Outcome:
         began = time.perf_counter()
         try:
             outcome = channel.send(due)
@@ -77,6 +81,7 @@ class Dispatcher:
                 duration_ms=duration_ms, retry_at=retry_at,
                 disable_webhook=due.webhook_id if outcome.disable else None,
             )
+        return outcome
 
     def run_forever(self) -> None:
         for channel in self.channels:
