@@ -145,6 +145,18 @@ def replay(db: Session, delivery_id: str) -> Delivery | None:
     return delivery
 
 
+def retry_now(db: Session, channel: str) -> int:
+    """Make a channel's pending deliveries due at once (its receiver is back: the MQTT
+    broker reconnected), so an outage costs no more than the dispatcher's next poll instead
+    of the rest of a backoff step. Leases stay as they are."""
+    now = utcnow()
+    result = db.execute(update(Delivery).where(
+        Delivery.channel == channel, Delivery.status == PENDING,
+        Delivery.next_attempt_at > now,
+    ).values(next_attempt_at=now))
+    return int(result.rowcount)  # type: ignore[attr-defined]
+
+
 def pending_count(db: Session, channel: str | None = None) -> int:
     query = select(func.count()).select_from(Delivery).where(Delivery.status == PENDING)
     if channel is not None:
