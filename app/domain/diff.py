@@ -19,11 +19,17 @@ counts. A missing object and a new one of another label at the same place are a
 replacement, linked by ``replaces`` / ``replaced_by``. The comparison is a lookup over two
 stored map states: no session is replayed, so its cost does not depend on how far apart
 the sessions are.
+
+The result is column-wise (``ChangeRows``: one index array per change type into the two
+map states), so the document of a diff with thousands of changes is built from a few
+array slices rather than from one Python object per change; ``Diff.changes`` builds the
+per-change named tuples only when someone asks for them.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
@@ -32,8 +38,12 @@ from numpy.typing import NDArray
 from app.domain.map_state import MapState, ObjectState
 
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
 
 CHANGE_TYPES = ("new", "missing", "moved", "unobserved")
+NO_LINK = -1
+"""``ChangeRows.replaced_by`` / ``replaces`` of a change without a replacement."""
 
 
 class Box(NamedTuple):
@@ -59,11 +69,52 @@ class Change(NamedTuple):
 
 
 @dataclass(frozen=True)
+class ChangeRows:
+    """The changes of a diff, column-wise, in document order: missing, unobserved, moved,
+    new (each in object-number order).
+
+    ``missing``, ``unobserved`` and ``moved`` are rows of ``before`` (the object and its
+    ``before`` box); ``moved_to`` the rows of the moved objects in ``after`` and ``new``
+    rows of ``after`` (their ``after`` box). ``*_probability`` are the probabilities the
+    document reports, ``moved_distance`` how far each moved object went;
+    ``missing_replaced_by`` / ``new_replaces`` the object number of the replacement's
+    other half, or ``NO_LINK``.
+    """
+
+    before: MapState
+    after: MapState
+    missing: IntArray
+    missing_probability: FloatArray
+    missing_replaced_by: IntArray
+    unobserved: IntArray
+    unobserved_probability: FloatArray
+    moved: IntArray
+    moved_to: IntArray
+    moved_probability: FloatArray
+    moved_distance: FloatArray
+    new: IntArray
+    new_probability: FloatArray
+    new_replaces: IntArray
+    counts: dict[str, int]
+
+    def __len__(self) -> int:
+        return len(self.missing) + len(self.unobserved) + len(self.moved) + len(self.new)
+
+
+@dataclass(frozen=True)
 class Diff:
     """The changes, and how many objects fell in each class (contract ``counts``)."""
 
-    changes: tuple[Change, ...]
-    counts: dict[str, int]
+    rows: ChangeRows
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return self.rows.counts
+
+    @cached_property
+    def changes(self) -> tuple[Change, ...]:
+        """One named tuple per change, in document order (built on first use)."""
+        return _changes_of(self.rows)
 
 
 def diff(
@@ -79,65 +130,135 @@ def diff(
     whether the ``to`` session observed its place; it only matters for objects that
     ``after`` does not contain (diffs backwards in time).
     """
+    return Diff(diff_rows(before, after, move_threshold, replace_radius, observed_in_to))
+
+
+def diff_rows(
+    before: MapState,
+    after: MapState,
+    move_threshold: float = 0.3,
+    replace_radius: float = 0.5,
+    observed_in_to: NDArray[np.bool_] | None = None,
+) -> ChangeRows:
+    """``diff`` as index arrays (see ``ChangeRows``); same arguments."""
+    nb, na = len(before), len(after)
+    m = min(nb, na)
+    common_b: slice | IntArray
+    common_a: slice | IntArray
+    to_after: IntArray | None
+    if np.array_equal(before.number[:m], after.number[:m]):
+        # objects are only ever added and rows are in number order: the objects both maps
+        # hold are the first m rows of each (every forward and backward diff of one site)
+        common_b = common_a = slice(0, m)
+        to_after = None  # row i of before is row i of after
+        in_after = np.zeros(nb, bool)
+        in_after[:m] = True
+        known_before = np.zeros(na, bool)
+        known_before[:m] = before.present[:m]
+    else:
+        idx = np.clip(np.searchsorted(after.number, before.number), 0, max(na - 1, 0))
+        in_after = (after.number[idx] == before.number) if na else np.zeros(nb, bool)
+        common_b = np.flatnonzero(in_after)
+        to_after = idx
+        common_a = idx[common_b]
+        back = np.clip(np.searchsorted(before.number, after.number), 0, max(nb - 1, 0))
+        known_before = (
+            (before.number[back] == after.number) & before.present[back]
+            if nb else np.zeros(na, bool)
+        )
+
+    def in_to(rows: IntArray) -> IntArray:
+        """Rows of ``after`` of these rows of ``before`` (all of them in ``after``)."""
+        return rows if to_after is None else to_after[rows]
+
     present_before = before.present
-    idx_after = np.searchsorted(after.number, before.number)
-    idx_after = np.clip(idx_after, 0, max(len(after) - 1, 0))
-    in_after = (
-        (after.number[idx_after] == before.number) if len(after) else np.zeros(len(before), bool)
+    state_after = np.full(nb, ObjectState.UNKNOWN, dtype=np.int8)
+    state_after[common_b] = after.state[common_a]
+    displacement = np.full(nb, np.inf)
+    displacement[common_b] = np.linalg.norm(
+        after.position[common_a] - before.position[common_b], axis=1
     )
-    state_after = np.full(len(before), ObjectState.UNKNOWN, dtype=np.int8)
-    state_after[in_after] = after.state[idx_after[in_after]]
-    displacement = np.full(len(before), np.inf)
-    displacement[in_after] = np.linalg.norm(
-        after.position[idx_after[in_after]] - before.position[in_after], axis=1
-    )
-    active = present_before & in_after & (state_after == ObjectState.ACTIVE)
+    active = present_before & (state_after == ObjectState.ACTIVE)
     moved = active & (displacement > move_threshold)
     unchanged = active & ~moved
-    missing = present_before & in_after & (state_after == ObjectState.INACTIVE)
+    missing = present_before & (state_after == ObjectState.INACTIVE)
     if observed_in_to is not None:
         missing |= present_before & ~in_after & np.asarray(observed_in_to, dtype=bool)
     unobserved = present_before & ~active & ~missing
-
-    idx_before = np.searchsorted(before.number, after.number)
-    idx_before = np.clip(idx_before, 0, max(len(before) - 1, 0))
-    known_before = (
-        (before.number[idx_before] == after.number) & before.present[idx_before]
-        if len(before) else np.zeros(len(after), bool)
-    )
     new = (after.state == ObjectState.ACTIVE) & after.present & ~known_before
 
     rows_missing = np.flatnonzero(missing)
     rows_unobserved = np.flatnonzero(unobserved)
     rows_moved = np.flatnonzero(moved)
     rows_new = np.flatnonzero(new)
-    p_missing = np.where(
-        in_after[rows_missing],
-        after.probability[idx_after[rows_missing]] if len(after) else 0.0,
-        before.probability[rows_missing],
+    # a missing object still in `after` has the probability `after` gives it
+    p_missing = np.array(before.probability[rows_missing], dtype=np.float64)
+    still = in_after[rows_missing]
+    p_missing[still] = after.probability[in_to(rows_missing[still])]
+    moved_to = in_to(rows_moved)
+    replaced_by, replaces = _link_replacements(
+        before.position[rows_missing], before.label[rows_missing],
+        after.position[rows_new], after.label[rows_new], replace_radius,
     )
-    changes: list[Change] = []
-    changes += _changes("missing", before, rows_missing, _boxes(before, rows_missing), None,
-                        p_missing)
-    changes += _changes("unobserved", before, rows_unobserved, _boxes(before, rows_unobserved),
-                        None, before.probability[rows_unobserved])
-    changes += _changes("moved", before, rows_moved, _boxes(before, rows_moved),
-                        _boxes(after, idx_after[rows_moved]),
-                        after.probability[idx_after[rows_moved]], displacement[rows_moved])
-    changes += _changes("new", after, rows_new, None, _boxes(after, rows_new),
-                        after.probability[rows_new])
-    changes = _link_replacements(changes, replace_radius)
-    counts = {
-        "new": int(new.sum()),
-        "missing": int(missing.sum()),
-        "moved": int(moved.sum()),
-        "unobserved": int(unobserved.sum()),
-        "unchanged": int(unchanged.sum()),
-    }
-    return Diff(tuple(changes), counts)
+    return ChangeRows(
+        before=before,
+        after=after,
+        missing=rows_missing,
+        missing_probability=p_missing,
+        missing_replaced_by=_numbers(after.number[rows_new], replaced_by),
+        unobserved=rows_unobserved,
+        unobserved_probability=np.asarray(before.probability[rows_unobserved], np.float64),
+        moved=rows_moved,
+        moved_to=moved_to,
+        moved_probability=np.asarray(after.probability[moved_to], np.float64),
+        moved_distance=displacement[rows_moved],
+        new=rows_new,
+        new_probability=np.asarray(after.probability[rows_new], np.float64),
+        new_replaces=_numbers(before.number[rows_missing], replaces),
+        counts={
+            "new": int(rows_new.size),
+            "missing": int(rows_missing.size),
+            "moved": int(rows_moved.size),
+            "unobserved": int(rows_unobserved.size),
+            "unchanged": int(np.count_nonzero(unchanged)),
+        },
+    )
 
 
-def _boxes(state: MapState, rows: NDArray[np.int64]) -> list[Box]:
+def _link_replacements(
+    gone: FloatArray, gone_label: NDArray[np.str_], came: FloatArray,
+    came_label: NDArray[np.str_], radius: float,
+) -> tuple[IntArray, IntArray]:
+    """Pair each missing object with the nearest new one of another label within ``radius``
+    (greedily, nearest pairs first): for each missing one the index of its new one, and for
+    each new one the index of its missing one, or -1."""
+    replaced_by = np.full(len(gone), -1, np.int64)
+    replaces = np.full(len(came), -1, np.int64)
+    if not len(gone) or not len(came):
+        return replaced_by, replaces
+    dist = np.linalg.norm(gone[:, None] - came[None], axis=2)
+    same = gone_label[:, None] == came_label[None]
+    dist[same | (dist > radius)] = np.inf
+    order = np.argsort(dist, axis=None)
+    finite = int(np.count_nonzero(np.isfinite(dist)))
+    for flat in order[:finite].tolist():
+        gi, ni = divmod(flat, dist.shape[1])
+        if replaced_by[gi] >= 0 or replaces[ni] >= 0:
+            continue
+        replaced_by[gi] = ni
+        replaces[ni] = gi
+    return replaced_by, replaces
+
+
+def _numbers(numbers: IntArray, picks: IntArray) -> IntArray:
+    """``numbers[picks]`` where a pick is >= 0, ``NO_LINK`` where it is -1."""
+    out = np.full(len(picks), NO_LINK, np.int64)
+    linked = picks >= 0
+    out[linked] = numbers[picks[linked]]
+    return out
+
+
+def _boxes(state: MapState, rows: IntArray) -> list[Box]:
     """Boxes of many rows at once (one ``tolist`` per column, not per element)."""
     positions = state.position[rows].tolist()
     sizes = state.size[rows].tolist()
@@ -145,56 +266,44 @@ def _boxes(state: MapState, rows: NDArray[np.int64]) -> list[Box]:
     return [Box(tuple(p), tuple(s), y) for p, s, y in zip(positions, sizes, yaws, strict=True)]
 
 
-def _changes(
+def _links(values: IntArray) -> list[int | None]:
+    return [None if v == NO_LINK else v for v in values.tolist()]
+
+
+def _group(
     kind: str,
     state: MapState,
-    rows: NDArray[np.int64],
+    rows: IntArray,
     before: list[Box] | None,
     after: list[Box] | None,
     probability: FloatArray,
     distance: FloatArray | None = None,
+    replaces: IntArray | None = None,
+    replaced_by: IntArray | None = None,
 ) -> list[Change]:
-    numbers = state.number[rows].tolist()
-    labels = state.label[rows].tolist()
-    probabilities = np.asarray(probability, dtype=np.float64).tolist()
-    distances = distance.tolist() if distance is not None else [None] * len(numbers)
+    n = len(rows)
+    none: list[None] = [None] * n
     return [
-        Change(kind, numbers[k], labels[k], before[k] if before is not None else None,
-               after[k] if after is not None else None, probabilities[k], distances[k])
-        for k in range(len(numbers))
+        Change(kind, *fields) for fields in zip(
+            state.number[rows].tolist(), state.label[rows].tolist(),
+            before if before is not None else none, after if after is not None else none,
+            probability.tolist(), distance.tolist() if distance is not None else none,
+            _links(replaces) if replaces is not None else none,
+            _links(replaced_by) if replaced_by is not None else none, strict=True,
+        )
     ]
 
 
-def _link_replacements(changes: list[Change], radius: float) -> list[Change]:
-    """Pair each missing object with the nearest new one of another label within ``radius``."""
-    gone = [c for c in changes if c.type == "missing"]
-    came = [c for c in changes if c.type == "new"]
-    if not gone or not came:
-        return changes
-    a = np.array([c.before.position for c in gone if c.before is not None])
-    b = np.array([c.after.position for c in came if c.after is not None])
-    dist = np.linalg.norm(a[:, None] - b[None], axis=2)
-    same = np.array([g.label for g in gone])[:, None] == np.array([n.label for n in came])[None]
-    dist[same | (dist > radius)] = np.inf
-    links: dict[int, int] = {}
-    taken: set[int] = set()
-    for flat in np.argsort(dist, axis=None):
-        gi, ni = np.unravel_index(flat, dist.shape)
-        if not np.isfinite(dist[gi, ni]):
-            break
-        if int(gi) in links or int(ni) in taken:
-            continue
-        links[int(gi)] = int(ni)
-        taken.add(int(ni))
-    if not links:
-        return changes
-    replaced_by = {gone[g].number: came[n].number for g, n in links.items()}
-    replaces = {v: k for k, v in replaced_by.items()}
-    out = []
-    for c in changes:
-        if c.type == "missing" and c.number in replaced_by:
-            c = c._replace(replaced_by=replaced_by[c.number])
-        elif c.type == "new" and c.number in replaces:
-            c = c._replace(replaces=replaces[c.number])
-        out.append(c)
-    return out
+def _changes_of(r: ChangeRows) -> tuple[Change, ...]:
+    """The per-change named tuples of ``ChangeRows``, in document order."""
+    b, a = r.before, r.after
+    return (
+        *_group("missing", b, r.missing, _boxes(b, r.missing), None, r.missing_probability,
+                replaced_by=r.missing_replaced_by),
+        *_group("unobserved", b, r.unobserved, _boxes(b, r.unobserved), None,
+                r.unobserved_probability),
+        *_group("moved", b, r.moved, _boxes(b, r.moved), _boxes(a, r.moved_to),
+                r.moved_probability, r.moved_distance),
+        *_group("new", a, r.new, None, _boxes(a, r.new), r.new_probability,
+                replaces=r.new_replaces),
+    )

@@ -5,9 +5,10 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from app.db.models import Alarm, Job, SessionRecord, Site
-from app.domain.diff import Box, Change, Diff
+from app.domain.diff import NO_LINK, Box, Change, ChangeRows, Diff
 from app.domain.map_state import STATE_NAMES, MapState
 
 
@@ -37,7 +38,7 @@ def session_ref(record: SessionRecord) -> dict[str, Any]:
 
 
 def session_doc(record: SessionRecord, counts: dict[str, Any] | None = None) -> dict[str, Any]:
-    doc = {
+    doc: dict[str, Any] = {
         "id": record.id,
         "name": record.name,
         "robot": record.robot,
@@ -97,13 +98,93 @@ def change_doc(change: Change) -> dict[str, Any]:
 
 
 def diff_doc(site_id: str, before: SessionRecord, after: SessionRecord, d: Diff) -> dict[str, Any]:
+    """The contract's diff document: ``change_doc`` of every change, built column-wise."""
     return {
         "site": site_id,
         "from": session_ref(before),
         "to": session_ref(after),
-        "changes": [change_doc(c) for c in d.changes],
-        "counts": d.counts,
+        "changes": changes_doc(d.rows),
+        "counts": dict(d.counts),
     }
+
+
+_HALF_WAY = 1e-6  # |fraction - 0.5| of x * 1e4 below which numpy and round() may disagree
+_EXACT_BELOW = 1e9  # |x * 1e4| below which x * 1e4 is within _HALF_WAY / 16 of its exact value
+
+
+def round4(values: NDArray[np.float64]) -> list[float]:
+    """``[round(v, 4) for v in values]``, vectorised.
+
+    ``round`` takes the decimal nearest to the exact value, numpy's ``rint(x * 1e4) / 1e4``
+    the one nearest to the product rounded to a double; both then convert the decimal to
+    its nearest double. They pick the same decimal unless the product lies within rounding
+    error of a half-way point (or is huge, or not finite): those few go through ``round``.
+    """
+    x = np.asarray(values, dtype=np.float64)
+    with np.errstate(invalid="ignore", over="ignore"):
+        scaled = x * 1e4
+        out: list[float] = (np.rint(scaled) / 1e4).tolist()
+        sure = (np.abs(scaled) < _EXACT_BELOW) & (
+            np.abs(scaled - np.floor(scaled) - 0.5) > _HALF_WAY)
+    for i in np.flatnonzero(~sure).tolist():
+        out[i] = round(float(x[i]), 4)
+    return out
+
+
+def _box_docs(state: MapState, rows: NDArray[np.int64]) -> list[dict[str, Any]]:
+    """``_box`` of many rows: one ``tolist`` per column, then one dict per row."""
+    return [
+        {"position": p, "size": s, "yaw": y}
+        for p, s, y in zip(state.position[rows].tolist(), state.size[rows].tolist(),
+                           state.yaw[rows].tolist(), strict=True)
+    ]
+
+
+def _link(docs: list[dict[str, Any]], key: str, numbers: NDArray[np.int64]) -> None:
+    for i in np.flatnonzero(numbers != NO_LINK).tolist():
+        docs[i][key] = object_id(int(numbers[i]))
+
+
+def changes_doc(r: ChangeRows) -> list[dict[str, Any]]:
+    """``[change_doc(c) for c in Diff(r).changes]``, straight from the index arrays: the
+    per-change work is one dict (and its boxes) made from columns already converted."""
+    b, a = r.before, r.after
+
+    def ids(state: MapState, rows: NDArray[np.int64]) -> list[str]:
+        return list(map(str, state.number[rows].tolist()))
+
+    missing = [
+        {"type": "missing", "object_id": o, "label": label, "before": box, "after": None,
+         "probability": p}
+        for o, label, box, p in zip(
+            ids(b, r.missing), b.label[r.missing].tolist(), _box_docs(b, r.missing),
+            round4(r.missing_probability), strict=True)
+    ]
+    _link(missing, "replaced_by", r.missing_replaced_by)
+    unobserved = [
+        {"type": "unobserved", "object_id": o, "label": label, "before": box, "after": None,
+         "probability": p}
+        for o, label, box, p in zip(
+            ids(b, r.unobserved), b.label[r.unobserved].tolist(), _box_docs(b, r.unobserved),
+            round4(r.unobserved_probability), strict=True)
+    ]
+    moved = [
+        {"type": "moved", "object_id": o, "label": label, "before": box, "after": to,
+         "probability": p, "distance": dist}
+        for o, label, box, to, p, dist in zip(
+            ids(b, r.moved), b.label[r.moved].tolist(), _box_docs(b, r.moved),
+            _box_docs(a, r.moved_to), round4(r.moved_probability),
+            round4(r.moved_distance), strict=True)
+    ]
+    new = [
+        {"type": "new", "object_id": o, "label": label, "before": None, "after": box,
+         "probability": p}
+        for o, label, box, p in zip(
+            ids(a, r.new), a.label[r.new].tolist(), _box_docs(a, r.new),
+            round4(r.new_probability), strict=True)
+    ]
+    _link(new, "replaces", r.new_replaces)
+    return missing + unobserved + moved + new
 
 
 def objects_doc(state: MapState) -> list[dict[str, Any]]:
