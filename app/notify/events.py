@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
+from zoneinfo import ZoneInfo
 
 import orjson
 
@@ -27,17 +28,24 @@ MAX_PAYLOAD_BYTES = 20_000
 
 @dataclass(frozen=True)
 class EventSettings:
-    """What event producers need: the public base URL for links, and whether MQTT is on."""
+    """What event producers need: the public base URL for links, whether MQTT is on, and
+    the time zone of texts meant for people (alarm summaries)."""
 
     base_url: str = "http://127.0.0.1:8000"
     mqtt: bool = False
+    timezone: str = "UTC"
 
     @classmethod
     def from_settings(cls, settings: Settings) -> EventSettings:
-        return cls(base_url=settings.public_url, mqtt=bool(settings.mqtt_url))
+        return cls(base_url=settings.public_url, mqtt=bool(settings.mqtt_url),
+                   timezone=settings.timezone)
 
     def link(self, path: str) -> str:
         return self.base_url.rstrip("/") + path
+
+    @property
+    def zone(self) -> ZoneInfo:
+        return ZoneInfo(self.timezone)
 
 
 def timestamp(value: datetime) -> str:

@@ -14,6 +14,7 @@ from app.db import outbox
 from app.db.models import Alarm, SessionRecord
 from app.notify import events
 from app.notify.events import EventSettings
+from app.services import answers
 from app.services.documents import alarm_doc, session_ref
 
 CHANGE_TYPES = ("new", "missing", "moved")
@@ -32,7 +33,9 @@ def session_processed(db: Session, ctx: EventSettings, site_id: str, record: Ses
     }
     outbox.emit(db, site_id, events.SESSION_PROCESSED, base, mqtt=ctx.mqtt)
     if previous is not None and any(counts.get(t, 0) for t in CHANGE_TYPES):
-        changes = [c for c in diff["changes"] if c["type"] in CHANGE_TYPES]
+        # most surprising first, so that a payload cut to size keeps what matters
+        changes = answers.ranked([c for c in diff["changes"] if c["type"] in CHANGE_TYPES],
+                                 answers.belief(db, previous))
         outbox.emit(db, site_id, events.CHANGES_DETECTED, {**base, "changes": changes},
                     mqtt=ctx.mqtt)
 
