@@ -129,16 +129,84 @@ class AlarmIn(BaseModel):
                                  description="the caller's id; repeats are idempotent")
 
 
+class HookAlarmIn(BaseModel):
+    """The body of a secret alarm URL: everything optional (an empty body is an alarm now)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    fired_at: UtcDatetime | None = None
+    source: Text | None = Field(None, max_length=200)
+    kind: Text | None = Field(None, max_length=200)
+    details: Annotated[dict[str, Any], AfterValidator(storable)] | None = None
+    event_id: Text | None = Field(None, max_length=200,
+                                 description="the caller's id; repeats are idempotent")
+
+
+class RankedChangeOut(ChangeOut):
+    surprise: float | None = Field(
+        None, description="bits: (1 − M) · (−log2(1 − p) + 1) missing, (1 − M) · ½ · "
+        "(1 − 1/(1 + d)) · −log2(1 − p) moved, (1 − M) new; null for unobserved")
+    near: str | None = Field(None, description="label of the nearest large static object")
+
+
+class UncheckedOut(Doc):
+    object_id: str
+    label: str
+    position: list[float]
+    probability: float
+    near: str | None = None
+
+
+class AnswerOut(DiffOut):
+    """The diff document, ranked by surprise, with what the patrol did not check."""
+
+    changes: list[RankedChangeOut]
+    unobserved: list[UncheckedOut] = Field(
+        default_factory=list, description="objects whose place the patrol did not observe, "
+        "surest first (at most 20; every one is also an `unobserved` change)")
+    unobserved_total: int = 0
+    summary: str = Field("", description="a short text for a phone notification")
+
+
 class AlarmOut(Doc):
     id: str
-    status: Literal["waiting", "answered"]
+    status: Literal["waiting", "unanswered", "answered"] = Field(
+        description="waiting for the first patrol after fired_at; unanswered when none "
+        "finished within OBJMAP_ALARM_ANSWER_TIMEOUT_SECONDS (a later patrol still answers "
+        "it); answered")
     fired_at: str
     reference_session: SessionRef | None
-    answer: DiffOut | None = None
+    answer: AnswerOut | None = None
 
 
 class AlarmCreated(Doc):
     alarm: AlarmOut
+
+
+class AlarmHookIn(BaseModel):
+    name: Text = Field("Home Assistant", min_length=1, max_length=200)
+
+
+class AlarmHookOut(Doc):
+    id: str
+    name: str
+    prefix: str = Field(description="the secret's first characters, to tell hooks apart")
+    created_at: str
+    revoked_at: str | None = None
+    url: str | None = Field(None, description="POST here to raise an alarm; shown only when "
+                            "created")
+    secret: str | None = Field(None, description="the secret; shown only when created")
+
+
+class HookAlarmOut(Doc):
+    id: str
+    status: Literal["waiting", "unanswered", "answered"]
+    fired_at: str
+    reference_session: SessionRef | None
+
+
+class HookAlarmCreated(Doc):
+    alarm: HookAlarmOut
 
 
 class GraphOut(Doc):

@@ -252,6 +252,9 @@ class Alarm(Base):
     created_at: Mapped[datetime]
     answered_at: Mapped[datetime | None]
     unanswered_at: Mapped[datetime | None]
+    # SHA-256 of the request that created it: a reused idempotency key with another
+    # request is refused instead of silently answered with this alarm
+    request_hash: Mapped[str | None] = mapped_column(String(64))
 
 
 class AlarmHook(Base):

@@ -3,44 +3,80 @@
 An alarm is answered by the diff from its reference session (the last finished session
 that started before ``fired_at``) to the first session that starts after ``fired_at`` and
 finishes. Both are looked up again when answering, since a late upload may change them.
+The answer is that diff document with the changes ranked by surprise, the objects the
+patrol did not check, and a summary text (``app.services.answers``).
+
+Statuses (``app.db.alarms``): ``waiting`` → ``answered`` when its patrol finishes;
+``waiting`` → ``unanswered`` (``alarm.unanswered``, once) when no patrol has finished
+``alarm_answer_timeout_seconds`` after it fired and was recorded; an unanswered alarm is
+still answered by a patrol that finishes later.
 """
 
 from __future__ import annotations
 
-from datetime import datetime
+import hashlib
+import logging
+from datetime import UTC, datetime, timedelta
 from typing import Any
 
+import orjson
 from sqlalchemy.orm import Session
 
 from app.db import alarms, results, sessions, sites
+from app.db.database import Database
 from app.db.ids import utcnow
 from app.db.models import Alarm, Site
 from app.domain.diff import diff
 from app.domain.map_state import MapState
+from app.errors import FieldError, Problem
 from app.notify.events import EventSettings
-from app.services import events
+from app.services import answers, events
 from app.services.diffs import first_after, reference_before
 from app.services.documents import alarm_doc, diff_doc
+from app.settings import Settings
+
+log = logging.getLogger(__name__)
+
+
+def fingerprint(request: dict[str, Any]) -> str:
+    """SHA-256 of a request's fields (keys sorted, None left out, times as UTC instants),
+    to tell a retry from a different request that reuses its idempotency key."""
+    canonical = {k: v.astimezone(UTC) if isinstance(v, datetime) else v
+                 for k, v in request.items() if v is not None}
+    return hashlib.sha256(orjson.dumps(canonical, option=orjson.OPT_SORT_KEYS)).hexdigest()
 
 
 def record(
     db: Session, site: Site, *, fired_at: datetime, source: str | None, kind: str | None,
     details: dict[str, Any] | None, idempotency_key: str | None,
-    notify: EventSettings | None = None,
+    notify: EventSettings | None = None, request_hash: str | None = None,
+    key_location: str = "header.idempotency-key",
 ) -> tuple[Alarm, bool]:
     """Store the alarm (or find the one with the same key) and emit ``patrol.requested``;
-    answer it at once if its patrol is already in."""
+    answer it at once if its patrol is already in.
+
+    A key seen before with the same ``request_hash`` returns that alarm (``False``: not
+    created); with another one it is a 422 naming ``key_location``.
+    """
     notify = notify or EventSettings()
     sites.serialise_writes(db, site.id)
     if idempotency_key:
         existing = alarms.by_idempotency_key(db, site.id, idempotency_key)
         if existing is not None:
+            if (request_hash is not None and existing.request_hash is not None
+                    and existing.request_hash != request_hash):
+                raise Problem(
+                    422, "idempotency-key-reused", "Idempotency key reused",
+                    f"{key_location}: this key was used for a different alarm",
+                    [FieldError(key_location, "key already used for another alarm",
+                                "idempotency_key_reused")],
+                )
             return existing, False
     reference = reference_before(db, site.id, fired_at)
     alarm = alarms.add(
         db, site_id=site.id, fired_at=fired_at, source=source, kind=kind, details=details,
         idempotency_key=idempotency_key,
-        reference_session_id=reference.id if reference else None,
+        reference_session_id=reference.id if reference else None, request_hash=request_hash,
     )
     events.patrol_requested(db, notify, alarm, reference)
     answer_waiting(db, site.id, notify)
@@ -48,16 +84,14 @@ def record(
 
 
 def answer_waiting(db: Session, site_id: str, notify: EventSettings | None = None) -> int:
-    """Answer every waiting alarm of the site whose patrol has finished, and emit
-    ``alarm.answered`` for each."""
+    """Answer every open (waiting or unanswered) alarm of the site whose patrol has
+    finished, and emit ``alarm.answered`` for each."""
     notify = notify or EventSettings()
     site = sites.get(db, site_id)
     if site is None:
         return 0
     answered = 0
-    for alarm in alarms.for_site(db, site_id):
-        if alarm.status != alarms.WAITING:
-            continue
+    for alarm in alarms.open_for_site(db, site_id):
         patrol = first_after(db, site_id, alarm.fired_at)
         if patrol is None:
             continue
@@ -71,6 +105,8 @@ def answer_waiting(db: Session, site_id: str, notify: EventSettings | None = Non
         answer = diff_doc(site_id, reference or patrol, patrol, d)
         if reference is None:
             answer["from"] = None
+        answers.rank_answer(answer, answers.belief(db, reference, before))
+        answer["summary"] = answers.summary(answer, notify.zone, alarm.fired_at)
         alarm.reference_session_id = reference.id if reference else None
         alarm.answer_session_id = patrol.id
         alarm.answer = answer
@@ -80,6 +116,29 @@ def answer_waiting(db: Session, site_id: str, notify: EventSettings | None = Non
         answered += 1
     db.flush()
     return answered
+
+
+def expire_unanswered(database: Database, settings: Settings,
+                      now: datetime | None = None) -> int:
+    """Mark the alarms still waiting ``alarm_answer_timeout_seconds`` after they fired
+    (and were recorded: an alarm reported late still gives its patrol the full time)
+    ``unanswered``, and emit ``alarm.unanswered`` once for each. A periodic task of the
+    notification dispatcher (``app.runtime``); safe to run in several processes."""
+    now = now or utcnow()
+    cutoff = now - timedelta(seconds=settings.alarm_answer_timeout_seconds)
+    notify = EventSettings.from_settings(settings)
+    expired = 0
+    with database.writing() as db:
+        for alarm in alarms.overdue(db, cutoff):
+            if not alarms.mark_unanswered(db, alarm, now):
+                continue
+            reference = sessions.get(db, alarm.site_id, alarm.reference_session_id or "")
+            events.alarm_unanswered(db, notify, alarm, reference)
+            expired += 1
+    if expired:
+        log.info("%d alarm(s) unanswered after %.0f s", expired,
+                 settings.alarm_answer_timeout_seconds)
+    return expired
 
 
 def document(db: Session, alarm: Alarm) -> dict[str, Any]:

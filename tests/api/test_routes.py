@@ -490,7 +490,12 @@ def test_alarm_waits_for_its_patrol_then_is_answered(server: TestClient, site: s
                           headers=H).json()
     assert answer["from"]["id"] == first["id"]
     assert answer["to"]["id"] == patrol["id"]
-    assert answer["changes"] == expected["changes"]
+    # the diff document, ranked by surprise, each change with its score and landmark
+    def key(c: dict[str, Any]) -> str:
+        return str(c["object_id"])
+
+    assert sorted(({k: v for k, v in c.items() if k not in ("surprise", "near")}
+                   for c in answer["changes"]), key=key) == sorted(expected["changes"], key=key)
     assert answer["counts"] == expected["counts"]
     assert [(c["type"], c["label"]) for c in answer["changes"]] == [("missing", "laptop")]
     assert shown["source"] == "door" and shown["kind"] == "intrusion"

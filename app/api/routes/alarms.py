@@ -28,6 +28,9 @@ def post_alarm(
         # an empty key is no key (it would otherwise be stored and then collide)
         idempotency_key=idempotency_key or body.event_id or None,
         notify=EventSettings.from_settings(settings),
+        # a reused key with another body is a 422, not the other alarm
+        request_hash=alarms.fingerprint(body.model_dump()),
+        key_location="header.idempotency-key" if idempotency_key else "body.event_id",
     )
     return JSON({"alarm": alarms.document(db, alarm)}, status_code=202,
                 headers={"Location": f"/api/v1/sites/{site}/alarms/{alarm.id}",
