@@ -6,6 +6,7 @@ from fastapi import APIRouter, Header
 
 from app.api.deps import PrincipalDep, ReadDB, SettingsDep, SiteSlug, WriteDB, visible_site
 from app.api.responses import JSON
+from app.api.routes import alarm_hooks
 from app.api.schemas import PROBLEMS, AlarmCreated, AlarmIn, AlarmOut
 from app.db import alarms as alarm_repo
 from app.errors import not_found
@@ -13,6 +14,8 @@ from app.notify.events import EventSettings
 from app.services import alarms
 
 router = APIRouter(prefix="/api/v1", tags=["alarms"], responses=PROBLEMS)
+# the secret alarm URLs are alarms too (and so need no line of their own in app.py)
+router.include_router(alarm_hooks.router)
 
 
 @router.post("/sites/{site}/alarms", status_code=202, response_model=AlarmCreated,
