@@ -19,6 +19,9 @@ class Settings(BaseSettings):
     admin_token: str | None = None
     detector_model: Path | None = None
     mqtt_url: str | None = None
+    mqtt_topic_prefix: str = "objmap"
+    mqtt_discovery_prefix: str = "homeassistant"
+    mqtt_timeout_seconds: float = Field(10.0, gt=0)
     webhook_allow: str = ""
     timezone: str = "UTC"
     move_threshold: float = Field(0.3, gt=0)
