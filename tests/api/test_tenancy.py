@@ -77,10 +77,13 @@ class Tenant:
     object_id: str
     alarm_id: str
     object_ids: list[str] = field(default_factory=list)
+    hook_id: str = ""
+    hook_secret: str = ""
 
     def ids(self) -> dict[str, str]:
         return {"site": self.site, "token_id": self.token_id, "session_id": self.session_id,
-                "job_id": self.job_id, "object_id": self.object_id, "alarm_id": self.alarm_id}
+                "job_id": self.job_id, "object_id": self.object_id, "alarm_id": self.alarm_id,
+                "hook_id": self.hook_id}
 
 
 @dataclass
@@ -92,6 +95,13 @@ class World:
 
 def make_token(client: TestClient, site: str, name: str = "robot") -> dict[str, Any]:
     r = client.post(f"{API}/sites/{site}/tokens", json={"name": name}, headers=ADMIN_HEADERS)
+    assert r.status_code == 201, r.text
+    return r.json()
+
+
+def make_hook(client: TestClient, site: str, name: str = "ha") -> dict[str, Any]:
+    r = client.post(f"{API}/sites/{site}/alarm-hooks", json={"name": name},
+                    headers=ADMIN_HEADERS)
     assert r.status_code == 201, r.text
     return r.json()
 
@@ -116,9 +126,11 @@ def make_tenant(client: TestClient, site: str) -> Tenant:
                         json={"fired_at": "2026-12-01T12:00:00Z", "source": "door"})
     assert alarm.status_code == 202, alarm.text
     ids = sorted((o["id"] for o in objects), key=int)
+    hook = make_hook(client, site)
     return Tenant(site=site, token=token["token"], token_id=token["id"],
                   session_id=out["session"]["id"], job_id=out["job"]["id"],
-                  object_id=ids[-1], alarm_id=alarm.json()["alarm"]["id"], object_ids=ids)
+                  object_id=ids[-1], alarm_id=alarm.json()["alarm"]["id"], object_ids=ids,
+                  hook_id=hook["id"], hook_secret=hook["secret"])
 
 
 @pytest.fixture(scope="module", params=["sqlite", "postgresql"])
@@ -187,6 +199,14 @@ CASES: dict[tuple[str, str], Case] = {
         202, 202, lambda ids: {"json": {"fired_at": "2026-12-03T10:00:00Z"}}),
     ("GET", "/api/v1/sites/{site}/alarms"): Case(200, 200),
     ("GET", "/api/v1/sites/{site}/alarms/{alarm_id}"): Case(200, 200),
+    ("POST", "/api/v1/sites/{site}/alarm-hooks"): Case(
+        201, 201, lambda ids: {"json": {"name": "x"}}),
+    ("GET", "/api/v1/sites/{site}/alarm-hooks"): Case(200, 200),
+    ("DELETE", "/api/v1/sites/{site}/alarm-hooks/{hook_id}"): Case(204, 204),
+}
+
+SECRET_URLS = {  # under /api/v1 without a token: the secret in the path is the credential
+    ("POST", "/api/v1/hooks/alarm/{secret}"),
 }
 
 IDS_IN_QUERY = {"graph": ["session"], "diff": ["from", "to"]}
@@ -216,7 +236,7 @@ def assert_no_leak(world: World, r: Any) -> None:
     """Nothing of B's in an answer to A (no id, no token) but what A itself sent."""
     sent = str(r.request.url) + r.request.content.decode(errors="replace")
     for secret in (world.b.session_id, world.b.job_id, world.b.alarm_id, world.b.token,
-                   world.b.token_id):
+                   world.b.token_id, world.b.hook_id, world.b.hook_secret):
         assert secret not in r.text or secret in sent, (secret, r.text)
 
 
@@ -228,6 +248,8 @@ def test_every_route_keeps_sites_apart(world: World, method: str, path: str) -> 
             pytest.fail(f"{method} {path} is outside {API}: add it to PUBLIC or give it a case")
         assert client.request(method, path).status_code == 200
         return
+    if (method, path) in SECRET_URLS:
+        return  # see test_alarm_hook_raises_alarms_of_its_own_site_only
     case = CASES.get((method, path))
     if case is None:
         pytest.fail(f"{method} {path} has no tenancy case: add one to CASES")
@@ -249,6 +271,7 @@ def test_every_route_keeps_sites_apart(world: World, method: str, path: str) -> 
     b_ids = b.ids()
     if method == "DELETE":
         b_ids["token_id"] = make_token(client, "b", "throwaway")["id"]
+        b_ids["hook_id"] = make_hook(client, "b", "throwaway")["id"]
     r = call(client, method, path, b_ids, ADMIN_HEADERS, case)
     assert r.status_code == case.admin, r.text
 
@@ -279,8 +302,32 @@ def test_every_route_keeps_sites_apart(world: World, method: str, path: str) -> 
 
 
 def test_every_case_is_a_route() -> None:
-    stale = set(CASES) - set(ROUTES)
+    stale = (set(CASES) | SECRET_URLS) - set(ROUTES)
     assert not stale, f"cases for routes the app does not have: {sorted(stale)}"
+
+
+def test_alarm_hook_raises_alarms_of_its_own_site_only(world: World) -> None:
+    """A hook's secret raises an alarm in its site; no token, nor another site's secret,
+    opens it; the site's hooks are listed to its own token only."""
+    client, a, b = world.client, world.a, world.b
+    hook = make_hook(client, "a", "hall")
+    before = {x["id"] for x in client.get(f"{API}/sites/b/alarms", headers=ADMIN_HEADERS).json()}
+    r = client.post(f"{API}/hooks/alarm/{hook['secret']}", json={"source": "hall"})
+    assert r.status_code == 202, r.text
+    alarm_id = r.json()["alarm"]["id"]
+    assert r.headers["location"] == f"{API}/sites/a/alarms/{alarm_id}"
+    shown = client.get(f"{API}/sites/a/alarms/{alarm_id}", headers=bearer(a.token)).json()
+    assert shown["source"] == "hall"
+    assert_not_found(client.get(f"{API}/sites/b/alarms/{alarm_id}", headers=bearer(b.token)))
+    after = {x["id"] for x in client.get(f"{API}/sites/b/alarms", headers=ADMIN_HEADERS).json()}
+    assert after == before
+    # a bearer token is no secret, and does not make a wrong secret right
+    for headers in ({}, bearer(a.token), ADMIN_HEADERS):
+        assert_not_found(client.post(f"{API}/hooks/alarm/{a.token}", headers=headers))
+    listed = client.get(f"{API}/sites/a/alarm-hooks", headers=bearer(a.token)).json()
+    assert hook["id"] in {h["id"] for h in listed}
+    assert b.hook_id not in {h["id"] for h in listed}
+    assert hook["secret"] not in str(listed)
 
 
 def test_b_is_not_visible_to_a(world: World) -> None:
