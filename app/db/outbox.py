@@ -9,10 +9,13 @@ expire and the delivery is sent again with the same event id (at least once).
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any
 
+from sqlalchemy import event as orm_event
 from sqlalchemy import func, or_, select, update
 from sqlalchemy.orm import Session
 
@@ -38,6 +41,43 @@ class Due:
     payload: dict[str, Any]
 
 
+_EMITTED = "objmap.outbox.emitted"
+_listeners: list[Callable[[], None]] = []
+_listeners_lock = threading.Lock()
+
+
+def on_commit(callback: Callable[[], None]) -> Callable[[], None]:
+    """Call ``callback`` after each commit in this process that made deliveries due (an
+    event emitted, a delivery replayed), so that a dispatcher need not wait for its next
+    poll. Returns the function that unregisters it."""
+    with _listeners_lock:
+        _listeners.append(callback)
+
+    def remove() -> None:
+        with _listeners_lock:
+            if callback in _listeners:
+                _listeners.remove(callback)
+    return remove
+
+
+def _due_on_commit(db: Session) -> None:
+    db.info[_EMITTED] = True
+
+
+@orm_event.listens_for(Session, "after_commit")
+def _after_commit(db: Session) -> None:
+    if db.info.pop(_EMITTED, False):
+        with _listeners_lock:
+            callbacks = list(_listeners)
+        for callback in callbacks:
+            callback()
+
+
+@orm_event.listens_for(Session, "after_rollback")
+def _after_rollback(db: Session) -> None:
+    db.info.pop(_EMITTED, None)
+
+
 def emit(db: Session, site_id: str, event_type: str, data: dict[str, Any], *,
          mqtt: bool) -> Event:
     """Write an event and one delivery per interested channel, in the caller's transaction."""
@@ -60,6 +100,8 @@ def emit(db: Session, site_id: str, event_type: str, data: dict[str, Any], *,
             created_at=now, delivered_at=None,
         ))
     db.flush()
+    if targets:
+        _due_on_commit(db)
     return event
 
 
@@ -104,6 +146,8 @@ def settle(db: Session, delivery_id: str, worker: str, *, delivered: bool,
     still logs its attempt but leaves the delivery to its new holder.
     """
     now = utcnow()
+    if db.scalar(select(Delivery.id).where(Delivery.id == delivery_id)) is None:
+        return  # removed with its subscription while it was being sent
     db.add(DeliveryAttempt(id=new_id(), delivery_id=delivery_id, attempted_at=now,
                            status_code=status_code, error=error, duration_ms=duration_ms))
     values: dict[str, Any] = {
@@ -142,7 +186,17 @@ def replay(db: Session, delivery_id: str) -> Delivery | None:
     delivery.locked_by = delivery.locked_until = None
     delivery.attempts = 0
     db.flush()
+    _due_on_commit(db)
     return delivery
+
+
+def release_leases(db: Session) -> int:
+    """Free every lease (at the start of the only dispatcher of an SQLite database: the
+    leases left are those of a process that died)."""
+    result = db.execute(update(Delivery).where(Delivery.status == PENDING,
+                                               Delivery.locked_until.is_not(None))
+                        .values(locked_by=None, locked_until=None))
+    return int(result.rowcount)  # type: ignore[attr-defined]
 
 
 def retry_now(db: Session, channel: str) -> int:
@@ -170,7 +224,7 @@ def for_webhook(db: Session, webhook_id: str, limit: int = 100) -> list[tuple[De
         select(Delivery, Event).join(Event, Event.id == Delivery.event_id)
         .where(Delivery.webhook_id == webhook_id)
         .order_by(Delivery.created_at.desc(), Delivery.id).limit(limit)
-    ).tuples()]
+    )]
 
 
 def attempts_of(db: Session, delivery_id: str) -> list[DeliveryAttempt]:
