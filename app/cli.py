@@ -126,10 +126,15 @@ def worker_command(
             pass
         return
     console.print(f"worker {w.name} on {database.engine.url.render_as_string()}")
+    from app.runtime import build_dispatcher, start_dispatcher
+
+    notifier = start_dispatcher(build_dispatcher(database, settings))
     try:
         w.run_forever()
     except KeyboardInterrupt:
         w.stop()
+    finally:
+        notifier.stop()
 
 
 @cli.command()

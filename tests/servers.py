@@ -37,6 +37,7 @@ class Server:
         self.log: IO[bytes] | None = None
         self.port = 0
         self.starts = 0
+        self.env: dict[str, str] = {}  # more OBJMAP_* settings for the next starts
 
     @property
     def base_url(self) -> str:
@@ -58,6 +59,7 @@ class Server:
             "OBJMAP_WORKER_POLL_SECONDS": "0.1",
             "PYTHONUNBUFFERED": "1",
         })
+        env.update(self.env)
         args = [str(OBJMAP), "serve", "--host", "127.0.0.1", "--port", str(self.port)]
         if not worker:
             args.append("--no-worker")

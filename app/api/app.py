@@ -15,8 +15,9 @@ from app import __version__
 from app.api import problems
 from app.api.body_limit import BodyLimit
 from app.api.deps import reject_nul
-from app.api.routes import alarms, diffs, health, objects, sessions, sites
+from app.api.routes import alarms, diffs, health, objects, sessions, sites, webhooks
 from app.db.database import Database
+from app.runtime import build_dispatcher, start_dispatcher
 from app.settings import Settings
 from app.worker import Worker
 
@@ -41,15 +42,19 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
         # objects built at start-up live as long as the process: keep them out of the
         # collector's scans, which otherwise set the tail latency of large responses
         gc.freeze()
-        worker = thread = None
+        worker = thread = notifier = None
         if settings.in_process_worker:
             worker = Worker(database, settings)
             worker.recover()  # fails here, loudly, if another process runs the worker
             app.state.worker = worker
             thread = worker.start_thread()
+            # the outbox's deliveries, beside the worker (objmap worker runs its own)
+            notifier = start_dispatcher(build_dispatcher(database, settings))
         try:
             yield
         finally:
+            if notifier is not None:
+                await run_in_threadpool(notifier.stop, SHUTDOWN_SECONDS)
             if worker is not None and thread is not None:
                 worker.stop()
                 # let a job in progress finish before the database goes away under it
@@ -68,6 +73,6 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     app.state.worker = None
     app.add_middleware(BodyLimit, limit=MAX_BODY_BYTES)
     problems.install(app)
-    for module in (health, sites, sessions, objects, diffs, alarms):
+    for module in (health, sites, sessions, objects, diffs, alarms, webhooks):
         app.include_router(module.router, dependencies=[Depends(reject_nul)])
     return app

@@ -23,7 +23,7 @@ from app.worker import worker_name
 
 log = logging.getLogger(__name__)
 
-Periodic = Callable[[Database], None]
+Periodic = Callable[[Database], object]  # a task may return what it did (a count)
 
 
 class Dispatcher:

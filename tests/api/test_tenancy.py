@@ -77,12 +77,15 @@ class Tenant:
     object_id: str
     alarm_id: str
     object_ids: list[str] = field(default_factory=list)
+    webhook_id: str = ""
+    delivery_id: str = ""
     hook_id: str = ""
     hook_secret: str = ""
 
     def ids(self) -> dict[str, str]:
         return {"site": self.site, "token_id": self.token_id, "session_id": self.session_id,
                 "job_id": self.job_id, "object_id": self.object_id, "alarm_id": self.alarm_id,
+                "webhook_id": self.webhook_id, "delivery_id": self.delivery_id,
                 "hook_id": self.hook_id}
 
 
@@ -97,6 +100,17 @@ def make_token(client: TestClient, site: str, name: str = "robot") -> dict[str, 
     r = client.post(f"{API}/sites/{site}/tokens", json={"name": name}, headers=ADMIN_HEADERS)
     assert r.status_code == 201, r.text
     return r.json()
+
+
+# nothing listens there: deliveries fail and are retried, which is all these tests need
+HOOK_URL = "http://127.0.0.1:9/hook"
+
+
+def make_webhook(client: TestClient, site: str) -> str:
+    r = client.post(f"{API}/sites/{site}/webhooks", json={"url": HOOK_URL},
+                    headers=ADMIN_HEADERS)
+    assert r.status_code == 201, r.text
+    return str(r.json()["id"])
 
 
 def make_hook(client: TestClient, site: str, name: str = "ha") -> dict[str, Any]:
@@ -122,14 +136,19 @@ def make_tenant(client: TestClient, site: str) -> Tenant:
     out = upload(client, site, manifest(objects=OBJECTS[site], start=START, name=f"{site} 1"))
     objects = client.get(f"{API}/sites/{site}/objects", headers=ADMIN_HEADERS).json()
     assert len(objects) == len(OBJECTS[site]), objects
+    webhook_id = make_webhook(client, site)
     alarm = client.post(f"{API}/sites/{site}/alarms", headers=ADMIN_HEADERS,
                         json={"fired_at": "2026-12-01T12:00:00Z", "source": "door"})
     assert alarm.status_code == 202, alarm.text
+    deliveries = client.get(f"{API}/sites/{site}/webhooks/{webhook_id}/deliveries",
+                            headers=ADMIN_HEADERS).json()
+    assert deliveries, "the alarm's patrol.requested event has a delivery"
     ids = sorted((o["id"] for o in objects), key=int)
     hook = make_hook(client, site)
     return Tenant(site=site, token=token["token"], token_id=token["id"],
                   session_id=out["session"]["id"], job_id=out["job"]["id"],
                   object_id=ids[-1], alarm_id=alarm.json()["alarm"]["id"], object_ids=ids,
+                  webhook_id=webhook_id, delivery_id=deliveries[0]["id"],
                   hook_id=hook["id"], hook_secret=hook["secret"])
 
 
@@ -138,7 +157,7 @@ def world(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFacto
           postgres_available: bool) -> Iterator[World]:
     tmp = tmp_path_factory.mktemp(f"tenancy-{request.param}")
     with migrated_database(request.param, tmp, postgres_available) as url, \
-            serve(tmp, url) as client:
+            serve(tmp, url, webhook_allow="127.0.0.1") as client:
         a, b = make_tenant(client, "a"), make_tenant(client, "b")
         # B's chosen object is one that A does not have, so that /sites/a/objects/{id}
         # cannot answer with an object of A's by coincidence
@@ -203,6 +222,15 @@ CASES: dict[tuple[str, str], Case] = {
         201, 201, lambda ids: {"json": {"name": "x"}}),
     ("GET", "/api/v1/sites/{site}/alarm-hooks"): Case(200, 200),
     ("DELETE", "/api/v1/sites/{site}/alarm-hooks/{hook_id}"): Case(204, 204),
+    ("POST", "/api/v1/sites/{site}/webhooks"): Case(
+        201, 201, lambda ids: {"json": {"url": HOOK_URL}}),
+    ("GET", "/api/v1/sites/{site}/webhooks"): Case(200, 200),
+    ("GET", "/api/v1/sites/{site}/webhooks/{webhook_id}"): Case(200, 200),
+    ("DELETE", "/api/v1/sites/{site}/webhooks/{webhook_id}"): Case(204, 204),
+    ("POST", "/api/v1/sites/{site}/webhooks/{webhook_id}/rotate"): Case(200, 200),
+    ("GET", "/api/v1/sites/{site}/webhooks/{webhook_id}/deliveries"): Case(200, 200),
+    ("POST", "/api/v1/sites/{site}/webhooks/{webhook_id}/deliveries/{delivery_id}/replay"):
+        Case(202, 202),
 }
 
 SECRET_URLS = {  # under /api/v1 without a token: the secret in the path is the credential
@@ -236,7 +264,8 @@ def assert_no_leak(world: World, r: Any) -> None:
     """Nothing of B's in an answer to A (no id, no token) but what A itself sent."""
     sent = str(r.request.url) + r.request.content.decode(errors="replace")
     for secret in (world.b.session_id, world.b.job_id, world.b.alarm_id, world.b.token,
-                   world.b.token_id, world.b.hook_id, world.b.hook_secret):
+                   world.b.token_id, world.b.webhook_id, world.b.delivery_id,
+                   world.b.hook_id, world.b.hook_secret):
         assert secret not in r.text or secret in sent, (secret, r.text)
 
 
@@ -262,8 +291,11 @@ def test_every_route_keeps_sites_apart(world: World, method: str, path: str) -> 
         assert r.headers["content-type"].startswith("application/problem+json")
         assert r.headers["www-authenticate"].startswith("Bearer")
 
-    # A's token on A's own resources works
-    r = call(client, method, path, a.ids(), bearer(a.token), case)
+    # A's token on A's own resources works (deleting a throwaway subscription)
+    a_ids = a.ids()
+    if method == "DELETE" and "webhook_id" in path_params(path):
+        a_ids["webhook_id"] = make_webhook(client, "a")
+    r = call(client, method, path, a_ids, bearer(a.token), case)
     assert r.status_code == case.own, r.text
     assert_no_leak(world, r)
 
@@ -272,6 +304,7 @@ def test_every_route_keeps_sites_apart(world: World, method: str, path: str) -> 
     if method == "DELETE":
         b_ids["token_id"] = make_token(client, "b", "throwaway")["id"]
         b_ids["hook_id"] = make_hook(client, "b", "throwaway")["id"]
+        b_ids["webhook_id"] = make_webhook(client, "b")
     r = call(client, method, path, b_ids, ADMIN_HEADERS, case)
     assert r.status_code == case.admin, r.text
 
