@@ -8,10 +8,11 @@ its alarms, ``/objects`` and ``/movability`` are then scored with ``app.evaluati
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import tempfile
 import time
-from datetime import datetime
+from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +24,7 @@ from app.db import sessions as session_repo
 from app.db.database import Database
 from app.db.migrate import upgrade
 from app.evaluation import score_movability, score_pairs, score_static
-from app.services import alarms, ingest, maps
+from app.services import alarms, answers, ingest, maps
 from app.services.diffs import diff_between
 from app.settings import Settings
 from app.worker import Worker
@@ -115,7 +116,9 @@ def _round(value: float) -> float | None:
 
 def _alarms(db: Any, site: Any, folder: Path, index: dict[str, Any],
             ids: list[str]) -> list[dict[str, Any]]:
-    """Post each scenario alarm and check its answer names every taken item as missing."""
+    """Post each scenario alarm and check its answer names every taken item as missing,
+    ranked above the answer's moves and above the ordinary moves of the day (the moves
+    between the patrols of the 24 hours before the alarm, scored the same way)."""
     truth_path = folder / "gt" / "alarms.json"
     truth = {a["id"]: a for a in _load(truth_path)} if truth_path.exists() else {}
     gt_sessions = _load(folder / "gt" / "sessions.json")
@@ -127,21 +130,50 @@ def _alarms(db: Any, site: Any, folder: Path, index: dict[str, Any],
         answer = alarm.answer or {}
         missing = [c for c in answer.get("changes", []) if c["type"] == "missing"]
         taken = truth.get(spec["id"], {}).get("taken", [])
-        found = 0
+        found: list[dict[str, Any]] = []
         instances = _instances(gt_sessions, spec["reference_session"])
         for gt_id in taken:
             inst = instances.get(gt_id)
             if inst is None:
                 continue
-            if any(c["label"] == inst["label"] and _dist(c["before"]["position"],
-                                                          inst["position"]) <= 0.5
-                   for c in missing):
-                found += 1
-        out.append({"id": spec["id"], "status": alarm.status, "taken": len(taken),
-                    "taken_reported_missing": found,
-                    "answer_session_is_expected": alarm.answer_session_id == ids[
-                        spec["answer_session"]]})
+            match = next((c for c in missing if c["label"] == inst["label"] and _dist(
+                c["before"]["position"], inst["position"]) <= 0.5), None)
+            if match is not None:
+                found.append(match)
+        changes = answer.get("changes", [])
+        rank = {id(c): i for i, c in enumerate(changes)}
+        answer_moves = [rank[id(c)] for c in changes if c["type"] == "moved"]
+        day = _moves_of_the_day(db, site, fired)
+        taken_surprise = min((c.get("surprise") or 0.0 for c in found), default=None)
+        out.append({
+            "id": spec["id"], "status": alarm.status, "taken": len(taken),
+            "taken_reported_missing": len(found),
+            "answer_session_is_expected": alarm.answer_session_id == ids[
+                spec["answer_session"]],
+            "taken_min_surprise": taken_surprise,
+            "moves_of_the_day": len(day),
+            "moves_of_the_day_max_surprise": max(day, default=None),
+            "taken_ranked_above_moves": bool(found) and all(
+                rank[id(c)] < r for c in found for r in answer_moves) and all(
+                (c.get("surprise") or 0.0) > m for c in found for m in day),
+            "summary": answer.get("summary"),
+        })
     return out
+
+
+def _moves_of_the_day(db: Any, site: Any, fired: datetime) -> list[float]:
+    """Surprise of every move between consecutive patrols that started in the 24 hours
+    before ``fired``."""
+    finished = session_repo.in_time_order(db, site.id, ("processed",))
+    day = [s for s in finished if fired - timedelta(days=1) <= s.started_at < fired]
+    scores: list[float] = []
+    for before, after in itertools.pairwise([s for s in finished if s.started_at < fired]):
+        if after not in day:
+            continue
+        doc = diff_between(db, site, before, after)
+        moves = [c for c in doc["changes"] if c["type"] == "moved"]
+        scores += [c["surprise"] for c in answers.ranked(moves, answers.belief(db, before))]
+    return scores
 
 
 def _instances(gt_sessions: Any, session_index: int) -> dict[Any, dict[str, Any]]:
@@ -169,4 +201,7 @@ def _show(console: Console, report: dict[str, Any]) -> None:
     for a in report["alarms"]:
         table.add_row(f"alarm {a['id']}",
                       f"{a['status']}, {a['taken_reported_missing']}/{a['taken']} taken found")
+        table.add_row("  taken above the day's moves",
+                      f"{'yes' if a['taken_ranked_above_moves'] else 'NO'} "
+                      f"({a['taken_min_surprise']} vs {a['moves_of_the_day_max_surprise']} bits)")
     console.print(table)

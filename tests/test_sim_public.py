@@ -37,3 +37,8 @@ def test_alarm_answer_lists_the_taken_items() -> None:
     assert alarm["answer_session_is_expected"]
     assert alarm["taken"] == 3
     assert alarm["taken_reported_missing"] == alarm["taken"]
+    # ranked by surprise: every taken item above the answer's moves and above every
+    # ordinary move of the day before the alarm
+    assert alarm["moves_of_the_day"] > 0
+    assert alarm["taken_ranked_above_moves"], alarm
+    assert alarm["summary"].startswith("Missing since 19:30: "), alarm["summary"]
