@@ -353,9 +353,9 @@ def _ingest_breakdown(service: Service, site: str, body: bytes, work: Path
     from app.db import sessions
     from app.db.ids import new_id
     from app.db.models import DetectionRecord, Site
-    from app.manifest import SessionManifest, consistency_issues
+    from app.manifest import SessionManifest
+    from app.manifest_columns import consistency_issues, model_columns
     from app.services import ingest
-    from app.session_arrays import from_manifest
 
     steps: dict[str, float] = {}
 
@@ -371,10 +371,12 @@ def _ingest_breakdown(service: Service, site: str, body: bytes, work: Path
     model = clock("SessionManifest.model_validate",
                   functools.partial(SessionManifest.model_validate, parsed))
     del parsed
-    clock("consistency_issues", lambda: consistency_issues(model))
-    arrays = clock("from_manifest (columns)", lambda: from_manifest(model))
-    staged = clock("ingest.stage: all of the above + capability checks",
+    columns = clock("model_columns (columns)", functools.partial(model_columns, model))
+    del model
+    clock("consistency_issues (on the columns)", lambda: consistency_issues(columns))
+    staged = clock("ingest.stage: read + parse + columns + consistency + capability checks",
                    lambda: ingest.stage(path, "application/json", service.settings))
+    arrays = staged.arrays
     with gc_paused():
         clock("ingest.stage again, cyclic GC paused (diagnostic)",
               lambda: ingest.stage(path, "application/json", service.settings))
@@ -387,14 +389,15 @@ def _ingest_breakdown(service: Service, site: str, body: bytes, work: Path
         clock("ingest.store again, cyclic GC paused (diagnostic)",
               lambda: ingest.store(service.database, site_record, staged, sha256=new_id(),
                                    idempotency_key=None, settings=service.settings))
-    empty = from_manifest(model.model_copy(update={"frames": []}))
+    empty = model_columns(SessionManifest.model_validate({**orjson.loads(body), "frames": []})
+                          ).arrays
 
     def holder() -> str:
         with service.database.writing() as db:
             sid = new_id()
             sessions.add(
                 db, session_id=sid, site_id=site, name="insert only", robot="bench",
-                started_at=model.started_at, ended_at=model.ended_at,
+                started_at=staged.header.started_at, ended_at=staged.header.ended_at,
                 uploaded_at=datetime.now(UTC), idempotency_key=None, content_sha256=sid,
                 source="json", arrays=empty,
             )

@@ -127,51 +127,11 @@ class SessionManifest(Strict):
     cloud: RelativePath | None = None
 
 
-
 @dataclass(frozen=True)
 class ManifestIssue:
-    """A problem at a path that the field types alone cannot see (cross-field checks)."""
+    """A problem at a path that the field types alone cannot see (cross-field checks and
+    capabilities, app.manifest_columns)."""
 
     location: str
     kind: str
     message: str
-
-
-def consistency_issues(manifest: SessionManifest) -> list[ManifestIssue]:
-    """Cross-field checks: time order, known cameras, 2D boxes inside their image."""
-    issues: list[ManifestIssue] = []
-    if manifest.ended_at < manifest.started_at:
-        issues.append(ManifestIssue("ended_at", "time_order", "ended_at is before started_at"))
-    previous = 0.0
-    duration = (manifest.ended_at - manifest.started_at).total_seconds()
-    for i, frame in enumerate(manifest.frames):
-        if frame.t < previous:
-            issues.append(ManifestIssue(
-                f"frames[{i}].t", "time_order",
-                f"time goes backwards: t = {frame.t} after {previous}",
-            ))
-        elif frame.t > duration + 1.0:
-            issues.append(ManifestIssue(
-                f"frames[{i}].t", "time_order",
-                f"t = {frame.t} s is after ended_at ({duration:.1f} s after started_at)",
-            ))
-        previous = max(previous, frame.t)
-        camera = manifest.cameras.get(frame.camera)
-        if camera is None:
-            issues.append(ManifestIssue(
-                f"frames[{i}].camera", "unknown_camera",
-                f"camera {frame.camera!r} is not in cameras",
-            ))
-            continue
-        for j, det in enumerate(frame.detections or ()):
-            if det.bbox is None:
-                continue
-            u0, v0, u1, v1 = det.bbox
-            if u0 < 0 or v0 < 0 or u1 > camera.width or v1 > camera.height:
-                issues.append(ManifestIssue(
-                    f"frames[{i}].detections[{j}].bbox", "bbox_outside_image",
-                    f"bbox {det.bbox} is outside the {camera.width}x{camera.height} image",
-                ))
-        if len(issues) >= 20:
-            break
-    return issues

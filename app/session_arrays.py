@@ -76,10 +76,9 @@ class SessionArrays:
         )
 
 
-def from_manifest(manifest: SessionManifest) -> SessionArrays:
-    """Columns of a validated manifest; labels normalised to COCO names."""
+def cameras_of(manifest: SessionManifest) -> tuple[tuple[str, ...], tuple[Camera, ...]]:
+    """The manifest's camera names, in their order, and their intrinsics."""
     names = tuple(manifest.cameras)
-    index = {name: i for i, name in enumerate(names)}
     cameras = tuple(
         Camera(
             width=c.width, height=c.height, fx=c.fx, fy=c.fy, cx=c.cx, cy=c.cy,
@@ -87,6 +86,17 @@ def from_manifest(manifest: SessionManifest) -> SessionArrays:
         )
         for c in manifest.cameras.values()
     )
+    return names, cameras
+
+
+def from_manifest(manifest: SessionManifest) -> SessionArrays:
+    """Columns of a validated manifest; labels normalised to COCO names.
+
+    A frame whose camera is not in ``cameras`` (a cross-field check the models leave to
+    app.manifest_columns.consistency_issues) gets camera index -1.
+    """
+    names, cameras = cameras_of(manifest)
+    index = {name: i for i, name in enumerate(names)}
     frames = manifest.frames
     det_frame: list[int] = []
     raw: list[str] = []
@@ -115,7 +125,7 @@ def from_manifest(manifest: SessionManifest) -> SessionArrays:
         camera_names=names,
         cameras=cameras,
         frame_t=np.array([f.t for f in frames], dtype=np.float64),
-        frame_camera=np.array([index[f.camera] for f in frames], dtype=np.int64),
+        frame_camera=np.array([index.get(f.camera, -1) for f in frames], dtype=np.int64),
         frame_position=np.array([f.pose.position for f in frames], dtype=np.float64).reshape(-1, 3),
         frame_orientation=np.array(
             [f.pose.orientation for f in frames], dtype=np.float64

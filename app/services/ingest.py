@@ -22,9 +22,16 @@ from app.db.ids import new_id, utcnow
 from app.db.models import Job, SessionRecord, Site
 from app.errors import FieldError, Problem, invalid, unstorable
 from app.gcpause import collector_paused
-from app.manifest import SessionManifest, consistency_issues
+from app.manifest import ManifestIssue, SessionManifest
+from app.manifest_columns import (
+    ManifestColumns,
+    ManifestHeader,
+    capability_issues,
+    consistency_issues,
+    model_columns,
+)
 from app.services.bundles import Bundle, Limits, remove_tree
-from app.session_arrays import SessionArrays, from_manifest
+from app.session_arrays import SessionArrays
 from app.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -37,9 +44,9 @@ TAR_TYPES = ("application/x-tar", "application/gzip", "application/x-gzip",
 
 @dataclass(frozen=True)
 class Staged:
-    """A fully checked upload, not yet stored."""
+    """A fully checked upload, not yet stored: the manifest's header and its columns."""
 
-    manifest: SessionManifest
+    header: ManifestHeader
     arrays: SessionArrays
     source: str
     bundle: Bundle | None
@@ -97,12 +104,13 @@ def _loads(raw: bytes) -> tuple[Any, bool]:
         return data, True
 
 
-def parse_manifest(raw: bytes) -> SessionManifest:
-    """The validated manifest, or a problem naming the first offending field.
+def parse_manifest(raw: bytes) -> ManifestColumns:
+    """The validated manifest as columns, or a problem naming the first offending field.
 
     A valid manifest is parsed straight from the bytes by pydantic (no intermediate dict:
     for 50 000 detections that saves building and freeing millions of objects). Anything
-    it refuses goes through the careful path below, which decides the answer.
+    it refuses, and anything inconsistent, goes through the careful path below, which
+    decides the answer.
     """
     if b"\\u0000" not in raw:
         try:
@@ -110,12 +118,15 @@ def parse_manifest(raw: bytes) -> SessionManifest:
         except ValidationError:
             pass
         else:
-            if not consistency_issues(manifest):
-                return manifest
+            columns = model_columns(manifest)
+            if not consistency_issues(columns):
+                return columns
     return _parse_carefully(raw)
 
 
-def _parse_carefully(raw: bytes) -> SessionManifest:
+def _parse_carefully(raw: bytes) -> ManifestColumns:
+    """pydantic on the parsed JSON (errors worded with field locations), then the columns
+    and their cross-field checks."""
     data, suspect = _loads(raw)
     if not isinstance(data, dict):
         raise invalid([FieldError("body", "the manifest must be a JSON object", "type")])
@@ -126,50 +137,22 @@ def _parse_carefully(raw: bytes) -> SessionManifest:
         manifest = SessionManifest.model_validate(data)
     except ValidationError as exc:
         raise _validation_problem(exc) from exc
-    issues = consistency_issues(manifest)
+    del data
+    columns = model_columns(manifest)
+    _raise_issues(consistency_issues(columns))
+    return columns
+
+
+def _raise_issues(issues: list[ManifestIssue]) -> None:
     if issues:
         raise invalid([FieldError(i.location, i.message, i.kind) for i in issues])
-    return manifest
 
 
-def _check_capabilities(manifest: SessionManifest, bundle: Bundle | None,
+def _check_capabilities(columns: ManifestColumns, bundle: Bundle | None,
                         settings: Settings) -> None:
     """Refuse what this server cannot process, naming the first frame that needs it."""
-    errors: list[FieldError] = []
-    files = bundle.entries if bundle else {}
-    for i, frame in enumerate(manifest.frames):
-        for name, path in (("rgb", frame.rgb), ("depth", frame.depth)):
-            if path is not None and bundle is not None and path not in files:
-                errors.append(FieldError(f"frames[{i}].{name}",
-                                         f"file {path!r} is not in the bundle", "missing_file"))
-        if frame.detections is None and frame.rgb is not None:
-            if settings.detector_model is None:
-                errors.append(FieldError(
-                    f"frames[{i}].detections",
-                    "this frame asks for server-side detection, but no detector is configured "
-                    "(OBJMAP_DETECTOR_MODEL)", "no_detector",
-                ))
-            else:
-                errors.append(FieldError(
-                    f"frames[{i}].detections",
-                    "server-side detection is not available in this version", "unsupported",
-                ))
-        for j, det in enumerate(frame.detections or ()):
-            if det.box3d is None:
-                where = f"frames[{i}].detections[{j}].box3d"
-                if frame.depth is None:
-                    errors.append(FieldError(where, "a 2D-only detection needs the frame's depth "
-                                             "image", "depth_required"))
-                else:
-                    errors.append(FieldError(where, "lifting 2D boxes with depth is not available "
-                                             "in this version; send box3d", "unsupported"))
-        if len(errors) >= 20:
-            break
-    if manifest.cloud is not None and bundle is not None and manifest.cloud not in files:
-        errors.append(FieldError("cloud", f"file {manifest.cloud!r} is not in the bundle",
-                                 "missing_file"))
-    if errors:
-        raise invalid(errors)
+    files = bundle.entries if bundle is not None else None
+    _raise_issues(capability_issues(columns, files, settings.detector_model is not None))
 
 
 def kind_of(content_type: str) -> str:
@@ -208,10 +191,10 @@ def _stage(path: Path, content_type: str, settings: Settings) -> Staged:
             settings.max_archive_entries, settings.max_manifest_bytes,
         ))
         raw = bundle.read_manifest()
-    manifest = parse_manifest(raw)
-    _check_capabilities(manifest, bundle, settings)
-    arrays = from_manifest(manifest)
-    return Staged(manifest, arrays, "json" if bundle is None else "bundle", bundle)
+    columns = parse_manifest(raw)
+    _check_capabilities(columns, bundle, settings)
+    return Staged(columns.header, columns.arrays, "json" if bundle is None else "bundle",
+                  bundle)
 
 
 def store(
@@ -241,7 +224,7 @@ def _store(
                 job = jobs.for_session(db, previous.id)
                 assert job is not None
                 return previous, job, False
-            m = staged.manifest
+            m = staged.header
             record = sessions.add(
                 db, session_id=session_id, site_id=site.id, name=m.name, robot=m.robot,
                 started_at=m.started_at, ended_at=m.ended_at, uploaded_at=utcnow(),
