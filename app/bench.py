@@ -354,7 +354,7 @@ def _ingest_breakdown(service: Service, site: str, body: bytes, work: Path
     from app.db.ids import new_id
     from app.db.models import DetectionRecord, Site
     from app.manifest import SessionManifest
-    from app.manifest_columns import consistency_issues, model_columns
+    from app.manifest_columns import consistency_issues, fast_columns, model_columns
     from app.services import ingest
 
     steps: dict[str, float] = {}
@@ -367,14 +367,21 @@ def _ingest_breakdown(service: Service, site: str, body: bytes, work: Path
 
     path = work / "manifest.json"
     path.write_bytes(body)
-    parsed = clock("orjson.loads", lambda: orjson.loads(body))
-    model = clock("SessionManifest.model_validate",
+    with gc_paused():  # as the fast path parses
+        parsed = clock("orjson.loads", lambda: orjson.loads(body))
+    del parsed
+    columns = clock("fast path: manifest_columns.fast_columns (orjson + header + columns)",
+                    lambda: fast_columns(body))
+    if columns is None:
+        raise RuntimeError("the benchmark manifest did not take the fast path")
+    clock("consistency_issues (on the columns)", lambda: consistency_issues(columns))
+    parsed = orjson.loads(body)
+    model = clock("careful path (comparison): SessionManifest.model_validate",
                   functools.partial(SessionManifest.model_validate, parsed))
     del parsed
-    columns = clock("model_columns (columns)", functools.partial(model_columns, model))
+    clock("careful path (comparison): model_columns", functools.partial(model_columns, model))
     del model
-    clock("consistency_issues (on the columns)", lambda: consistency_issues(columns))
-    staged = clock("ingest.stage: read + parse + columns + consistency + capability checks",
+    staged = clock("ingest.stage: read + fast path + consistency + capability checks",
                    lambda: ingest.stage(path, "application/json", service.settings))
     arrays = staged.arrays
     with gc_paused():

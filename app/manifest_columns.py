@@ -1,10 +1,18 @@
-"""A session manifest as columns, and the checks that run on the columns.
+"""A session manifest as columns, checked column by column: the fast path of an upload.
+
+Validating 50 000 detections one pydantic model at a time costs about a second; the same
+checks run on whole columns (a list comprehension to pull a field out of every frame or
+detection, a set of its types, then numpy) cost a tenth of that. ``fast_columns`` builds
+the columns of a manifest straight from ``orjson`` and checks them against what the
+models of app.manifest accept. It is a shortcut, never a judge: as soon as it meets
+anything it cannot vouch for (a bool or a numeric string where a number goes, a missing
+key, a value out of range, a label whose whitespace pydantic might strip differently) it
+answers None, and the careful path (pydantic, then ``model_columns``) decides, wording
+the error with its field location.
 
 The cross-field checks (time order, known cameras, 2D boxes inside their image) and the
-capability checks (files in the bundle, server-side detection, 2D-only detections) look at
-whole columns at once (numpy) rather than at one model per frame and detection, and name
-the same fields with the same messages as those per-frame checks did. Every way of
-building the columns of an upload shares them.
+capability checks (files in the bundle, server-side detection, 2D-only detections) run on
+the columns, so both paths share them and word them alike.
 """
 
 from __future__ import annotations
@@ -12,16 +20,30 @@ from __future__ import annotations
 from collections.abc import Callable, Container, Mapping
 from dataclasses import dataclass
 from datetime import datetime
+from itertools import chain
+from typing import Any
 
 import numpy as np
+import orjson
 from numpy.typing import NDArray
+from pydantic import ValidationError
 
+from app.domain.geometry import QUATERNION_TOLERANCE
+from app.domain.labels import normalise_label
+from app.gcpause import collector_paused
 from app.manifest import ManifestIssue, SessionManifest
-from app.session_arrays import IntArray, SessionArrays, from_manifest
+from app.session_arrays import FloatArray, IntArray, SessionArrays, cameras_of, from_manifest
 
 MAX_ISSUES = 20
 """After the frame that brings the issues to this many, the checks stop (as they did per
 frame on the models): an answer names the first problems, not ten thousand of them."""
+
+_NUMBER = frozenset({int, float})  # exactly: bool is an int to Python, not to the fast path
+_TEXT_OR_NULL = frozenset({str, type(None)})
+_LIST_OR_NULL = frozenset({list, type(None)})
+_DICT_OR_NULL = frozenset({dict, type(None)})
+_ASCII_SPACE = " \t\n\r\x0b\x0c"  # whitespace to both Python and pydantic's strip
+_QUATERNION_MARGIN = 1e-9  # norms this close to the tolerance are left to the models
 
 
 @dataclass(frozen=True)
@@ -54,11 +76,202 @@ class ManifestColumns:
     unknown_cameras: Mapping[int, str]
 
 
+class _Unsure(Exception):
+    """The fast path cannot vouch for the input: the careful path decides."""
+
+
+def _require(condition: bool | np.bool_) -> None:
+    if not condition:
+        raise _Unsure
+
+
+# ------------------------------------------------------------------ the careful path
+
+
 def model_columns(manifest: SessionManifest) -> ManifestColumns:
-    """The columns of a manifest that pydantic validated."""
+    """The columns of a manifest that pydantic validated (the careful path)."""
     unknown = {i: f.camera for i, f in enumerate(manifest.frames)
                if f.camera not in manifest.cameras}
     return ManifestColumns(ManifestHeader.of(manifest), from_manifest(manifest), unknown)
+
+
+# ------------------------------------------------------------------ the fast path
+
+
+def fast_columns(raw: bytes) -> ManifestColumns | None:
+    """The columns of the manifest ``raw``, or None when the careful path must decide.
+
+    Returns columns only for a manifest that ``SessionManifest.model_validate`` accepts,
+    and then exactly the columns ``model_columns`` builds from it. The cyclic collector is
+    paused: parsing allocates millions of acyclic objects (see app.gcpause).
+    """
+    with collector_paused():
+        try:
+            data = orjson.loads(raw)
+        except orjson.JSONDecodeError:
+            return None
+        return columns_of(data)
+
+
+def columns_of(data: Any) -> ManifestColumns | None:
+    """The columns of a parsed manifest (JSON values: dict, list, str, int, float, bool,
+    None), or None when the careful path must decide; as ``fast_columns``."""
+    try:
+        return _columns(data)
+    except _Unsure:
+        return None
+
+
+def _columns(data: Any) -> ManifestColumns:
+    _require(type(data) is dict)
+    frames = data.get("frames")
+    _require(type(frames) is list)
+    try:  # everything but the frames, by the models themselves
+        head = SessionManifest.model_validate({**data, "frames": []})
+    except ValidationError as exc:
+        raise _Unsure from exc
+    _require(set(map(type, frames)) <= {dict})
+    names, cameras = cameras_of(head)
+    frame_camera, unknown = _camera_index(_texts([f.get("camera") for f in frames], 64), names)
+    detections = [f.get("detections") for f in frames]
+    _require(set(map(type, detections)) <= _LIST_OR_NULL)
+    counts = [len(d) if d is not None else 0 for d in detections]
+    dets = list(chain.from_iterable(d for d in detections if d))
+    _require(_all_dicts(dets))
+    position, orientation = _poses([f.get("pose") for f in frames])
+    t = _numbers([f.get("t") for f in frames])
+    _require((t >= 0).all())
+    raw_labels, labels = _labels([d.get("label") for d in dets])
+    arrays = SessionArrays(
+        camera_names=names,
+        cameras=cameras,
+        frame_t=t,
+        frame_camera=frame_camera,
+        frame_position=position,
+        frame_orientation=orientation,
+        frame_rgb=_optional_texts([f.get("rgb") for f in frames], 512),
+        frame_depth=_optional_texts([f.get("depth") for f in frames], 512),
+        frame_detected=np.array([d is not None for d in detections], dtype=bool),
+        det_frame=np.repeat(np.arange(len(frames), dtype=np.int64), counts),
+        det_label=labels,
+        det_raw_label=raw_labels,
+        **_detection_numbers(dets),
+    )
+    return ManifestColumns(ManifestHeader.of(head), arrays, unknown)
+
+
+def _all_dicts(values: list[Any]) -> bool:
+    return set(map(type, values)) <= {dict}
+
+
+def _numbers(values: list[Any]) -> FloatArray:
+    """Exact ints and floats (no bool, no numeric string, no null), finite, as float64."""
+    _require(set(map(type, values)) <= _NUMBER)
+    try:
+        out = np.array(values, dtype=np.float64)
+    except OverflowError as exc:
+        raise _Unsure from exc
+    _require(np.isfinite(out).all())
+    return out
+
+
+def _vectors(values: list[Any], width: int) -> FloatArray:
+    """Lists of exactly ``width`` numbers as an (n, width) array."""
+    _require(set(map(type, values)) <= {list})
+    _require(set(map(len, values)) <= {width})
+    return _numbers(list(chain.from_iterable(values))).reshape(-1, width)
+
+
+def _texts(values: list[Any], max_length: int) -> list[str]:
+    """Strings of 1 to ``max_length`` characters (not stripped: the models do not)."""
+    _require(set(map(type, values)) <= {str})
+    lengths = set(map(len, values))
+    _require(not lengths or (min(lengths) >= 1 and max(lengths) <= max_length))
+    return values
+
+
+def _optional_texts(values: list[Any], max_length: int) -> tuple[str | None, ...]:
+    """Strings of 1 to ``max_length`` characters or null (a missing key is null)."""
+    _require(set(map(type, values)) <= _TEXT_OR_NULL)
+    _texts([v for v in values if v is not None], max_length)
+    return tuple(values)
+
+
+def _camera_index(cameras: list[str], names: tuple[str, ...]) -> tuple[IntArray, dict[int, str]]:
+    """Each frame's camera as an index into ``names``, -1 (and named) when not there."""
+    index = {name: i for i, name in enumerate(names)}
+    out = np.array([index.get(c, -1) for c in cameras], dtype=np.int64)
+    unknown = {int(i): cameras[i] for i in np.flatnonzero(out < 0)}
+    return out, unknown
+
+
+def _poses(poses: list[Any]) -> tuple[FloatArray, FloatArray]:
+    """Positions (F, 3) and unit quaternions (F, 4) of the frames' poses."""
+    _require(_all_dicts(poses))
+    position = _vectors([p.get("position") for p in poses], 3)
+    q = _vectors([p.get("orientation") for p in poses], 4)
+    with np.errstate(over="ignore"):  # a norm beyond a double is inf, and refused
+        # the models' sum of squares, in their order: the same rounding
+        norm = np.sqrt(((q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1]) + q[:, 2] * q[:, 2])
+                       + q[:, 3] * q[:, 3])
+    _require((np.abs(norm - 1.0) < QUATERNION_TOLERANCE - _QUATERNION_MARGIN).all())
+    return position, q
+
+
+def _plain(char: str) -> bool:
+    """Printable ASCII other than space: whitespace to no definition of it."""
+    return "!" <= char <= "~"
+
+
+def _labels(values: list[Any]) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """Labels stripped as the models strip them (1 to 64 characters), and normalised.
+
+    pydantic strips Unicode whitespace, Python's ``str.strip`` a slightly different set
+    (``\\x1c``, say); only ASCII whitespace is stripped here, and a label that would
+    still begin or end with anything but printable ASCII is left to the models. Labels
+    repeat (a few dozen classes), so each distinct one is looked at once.
+    """
+    _require(set(map(type, values)) <= {str})
+    stripped: dict[str, str] = {}
+    for label in set(values):
+        s = label.strip(_ASCII_SPACE)
+        _require(1 <= len(s) <= 64 and _plain(s[0]) and _plain(s[-1]))
+        stripped[label] = s
+    raw = values if all(k == v for k, v in stripped.items()) else [stripped[v] for v in values]
+    canonical = {s: normalise_label(s) for s in stripped.values()}
+    return tuple(raw), tuple(canonical[s] for s in raw)
+
+
+def _detection_numbers(dets: list[dict[str, Any]]) -> dict[str, FloatArray]:
+    """confidence, bbox (NaN when absent), box3d centre, size and yaw (NaN when absent)."""
+    n = len(dets)
+    confidence = _numbers([d.get("confidence") for d in dets])
+    _require(((confidence >= 0.0) & (confidence <= 1.0)).all())
+    bboxes = [d.get("bbox") for d in dets]
+    boxes = [d.get("box3d") for d in dets]
+    _require(set(map(type, bboxes)) <= _LIST_OR_NULL)
+    _require(set(map(type, boxes)) <= _DICT_OR_NULL)
+    has_bbox = np.array([b is not None for b in bboxes], dtype=bool)
+    has_box = np.array([b is not None for b in boxes], dtype=bool)
+    _require((has_bbox | has_box).all())
+    bbox = np.full((n, 4), np.nan)
+    if has_bbox.any():
+        given = _vectors([b for b in bboxes if b is not None], 4)
+        _require(((given[:, 0] <= given[:, 2]) & (given[:, 1] <= given[:, 3])).all())
+        bbox[has_bbox] = given
+    center, size, yaw = np.full((n, 3), np.nan), np.full((n, 3), np.nan), np.full(n, np.nan)
+    if has_box.any():
+        present = [b for b in boxes if b is not None]
+        center[has_box] = _vectors([b.get("center") for b in present], 3)
+        sizes = _vectors([b.get("size") for b in present], 3)
+        _require((sizes > 0).all())
+        size[has_box] = sizes
+        yaw[has_box] = _numbers([b.get("yaw", 0.0) for b in present])
+    return {"det_confidence": confidence, "det_bbox": bbox, "det_center": center,
+            "det_size": size, "det_yaw": yaw}
+
+
+# ------------------------------------------------------------------ shared checks
 
 
 def _kept_frames(issues_before: int, per_frame: NDArray[np.int64],

@@ -1,17 +1,39 @@
-"""The checks on a manifest's columns (app.manifest_columns) say what the per-frame checks
-on the models said, word for word: same locations, messages, order and cut-off.
+"""The columnar fast path of an upload (app.manifest_columns) against the careful path.
+
+For every manifest, valid or mutated, the fast path either builds exactly the columns that
+pydantic + ``model_columns`` build, or defers (None); it never accepts what the models
+refuse. The column checks (consistency, capabilities) say what the per-frame checks on the
+models said, word for word; and ``parse_manifest``'s answer to a bad upload is the careful
+path's problem document.
 """
 
 from __future__ import annotations
 
+import copy
+import math
+from collections.abc import Callable, Iterator
+from dataclasses import fields
 from typing import Any
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+import orjson
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
+from pydantic import ValidationError
 
+from app.errors import Problem
 from app.manifest import ManifestIssue, SessionManifest
-from app.manifest_columns import capability_issues, consistency_issues, model_columns
+from app.manifest_columns import (
+    ManifestColumns,
+    capability_issues,
+    columns_of,
+    consistency_issues,
+    fast_columns,
+    model_columns,
+)
+from app.services import ingest
+from app.simulator import demo_scenario
 from app.simulator.scale import synthetic_session
 
 Doc = dict[str, Any]
@@ -19,8 +41,277 @@ PROPERTY = settings(max_examples=300, deadline=None,
                     suppress_health_check=[HealthCheck.too_slow])
 
 
+# ------------------------------------------------------------------ helpers
+
+
+def assert_same_arrays(fast: ManifestColumns, careful: ManifestColumns) -> None:
+    """Same header, same unknown cameras, and every column equal: same dtype and shape,
+    NaN where the other has NaN, same tuples with the same element types."""
+    assert fast.header == careful.header
+    assert dict(fast.unknown_cameras) == dict(careful.unknown_cameras)
+    for f in fields(fast.arrays):
+        a, b = getattr(fast.arrays, f.name), getattr(careful.arrays, f.name)
+        if isinstance(b, np.ndarray):
+            assert isinstance(a, np.ndarray), f.name
+            assert (a.dtype, a.shape) == (b.dtype, b.shape), f.name
+            assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), f.name
+        else:
+            assert type(a) is type(b) is tuple, f.name
+            assert a == b, f.name
+            assert [type(x) for x in a] == [type(x) for x in b], f.name
+
+
+def careful_columns(data: Any) -> ManifestColumns | None:
+    """The careful path's columns of parsed JSON, or None when pydantic refuses it."""
+    try:
+        return model_columns(SessionManifest.model_validate(data))
+    except ValidationError:
+        return None
+
+
+def check_equivalent(data: Any) -> ManifestColumns | None:
+    """The fast path's columns of ``data`` (None: it deferred), after checking them
+    against the careful path's."""
+    fast = columns_of(copy.deepcopy(data))
+    careful = careful_columns(data)
+    if careful is None:
+        assert fast is None, "the fast path accepted what pydantic refuses"
+    if fast is not None:
+        assert careful is not None
+        assert_same_arrays(fast, careful)
+    return fast
+
+
 def simulated(seed: int, objects: int = 6, frames: int = 8) -> Doc:
     return synthetic_session(objects, frames, np.random.default_rng(seed))
+
+
+def answer(call: Callable[[], Any]) -> Any:
+    """A problem's document, or the value."""
+    try:
+        return call()
+    except Problem as problem:
+        return problem.document()
+
+
+def detections(doc: Doc) -> Iterator[Doc]:
+    for frame in doc["frames"]:
+        yield from frame.get("detections") or ()
+
+
+# ------------------------------------------------------------------ valid manifests
+
+
+@pytest.fixture(scope="module")
+def demo_manifests() -> list[Doc]:
+    return demo_scenario().manifests
+
+
+def test_simulated_manifests_take_the_fast_path_with_the_careful_columns(
+    demo_manifests: list[Doc],
+) -> None:
+    docs = [*demo_manifests, *(simulated(seed, 40, 60) for seed in range(5))]
+    for doc in docs:
+        raw = orjson.dumps(doc)
+        fast = fast_columns(raw)
+        assert fast is not None
+        careful = careful_columns(orjson.loads(raw))
+        assert careful is not None
+        assert_same_arrays(fast, careful)
+        assert fast.arrays.n_detections == sum(1 for _ in detections(doc))
+        assert consistency_issues(fast) == []
+
+
+def _ints_for_floats(doc: Doc) -> None:
+    doc["frames"][0]["t"] = 0
+    doc["frames"][0]["pose"] = {"position": [1, 2, 1], "orientation": [0, 0, 0, 1]}
+    det = doc["frames"][1]["detections"][0]
+    det["confidence"] = 1
+    det["bbox"] = [10, 20, 30, 40]
+    det["box3d"] = {"center": [1, 2, 0], "size": [1, 1, 2], "yaw": 0}
+
+
+def _extra_keys(doc: Doc) -> None:
+    doc["note"] = {"any": [1, "json"]}
+    doc["frames"][0]["exposure"] = 0.01
+    doc["frames"][0]["pose"]["frame_id"] = "map"
+    doc["frames"][1]["detections"][0]["track"] = 7
+    doc["frames"][1]["detections"][0]["box3d"]["score"] = None
+
+
+def _null_and_missing_detections(doc: Doc) -> None:
+    doc["frames"][0]["detections"] = None
+    del doc["frames"][2]["detections"]
+    doc["frames"][3]["detections"] = []
+
+
+def _ascii_whitespace_labels(doc: Doc) -> None:
+    dets = list(detections(doc))
+    dets[0]["label"] = "  Cup\t"
+    dets[1]["label"] = "\n\x0bdining_table\r\x0c "
+    dets[2]["label"] = "x" * 64 + "   "
+
+
+def _optional_fields(doc: Doc) -> None:
+    frame = doc["frames"][1]
+    frame["rgb"], frame["depth"] = "rgb/1.png", "d" * 512
+    doc["frames"][2]["rgb"] = None
+    dets = list(detections(doc))
+    del dets[0]["box3d"]["yaw"]
+    del dets[1]["bbox"]
+    dets[2]["bbox"] = None
+    dets[3]["box3d"] = None  # 2D only: valid, refused later as a capability
+
+
+VALID_VARIATIONS = [_ints_for_floats, _extra_keys, _null_and_missing_detections,
+                    _ascii_whitespace_labels, _optional_fields]
+
+
+@pytest.mark.parametrize("vary", VALID_VARIATIONS, ids=[v.__name__ for v in VALID_VARIATIONS])
+def test_valid_variations_take_the_fast_path(vary: Callable[[Doc], None]) -> None:
+    doc = simulated(3)
+    vary(doc)
+    assert careful_columns(doc) is not None
+    assert check_equivalent(doc) is not None
+
+
+def test_stripped_and_normalised_labels_and_default_yaw() -> None:
+    doc = simulated(4)
+    dets = list(detections(doc))
+    dets[0]["label"] = " Dining_Table "
+    del dets[0]["box3d"]["yaw"]
+    fast = check_equivalent(doc)
+    assert fast is not None
+    assert fast.arrays.det_raw_label[0] == "Dining_Table"
+    assert fast.arrays.det_label[0] == "dining table"
+    assert fast.arrays.det_yaw[0] == 0.0
+
+
+def test_empty_session_takes_the_fast_path() -> None:
+    doc = simulated(5)
+    doc["frames"] = []
+    fast = check_equivalent(doc)
+    assert fast is not None and fast.arrays.n_frames == 0 == fast.arrays.n_detections
+
+
+# ------------------------------------------------------------------ mutations
+
+WEIRD_VALUES = [
+    True, False, None, 0, 1, -1, 2, 0.5, -0.0, 1.5, 1e308, -1e308, 2**53 + 1, 2**63,
+    2**64 - 1, math.nan, math.inf, -math.inf, "1.5", "0", "", " ", "cup", "NaN",
+    [], [0], [1, 2, 3], [0, 0, 0, 1], [1, 2, 3, 4], [True, 0, 0, 1], ["1", 2, 3], {},
+    {"center": [0, 0, 0], "size": [1, 1, 1]}, {"center": [0, 0, 0], "size": [1, 1, 0]},
+    "  cup  ", "\tcup\n", "\xa0cup", "cup\x85", "\x1ccup", "cup\u3000", "\u200bcup", "cup\x00",
+    " " * 5, "a" * 64, "a" * 65, " " + "b" * 64, "x" * 512, "x" * 513,
+]
+KEYS = ["t", "camera", "pose", "position", "orientation", "detections", "rgb", "depth",
+        "label", "confidence", "bbox", "box3d", "center", "size", "yaw", "extra"]
+
+
+def _paths(node: Any, prefix: tuple[Any, ...] = ()) -> Iterator[tuple[Any, ...]]:
+    yield prefix
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from _paths(v, (*prefix, k))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            yield from _paths(v, (*prefix, i))
+
+
+@st.composite
+def mutated(draw: st.DrawFn) -> Doc:
+    """A simulated manifest with one to three things changed somewhere in it: a value
+    replaced (wrong type, bool, numeric string, NaN, whitespace), scaled, or removed, or
+    a key added."""
+    doc = simulated(draw(st.integers(0, 2**16)), draw(st.integers(1, 6)),
+                    draw(st.integers(1, 6)))
+    for _ in range(draw(st.integers(1, 3))):
+        paths = [p for p in _paths(doc) if p]
+        path = draw(st.sampled_from(paths))
+        parent: Any = doc
+        for key in path[:-1]:
+            parent = parent[key]
+        last = path[-1]
+        op = draw(st.sampled_from(["replace", "replace", "delete", "add", "scale"]))
+        if op == "delete" and isinstance(parent, dict):
+            del parent[last]
+        elif op == "add" and isinstance(parent, dict):
+            parent[draw(st.sampled_from(KEYS))] = copy.deepcopy(
+                draw(st.sampled_from(WEIRD_VALUES)))
+        elif op == "scale" and type(parent[last]) in (int, float):
+            parent[last] = parent[last] * draw(st.sampled_from([-1, 0, 2, 1.0005, 0.999, 1e300]))
+        else:
+            parent[last] = copy.deepcopy(draw(st.sampled_from(WEIRD_VALUES)))
+    return doc
+
+
+@PROPERTY
+@given(mutated())
+def test_mutated_manifest_fast_path_is_the_careful_path_or_defers(doc: Doc) -> None:
+    check_equivalent(doc)
+
+
+def _dumps(doc: Doc) -> bytes | None:
+    """JSON bytes, or None for what JSON cannot hold (an integer beyond 64 bits)."""
+    try:
+        return orjson.dumps(doc)
+    except orjson.JSONEncodeError:
+        return None
+
+
+@PROPERTY
+@given(mutated())
+def test_parse_answers_a_bad_upload_as_the_careful_path(doc: Doc) -> None:
+    raw = _dumps(doc)
+    assume(raw is not None)
+    assert raw is not None
+    doc_fast = answer(lambda: ingest.parse_manifest(raw))
+    doc_careful = answer(lambda: ingest._parse_carefully(raw))
+    if isinstance(doc_careful, dict):
+        assert doc_fast == doc_careful
+        assert doc_careful["status"] in (400, 422)
+    else:
+        assert isinstance(doc_fast, ManifestColumns)
+        assert_same_arrays(doc_fast, doc_careful)
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf, True, "0.5", None])
+@pytest.mark.parametrize("where", [
+    lambda d: d["frames"][1], lambda d: d["frames"][1]["pose"]["orientation"],
+    lambda d: d["frames"][1]["detections"][0], lambda d: d["frames"][1]["detections"][0]["bbox"],
+    lambda d: d["frames"][1]["detections"][0]["box3d"]["size"],
+    lambda d: d["frames"][1]["detections"][0]["box3d"],
+], ids=["t", "orientation", "confidence", "bbox", "size", "yaw"])
+def test_non_numbers_and_lax_numbers_are_left_to_the_careful_path(where: Callable[[Doc], Any],
+                                                  value: Any) -> None:
+    doc = simulated(6)
+    target = where(doc)
+    key = {list: 0}.get(type(target))
+    if key is None:
+        key = next(k for k in ("t", "confidence", "yaw") if k in target)
+    target[key] = value
+    assert columns_of(doc) is None
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        assert careful_columns(doc) is None
+    else:  # pydantic's lax mode takes a bool or a numeric string as a float
+        check_equivalent(doc)
+
+
+@pytest.mark.parametrize("label", ["\xa0cup", "cup\x85", "\x1ccup", "cup\u3000", "\u200bcup"])
+def test_unicode_edged_labels_are_left_to_the_careful_path(label: str) -> None:
+    """pydantic and Python strip different sets of Unicode whitespace."""
+    doc = simulated(7)
+    next(detections(doc))["label"] = label
+    assert columns_of(doc) is None
+    assert careful_columns(doc) is not None
+
+
+def test_quaternion_on_the_tolerance_is_left_to_the_careful_path() -> None:
+    doc = simulated(8)
+    doc["frames"][0]["pose"]["orientation"] = [0.0, 0.0, 0.0, 1.001]
+    assert columns_of(doc) is None
+    doc["frames"][0]["pose"]["orientation"] = [0.0, 0.0, 0.0, 1.0009]
+    assert check_equivalent(doc) is not None
 
 
 # ------------------------------------------------------------------ the column checks
@@ -143,6 +434,11 @@ def test_column_checks_say_what_the_model_checks_said(doc: Doc, files: set[str] 
     assert consistency_issues(careful) == reference_consistency(model)
     assert capability_issues(careful, files, detector) == reference_capabilities(
         model, files, detector)
+    fast = check_equivalent(doc)
+    if fast is not None:
+        assert consistency_issues(fast) == consistency_issues(careful)
+        assert capability_issues(fast, files, detector) == capability_issues(
+            careful, files, detector)
 
 
 def test_issues_stop_after_the_frame_that_reaches_twenty() -> None:

@@ -28,6 +28,7 @@ from app.manifest_columns import (
     ManifestHeader,
     capability_issues,
     consistency_issues,
+    fast_columns,
     model_columns,
 )
 from app.services.bundles import Bundle, Limits, remove_tree
@@ -107,26 +108,21 @@ def _loads(raw: bytes) -> tuple[Any, bool]:
 def parse_manifest(raw: bytes) -> ManifestColumns:
     """The validated manifest as columns, or a problem naming the first offending field.
 
-    A valid manifest is parsed straight from the bytes by pydantic (no intermediate dict:
-    for 50 000 detections that saves building and freeing millions of objects). Anything
-    it refuses, and anything inconsistent, goes through the careful path below, which
+    A valid manifest takes the columnar fast path (app.manifest_columns: orjson, then
+    whole columns checked at once; no model object per frame or detection). Anything it
+    is not sure of, and anything inconsistent, goes through the careful path below, which
     decides the answer.
     """
-    if b"\\u0000" not in raw:
-        try:
-            manifest = SessionManifest.model_validate_json(raw)
-        except ValidationError:
-            pass
-        else:
-            columns = model_columns(manifest)
-            if not consistency_issues(columns):
-                return columns
+    if b"\\u0000" not in raw:  # a NUL is storable to neither database: the careful path
+        columns = fast_columns(raw)
+        if columns is not None and not consistency_issues(columns):
+            return columns
     return _parse_carefully(raw)
 
 
 def _parse_carefully(raw: bytes) -> ManifestColumns:
     """pydantic on the parsed JSON (errors worded with field locations), then the columns
-    and their cross-field checks."""
+    and the same cross-field checks as the fast path."""
     data, suspect = _loads(raw)
     if not isinstance(data, dict):
         raise invalid([FieldError("body", "the manifest must be a JSON object", "type")])
