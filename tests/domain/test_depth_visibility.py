@@ -1,0 +1,173 @@
+"""Occlusion-aware visibility with depth, on depth rendered from known geometry (open3d)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from app.domain.depth_visibility import (
+    HIDDEN,
+    IN_VIEW,
+    NO_DEPTH,
+    OUT_OF_RANGE,
+    OUTSIDE_IMAGE,
+    DepthGrid,
+    DepthGrids,
+    DepthVisibilityParams,
+    expected_in_frames,
+    pair_reasons,
+    remove_hidden,
+)
+from app.domain.observations import Camera, Frames
+from app.domain.visibility import frustum_pairs
+from tests.rendering import Scene, box_mesh, floor_mesh, kinect_noise, look_at, table_mesh
+
+CAMERA = Camera(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5,
+                depth_scale=1000.0, min_range=0.3, max_range=5.0)
+EYE = np.array([0.0, 0.0, 1.2])
+
+# map objects: the boxes the map believes in, (name, centre, size)
+CUP_BEHIND = ("cup behind the cabinet", (3.0, 0.0, 0.85), (0.08, 0.08, 0.1))
+CABINET = ("cabinet", (1.6, 0.0, 0.6), (0.5, 0.8, 1.2))
+CUP_ON_TABLE = ("cup on the table", (2.5, 1.2, 0.8), (0.08, 0.08, 0.1))
+TABLE = ("table", (2.5, 1.2, 0.375), (0.9, 0.7, 0.75))
+GONE = ("cup that left", (2.4, -1.1, 0.05), (0.1, 0.1, 0.1))
+BEHIND_CAMERA = ("behind the camera", (-2.0, 0.0, 0.5), (0.3, 0.3, 0.3))
+TOO_FAR = ("too far", (7.0, 0.5, 0.3), (0.3, 0.3, 0.3))
+OBJECTS = (CUP_BEHIND, CABINET, CUP_ON_TABLE, TABLE, GONE, BEHIND_CAMERA, TOO_FAR)
+
+
+@dataclass(frozen=True)
+class Rendered:
+    frames: Frames
+    depth: list[np.ndarray]
+    center: np.ndarray
+    size: np.ndarray
+    yaw: np.ndarray
+
+
+def _place(scene: Scene, center: tuple[float, float, float],
+           size: tuple[float, float, float]) -> None:
+    scene.add_object(box_mesh(np.array(size)), (center[0], center[1]),
+                     center[2] - size[2] / 2, 0.0)
+
+
+@pytest.fixture(scope="module")
+def rendered() -> Rendered:
+    """One scene, three frames: looking along +x at the cabinet, at the table, and at the
+    cup behind the cabinet from its side."""
+    scene = Scene()
+    scene.add_support(floor_mesh())
+    scene.add_support(table_mesh((TABLE[1][0], TABLE[1][1]), TABLE[2]))
+    for _, center, size in (CUP_BEHIND, CABINET, CUP_ON_TABLE, BEHIND_CAMERA, TOO_FAR):
+        _place(scene, center, size)  # GONE is in the map, not in the scene any more
+    poses = [look_at(EYE, np.array([3.0, 0.0, 0.6])), look_at(EYE, np.array([2.5, 1.2, 0.8])),
+             look_at(np.array([3.0, -2.0, 1.2]), np.array(CUP_BEHIND[1]))]
+    rng = np.random.default_rng(3)
+    depth = [kinect_noise(scene.render(CAMERA, pose)[0], rng) for pose in poses]
+    frames = Frames(t=np.arange(3.0), camera=np.zeros(3, np.int64), camera2map=np.stack(poses))
+    return Rendered(
+        frames, depth,
+        center=np.array([o[1] for o in OBJECTS], float),
+        size=np.array([o[2] for o in OBJECTS], float),
+        yaw=np.zeros(len(OBJECTS)),
+    )
+
+
+def _grids(depth: list[np.ndarray | None]) -> DepthGrids:
+    return DepthGrids.stack(
+        [None if d is None else DepthGrid.from_image(d, CAMERA.depth_scale) for d in depth]
+    )
+
+
+def test_reasons_for_every_kind_of_object(rendered: Rendered) -> None:
+    seen = expected_in_frames(rendered.center, rendered.size, rendered.yaw, rendered.frames,
+                              (CAMERA,), _grids(rendered.depth))
+    reasons = {name: seen.reason[i, 0] for i, (name, _, _) in enumerate(OBJECTS)}
+    assert reasons == {
+        "cup behind the cabinet": HIDDEN,
+        "cabinet": IN_VIEW,
+        "cup on the table": IN_VIEW,  # the table top around it is not "nearer"
+        "table": IN_VIEW,
+        "cup that left": IN_VIEW,  # its place is in view and empty: expected, so missing
+        "behind the camera": OUTSIDE_IMAGE,
+        "too far": OUT_OF_RANGE,
+    }
+    np.testing.assert_array_equal(seen.expected, seen.reason <= NO_DEPTH)
+    # looking at the table: the cup on it is in view; from the side, the other cup is too
+    assert seen.reason[OBJECTS.index(CUP_ON_TABLE), 1] == IN_VIEW
+    assert seen.reason[OBJECTS.index(CUP_BEHIND), 2] == IN_VIEW
+
+
+def test_missing_depth_does_not_hide(rendered: Rendered) -> None:
+    holed = rendered.depth[0].copy()
+    u, v = 320, 240  # the hidden cup projects near the image centre: erase the cabinet there
+    holed[v - 60:v + 60, u - 60:u + 60] = 0
+    grids = _grids([holed, None, None])
+    hidden_cup = OBJECTS.index(CUP_BEHIND)
+    reason = pair_reasons(np.array([0, 1]), np.array([hidden_cup, hidden_cup]),
+                          rendered.center, rendered.size, rendered.yaw, rendered.frames,
+                          (CAMERA,), grids)
+    # no reading in the window, and a frame without any depth: no evidence of an occluder
+    assert reason[0] == NO_DEPTH
+    assert reason[1] in (NO_DEPTH, OUTSIDE_IMAGE)
+    # scattered missing readings (40 % of the pixels): the rest still shows the cabinet
+    sparse = rendered.depth[0].copy()
+    sparse[np.random.default_rng(0).random(sparse.shape) < 0.4] = 0
+    assert pair_reasons(np.array([0]), np.array([hidden_cup]), rendered.center, rendered.size,
+                        rendered.yaw, rendered.frames, (CAMERA,),
+                        _grids([sparse, None, None]))[0] == HIDDEN
+
+
+def test_remove_hidden_after_the_frustum_test(rendered: Rendered) -> None:
+    grids = _grids(rendered.depth)
+    in_view = frustum_pairs(rendered.center, rendered.frames, (CAMERA,))
+    kept = remove_hidden(in_view, rendered.center, rendered.size, rendered.yaw,
+                         rendered.frames, (CAMERA,), grids)
+    dropped = set(zip(in_view.frame.tolist(), in_view.point.tolist(), strict=True)) - set(
+        zip(kept.frame.tolist(), kept.point.tolist(), strict=True))
+    # both frames are taken from the same place: the cabinet hides the cup in both
+    assert dropped == {(0, OBJECTS.index(CUP_BEHIND)), (1, OBJECTS.index(CUP_BEHIND))}
+    dense = expected_in_frames(rendered.center, rendered.size, rendered.yaw,
+                               rendered.frames, (CAMERA,), grids)
+    # the dense matrix and frustum + remove_hidden agree on every pair
+    as_pairs = dense.sightings()
+    assert set(zip(as_pairs.frame.tolist(), as_pairs.point.tolist(), strict=True)) == set(
+        zip(kept.frame.tolist(), kept.point.tolist(), strict=True))
+
+
+def test_a_nearer_wall_hides_only_beyond_the_tolerance() -> None:
+    """A synthetic flat depth at 2.0 m, an object 2.05 m / 2.5 m / 3.0 m ahead."""
+    frames = Frames(t=np.zeros(1), camera=np.zeros(1, np.int64),
+                    camera2map=look_at(EYE, EYE + np.array([1.0, 0.0, 0.0]))[None])
+    flat = np.full((480, 640), 2.0, np.float32)
+    center = np.array([[2.05, 0.0, 1.2], [2.5, 0.0, 1.2], [3.0, 0.0, 1.2]])
+    size = np.full((3, 3), 0.2)
+    reason = pair_reasons(np.zeros(3, np.int64), np.arange(3), center, size, np.zeros(3),
+                          frames, (CAMERA,), _grids([flat]))
+    # nearest face 0.1 m nearer than the centre; tolerance 0.1 m + 2 % of the distance
+    assert reason.tolist() == [IN_VIEW, HIDDEN, HIDDEN]
+    loose = DepthVisibilityParams(noise_margin=0.5)
+    reason = pair_reasons(np.zeros(3, np.int64), np.arange(3), center, size, np.zeros(3),
+                          frames, (CAMERA,), _grids([flat]), loose)
+    assert reason.tolist() == [IN_VIEW, IN_VIEW, HIDDEN]
+
+
+def test_depth_grid_is_the_median_of_valid_readings() -> None:
+    image = np.zeros((8, 8), np.uint16)
+    image[:4, :4] = [[1000, 1000, 1000, 1000]] * 3 + [[9000, 0, 0, 0]]  # 13 readings
+    image[:4, 4:] = 0  # no reading
+    image[4:, :4] = 2000
+    image[4:, 4:6] = 3000  # half the block: a reading
+    grid = DepthGrid.from_image(image, 1000.0)
+    assert grid.depth.shape == (2, 2)
+    np.testing.assert_allclose(grid.depth[0, 0], 1.0)  # the 9 m outlier does not move it
+    assert np.isnan(grid.depth[0, 1])
+    np.testing.assert_allclose(grid.depth[1], [2.0, 3.0])
+    stacked = DepthGrids.stack([grid, None, DepthGrid.from_image(np.full((4, 4), 1.5))])
+    assert stacked.depth.shape == (3, 2, 2)
+    assert np.isnan(stacked.depth[1]).all()
+    np.testing.assert_allclose(stacked.depth[2, 0, 0], 1.5)
+    assert np.isnan(stacked.depth[2, 1, 1])
