@@ -201,14 +201,17 @@ def release_leases(db: Session) -> int:
 
 def retry_now(db: Session, channel: str) -> int:
     """Make a channel's pending deliveries due at once (its receiver is back: the MQTT
-    broker reconnected), so an outage costs no more than the dispatcher's next poll instead
-    of the rest of a backoff step. Leases stay as they are."""
+    broker reconnected), so an outage costs no longer than the reconnection instead of the
+    rest of a backoff step. Leases stay as they are."""
     now = utcnow()
     result = db.execute(update(Delivery).where(
         Delivery.channel == channel, Delivery.status == PENDING,
         Delivery.next_attempt_at > now,
     ).values(next_attempt_at=now))
-    return int(result.rowcount)  # type: ignore[attr-defined]
+    made_due = int(result.rowcount)  # type: ignore[attr-defined]
+    if made_due:
+        _due_on_commit(db)  # wake this process's dispatcher instead of waiting for its poll
+    return made_due
 
 
 def pending_count(db: Session, channel: str | None = None) -> int:
