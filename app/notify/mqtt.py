@@ -7,10 +7,10 @@ uncleanly, is ``offline``; every process that delivers puts ``online`` back when
 one's ``offline`` arrives), subscribes to Home Assistant's status topic, and a small
 announcer thread publishes the retained discovery configs of every site and makes the
 pending MQTT deliveries due again (its commit wakes the dispatcher), so events held back
-by an outage go out as soon as the broker is back. ``send`` publishes at QoS 1 and reports a delivery only once the
-broker has acknowledged every message; otherwise the outbox keeps the event and retries it,
-forever (``retries_forever``): an event is never dropped, and may arrive more than once
-(its ``id`` tells the copies apart).
+by an outage go out as soon as the broker is back. ``send`` publishes at QoS 1 and reports
+a delivery only once the broker has acknowledged every message; otherwise the outbox keeps
+the event and retries it, forever (``retries_forever``): an event is never dropped, and may
+arrive more than once (its ``id`` tells the copies apart).
 """
 
 from __future__ import annotations
