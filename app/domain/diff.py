@@ -143,10 +143,11 @@ def diff_rows(
     """``diff`` as index arrays (see ``ChangeRows``); same arguments."""
     nb, na = len(before), len(after)
     m = min(nb, na)
+    bc, ac = _columns(before), _columns(after)
     common_b: slice | IntArray
     common_a: slice | IntArray
     to_after: IntArray | None
-    if np.array_equal(before.number[:m], after.number[:m]):
+    if np.array_equal(bc.number[:m], ac.number[:m]):
         # objects are only ever added and rows are in number order: the objects both maps
         # hold are the first m rows of each (every forward and backward diff of one site)
         common_b = common_a = slice(0, m)
@@ -154,30 +155,27 @@ def diff_rows(
         in_after = np.zeros(nb, bool)
         in_after[:m] = True
         known_before = np.zeros(na, bool)
-        known_before[:m] = before.present[:m]
+        known_before[:m] = bc.present[:m]
     else:
-        idx = np.clip(np.searchsorted(after.number, before.number), 0, max(na - 1, 0))
-        in_after = (after.number[idx] == before.number) if na else np.zeros(nb, bool)
+        idx = np.clip(np.searchsorted(ac.number, bc.number), 0, max(na - 1, 0))
+        in_after = (ac.number[idx] == bc.number) if na else np.zeros(nb, bool)
         common_b = np.flatnonzero(in_after)
         to_after = idx
         common_a = idx[common_b]
-        back = np.clip(np.searchsorted(before.number, after.number), 0, max(nb - 1, 0))
+        back = np.clip(np.searchsorted(bc.number, ac.number), 0, max(nb - 1, 0))
         known_before = (
-            (before.number[back] == after.number) & before.present[back]
-            if nb else np.zeros(na, bool)
+            (bc.number[back] == ac.number) & bc.present[back] if nb else np.zeros(na, bool)
         )
 
     def in_to(rows: IntArray) -> IntArray:
         """Rows of ``after`` of these rows of ``before`` (all of them in ``after``)."""
         return rows if to_after is None else to_after[rows]
 
-    present_before = before.present
+    present_before = bc.present
     state_after = np.full(nb, ObjectState.UNKNOWN, dtype=np.int8)
-    state_after[common_b] = after.state[common_a]
+    state_after[common_b] = ac.state[common_a]
     displacement = np.full(nb, np.inf)
-    displacement[common_b] = np.linalg.norm(
-        after.position[common_a] - before.position[common_b], axis=1
-    )
+    displacement[common_b] = _distances(bc.position, common_b, ac.position, common_a)
     active = present_before & (state_after == ObjectState.ACTIVE)
     moved = active & (displacement > move_threshold)
     unchanged = active & ~moved
@@ -185,7 +183,7 @@ def diff_rows(
     if observed_in_to is not None:
         missing |= present_before & ~in_after & np.asarray(observed_in_to, dtype=bool)
     unobserved = present_before & ~active & ~missing
-    new = (after.state == ObjectState.ACTIVE) & after.present & ~known_before
+    new = (ac.state == ObjectState.ACTIVE) & ac.present & ~known_before
 
     rows_missing = np.flatnonzero(missing)
     rows_unobserved = np.flatnonzero(unobserved)
@@ -248,6 +246,40 @@ def _link_replacements(
         replaced_by[gi] = ni
         replaces[ni] = gi
     return replaced_by, replaces
+
+
+@dataclass(frozen=True)
+class _Columns:
+    """The columns of a map state that a diff reads in full, contiguous. Those of a stored
+    snapshot are strided, unaligned views of one record array, on which a numpy operation
+    is slower than the copy made here."""
+
+    number: IntArray
+    present: BoolArray
+    state: NDArray[np.int8]
+    position: tuple[FloatArray, FloatArray, FloatArray]
+
+
+def _columns(state: MapState) -> _Columns:
+    c = np.ascontiguousarray
+    p = state.position
+    return _Columns(c(state.number), c(state.present), c(state.state),
+                    (c(p[:, 0]), c(p[:, 1]), c(p[:, 2])))
+
+
+def _distances(
+    p: tuple[FloatArray, FloatArray, FloatArray], rows_p: slice | IntArray,
+    q: tuple[FloatArray, FloatArray, FloatArray], rows_q: slice | IntArray,
+) -> FloatArray:
+    """``np.linalg.norm(q[rows_q] - p[rows_p], axis=1)`` one coordinate at a time: the same
+    sums in the same order (bit for bit), without (N, 3) temporaries."""
+    d = q[0][rows_q] - p[0][rows_p]
+    s = d * d
+    d = q[1][rows_q] - p[1][rows_p]
+    s += d * d
+    d = q[2][rows_q] - p[2][rows_p]
+    s += d * d
+    return np.sqrt(s, out=s)
 
 
 def _numbers(numbers: IntArray, picks: IntArray) -> IntArray:
