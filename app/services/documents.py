@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import orjson
 from numpy.typing import NDArray
 
 from app.db.models import Alarm, Job, SessionRecord, Site
@@ -185,6 +186,98 @@ def changes_doc(r: ChangeRows) -> list[dict[str, Any]]:
     ]
     _link(new, "replaces", r.new_replaces)
     return missing + unobserved + moved + new
+
+
+def diff_wire_doc(site_id: str, before: SessionRecord, after: SessionRecord,
+                  d: Diff) -> dict[str, Any]:
+    """``diff_doc`` for an orjson response: ``changes`` is already JSON (``changes_json``),
+    an ``orjson.Fragment`` that orjson writes as it is. Only orjson can serialise it."""
+    return {
+        "site": site_id,
+        "from": session_ref(before),
+        "to": session_ref(after),
+        "changes": orjson.Fragment(changes_json(d.rows)),
+        "counts": dict(d.counts),
+    }
+
+
+# The change objects of changes_json, key for key as orjson writes change_doc's dicts.
+_BEFORE = b'"before":{"position":[%s],"size":[%s],"yaw":%s}'
+_AFTER = b'"after":{"position":[%s],"size":[%s],"yaw":%s}'
+_HEAD = b'{"type":"%s","object_id":"%s","label":%s,'
+_MISSING = _HEAD % (b"missing", b"%s", b"%s") + _BEFORE + b',"after":null,"probability":%s%s'
+_UNOBSERVED = _HEAD % (b"unobserved", b"%s", b"%s") + _BEFORE + b',"after":null,"probability":%s}'
+_MOVED = (_HEAD % (b"moved", b"%s", b"%s") + _BEFORE + b"," + _AFTER
+          + b',"probability":%s,"distance":%s}')
+_NEW = _HEAD % (b"new", b"%s", b"%s") + b'"before":null,' + _AFTER + b',"probability":%s%s'
+
+
+def _json_items(values: NDArray[Any] | list[float]) -> list[bytes]:
+    """The JSON text of each value of a 1-D array or list, as orjson writes it anywhere in
+    a document (numpy floats and Python floats alike, NaN and infinities as null)."""
+    if not len(values):
+        return []
+    if isinstance(values, np.ndarray):
+        values = np.ascontiguousarray(values)
+    return orjson.dumps(values, option=orjson.OPT_SERIALIZE_NUMPY)[1:-1].split(b",")
+
+
+def _json_rows(values: NDArray[np.float64]) -> list[bytes]:
+    """``b"x,y,z"`` of each row of an (N, 3) array: the inside of its JSON list."""
+    if not len(values):
+        return []
+    text = orjson.dumps(np.ascontiguousarray(values), option=orjson.OPT_SERIALIZE_NUMPY)
+    return text[2:-2].split(b"],[")
+
+
+def _json_labels(labels: NDArray[np.str_]) -> list[bytes]:
+    """Each label as a JSON string (each distinct label encoded once)."""
+    names, codes = np.unique(labels, return_inverse=True)
+    encoded = [orjson.dumps(name) for name in names.tolist()]
+    return [encoded[c] for c in codes.tolist()]
+
+
+def _json_boxes(state: MapState, rows: NDArray[np.int64]) -> tuple[list[bytes], ...]:
+    return (_json_rows(state.position[rows]), _json_rows(state.size[rows]),
+            _json_items(state.yaw[rows]))
+
+
+def _json_tails(key: bytes, numbers: NDArray[np.int64]) -> list[bytes]:
+    """``}`` closing each change, with ``"key":"id"`` before it where a link is set."""
+    tails = [b"}"] * len(numbers)
+    for i in np.flatnonzero(numbers != NO_LINK).tolist():
+        tails[i] = b',"%s":"%d"}' % (key, int(numbers[i]))
+    return tails
+
+
+def changes_json(r: ChangeRows) -> bytes:
+    """``orjson.dumps(changes_doc(r))``, byte for byte, without building the dicts.
+
+    Every column is written by one ``orjson.dumps`` (numbers, boxes, probabilities) and
+    split into its values; the change objects are then one bytes template per change type,
+    filled row by row. No per-change container is made, so a far-apart diff costs little
+    more than its JSON and leaves nothing to the garbage collector.
+    """
+    b, a = r.before, r.after
+    out: list[bytes] = []
+    out += map(_MISSING.__mod__, zip(
+        _json_items(b.number[r.missing]), _json_labels(b.label[r.missing]),
+        *_json_boxes(b, r.missing), _json_items(round4(r.missing_probability)),
+        _json_tails(b"replaced_by", r.missing_replaced_by), strict=True))
+    out += map(_UNOBSERVED.__mod__, zip(
+        _json_items(b.number[r.unobserved]), _json_labels(b.label[r.unobserved]),
+        *_json_boxes(b, r.unobserved), _json_items(round4(r.unobserved_probability)),
+        strict=True))
+    out += map(_MOVED.__mod__, zip(
+        _json_items(b.number[r.moved]), _json_labels(b.label[r.moved]),
+        *_json_boxes(b, r.moved), *_json_boxes(a, r.moved_to),
+        _json_items(round4(r.moved_probability)), _json_items(round4(r.moved_distance)),
+        strict=True))
+    out += map(_NEW.__mod__, zip(
+        _json_items(a.number[r.new]), _json_labels(a.label[r.new]),
+        *_json_boxes(a, r.new), _json_items(round4(r.new_probability)),
+        _json_tails(b"replaces", r.new_replaces), strict=True))
+    return b"[" + b",".join(out) + b"]"
 
 
 def objects_doc(state: MapState) -> list[dict[str, Any]]:

@@ -11,6 +11,7 @@ prefix, probabilities at rounding half-way points).
 
 from __future__ import annotations
 
+from dataclasses import replace
 from datetime import UTC, datetime
 from typing import Any, NamedTuple
 
@@ -25,7 +26,7 @@ from app.db.models import SessionRecord
 from app.domain.diff import diff
 from app.domain.map_state import MapState, ObjectState
 from app.domain.map_update import MapParams, apply_session, observed_places
-from app.services.documents import changes_doc, diff_doc, round4
+from app.services.documents import changes_doc, changes_json, diff_doc, diff_wire_doc, round4
 
 from ..domain.factories import map_state
 
@@ -204,6 +205,18 @@ def _record(name: str, day: int) -> SessionRecord:
 FROM, TO = _record("from", 0), _record("to", 1)
 
 
+def _plain(value: Any) -> Any:
+    """Named tuples as plain tuples, dicts as their items in order, NaN as a string
+    (NaN != NaN), for comparing exactly."""
+    if isinstance(value, dict):
+        return tuple((k, _plain(v)) for k, v in value.items())
+    if isinstance(value, tuple | list):
+        return tuple(_plain(v) for v in value)
+    if isinstance(value, float) and value != value:
+        return "nan"
+    return value
+
+
 def assert_same_document(before: MapState, after: MapState, move_threshold: float = 0.3,
                          observed_in_to: NDArray[np.bool_] | None = None) -> list[str]:
     """The new diff (named tuples and document) equals the reference; the change types."""
@@ -212,7 +225,7 @@ def assert_same_document(before: MapState, after: MapState, move_threshold: floa
     d = diff(before, after, move_threshold, observed_in_to=observed_in_to)
     assert d.counts == ref_counts
     # the named tuples, for callers that still read them
-    assert [tuple(c) for c in d.changes] == [tuple(c) for c in ref_changes]
+    assert _plain(d.changes) == _plain(ref_changes)
     expected = {
         "site": "home",
         "from": {"id": FROM.id, "name": FROM.name, "started_at": "2026-01-01T08:00:00Z"},
@@ -221,10 +234,13 @@ def assert_same_document(before: MapState, after: MapState, move_threshold: floa
         "counts": ref_counts,
     }
     got = diff_doc("home", FROM, TO, d)
-    assert got == expected
+    assert _plain(got) == _plain(expected)
     # same keys in the same order, same floats: the same bytes on the wire
     assert orjson.dumps(got) == orjson.dumps(expected)
-    assert changes_doc(d.rows) == expected["changes"]
+    assert _plain(changes_doc(d.rows)) == _plain(expected["changes"])
+    # the response's form: the changes written straight to JSON
+    assert changes_json(d.rows) == orjson.dumps(expected["changes"])
+    assert orjson.dumps(diff_wire_doc("home", FROM, TO, d)) == orjson.dumps(expected)
     return [c.type for c in ref_changes]
 
 
@@ -273,7 +289,7 @@ def test_every_pair_of_a_simulated_history(history: tuple[list[MapState], list[A
 
 # ------------------------------------------------------------ arbitrary map states
 
-LABELS = ["cup", "chair", "book"]
+LABELS = ["cup", "chair", "book", 'a "quoted" \\ label', "tasse à café", "%s%d"]
 
 
 @st.composite
@@ -289,6 +305,9 @@ def pairs(draw: st.DrawFn) -> tuple[MapState, MapState, NDArray[np.bool_] | None
     tricky = st.sampled_from([0.00005, 0.12345, 0.99995, 0.5, 1.0, 0.0, 2.675e-5, 1 / 3])
     probability = st.one_of(st.floats(0.0, 1.0), tricky)
 
+    # sizes and yaws: any double, for the JSON writing (NaN and infinities are null)
+    anything = st.floats(allow_nan=True, allow_infinity=True)
+
     def one(keep: list[bool]) -> MapState:
         rows = [k for k in range(n) if keep[k]]
         k = len(rows)
@@ -296,15 +315,18 @@ def pairs(draw: st.DrawFn) -> tuple[MapState, MapState, NDArray[np.bool_] | None
         kept = draw(st.lists(st.booleans(), min_size=k, max_size=k))
         step = draw(st.lists(st.sampled_from([0.0, 0.1, 0.3, 0.30001, 0.6]), min_size=k,
                              max_size=k))
-        return map_state(
+        out = map_state(
             labels=[labels[r] for r in rows],
             positions=[(base[r][0] + s, base[r][1], base[r][2]) for r, s in
                        zip(rows, step, strict=True)],
+            sizes=[(draw(anything), draw(anything), draw(anything)) for _ in rows],
             probability=draw(st.lists(probability, min_size=k, max_size=k)),
             state=state,
             present=[s == A or (s == U and p) for s, p in zip(state, kept, strict=True)],
             numbers=[int(numbers[r]) for r in rows],
         )
+        return replace(out, yaw=np.asarray(draw(st.lists(anything, min_size=k, max_size=k)),
+                                           dtype=np.float64).reshape(k))
 
     def prefix() -> list[bool]:
         m = draw(st.integers(0, n))
