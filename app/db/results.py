@@ -45,13 +45,16 @@ def version(db: Session, session_id: str) -> datetime | None:
     )
 
 
-def snapshots_of(db: Session, session_ids: list[str]) -> list[MapState | None]:
-    """Light snapshots of several sessions: one query for their versions, one for the
-    blobs the cache does not hold."""
-    stamps = dict(db.execute(
-        select(SessionResult.session_id, SessionResult.processed_at)
-        .where(SessionResult.session_id.in_(session_ids))
-    ).all())
+def snapshots_of(db: Session, session_ids: list[str],
+                 versions: dict[str, datetime | None] | None = None) -> list[MapState | None]:
+    """Light snapshots of several sessions: one query for their versions (unless the
+    caller read them already, ``versions``), one for the blobs the cache does not hold."""
+    if versions is None:
+        versions = dict(db.execute(
+            select(SessionResult.session_id, SessionResult.processed_at)
+            .where(SessionResult.session_id.in_(session_ids))
+        ).all())
+    stamps = {sid: stamp for sid, stamp in versions.items() if stamp is not None}
     found: dict[str, MapState] = {}
     with _cache_lock:
         for sid, stamp in stamps.items():
@@ -71,6 +74,19 @@ def snapshots_of(db: Session, session_ids: list[str]) -> list[MapState | None]:
             while len(_cache) > _CACHE_SIZE:
                 _cache.popitem(last=False)
     return [found.get(sid) for sid in session_ids]
+
+
+def sessions_with_versions(
+    db: Session, site_id: str, session_ids: list[str]
+) -> dict[str, tuple[SessionRecord, datetime | None]]:
+    """The site's sessions of these ids, each with its result's version (``version``;
+    None when it has no result), in one query."""
+    rows = db.execute(
+        select(SessionRecord, SessionResult.processed_at)
+        .outerjoin(SessionResult, SessionResult.session_id == SessionRecord.id)
+        .where(SessionRecord.site_id == site_id, SessionRecord.id.in_(session_ids))
+    ).all()
+    return {record.id: (record, stamp) for record, stamp in rows}
 
 
 def snapshot(db: Session, session_id: str, with_observers: bool = False) -> MapState | None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
@@ -12,13 +13,13 @@ from app.db.models import SessionRecord, Site
 from app.domain.diff import diff
 from app.domain.map_update import MapParams, observed_places
 from app.errors import FieldError, Problem, not_found
-from app.services.documents import diff_doc
+from app.services.documents import diff_doc, diff_wire_doc
 
 PROCESSED = ("processed",)
 
 
-def finished_session(db: Session, site: Site, session_id: str, field: str) -> SessionRecord:
-    record = sessions.get(db, site.id, session_id)
+def _finished(record: SessionRecord | None, site: Site, session_id: str,
+              field: str) -> SessionRecord:
     if record is None:
         raise not_found(f"session {session_id!r} of site {site.id!r}")
     if record.status != "processed":
@@ -30,11 +31,38 @@ def finished_session(db: Session, site: Site, session_id: str, field: str) -> Se
     return record
 
 
-def diff_between(db: Session, site: Site, before: SessionRecord, after: SessionRecord) -> dict[
-    str, Any
-]:
-    """The diff document from the map after ``before`` to the map after ``after``."""
-    a, b = results.snapshots_of(db, [before.id, after.id])
+def finished_session(db: Session, site: Site, session_id: str, field: str) -> SessionRecord:
+    return _finished(sessions.get(db, site.id, session_id), site, session_id, field)
+
+
+@dataclass(frozen=True)
+class Pair:
+    """The two finished sessions of a diff, and their results' versions."""
+
+    before: SessionRecord
+    after: SessionRecord
+    versions: dict[str, datetime | None]
+
+
+def finished_pair(db: Session, site: Site, from_id: str, to_id: str) -> Pair:
+    """``finished_session`` of ``from`` then ``to`` (same errors), and the versions of
+    their results, in one query."""
+    found = results.sessions_with_versions(db, site.id, [from_id, to_id])
+    before = _finished(found.get(from_id, (None, None))[0], site, from_id, "from")
+    after = _finished(found.get(to_id, (None, None))[0], site, to_id, "to")
+    return Pair(before, after, {sid: stamp for sid, (_, stamp) in found.items()})
+
+
+def diff_between(db: Session, site: Site, before: SessionRecord, after: SessionRecord, *,
+                 versions: dict[str, datetime | None] | None = None,
+                 wire: bool = False) -> dict[str, Any]:
+    """The diff document from the map after ``before`` to the map after ``after``.
+
+    ``versions`` are the results' versions when the caller read them (``finished_pair``).
+    With ``wire``, the document is for an orjson response: its ``changes`` are already
+    JSON (``documents.diff_wire_doc``), the same bytes orjson would write for them.
+    """
+    a, b = results.snapshots_of(db, [before.id, after.id], versions)
     if a is None or b is None:
         raise Problem(409, "session-not-finished", "Session not finished",
                       "the map of one of the sessions is being recomputed; retry shortly")
@@ -48,8 +76,8 @@ def diff_between(db: Session, site: Site, before: SessionRecord, after: SessionR
         if full is not None:
             observations = sessions.load_arrays(db, after).observations()
             observed = observed_places(full, observations, MapParams())
-    return diff_doc(site.id, before, after,
-                    diff(a, b, site.move_threshold, observed_in_to=observed))
+    d = diff(a, b, site.move_threshold, observed_in_to=observed)
+    return (diff_wire_doc if wire else diff_doc)(site.id, before, after, d)
 
 
 def reference_before(db: Session, site_id: str, when: datetime) -> SessionRecord | None:
@@ -64,13 +92,15 @@ def first_after(db: Session, site_id: str, when: datetime) -> SessionRecord | No
     return later[0] if later else None
 
 
-def changes_since(db: Session, site: Site, when: datetime) -> dict[str, Any]:
-    """Diff from the last finished session before ``when`` to the latest finished one."""
+def changes_since(db: Session, site: Site, when: datetime, *,
+                  wire: bool = False) -> dict[str, Any]:
+    """Diff from the last finished session before ``when`` to the latest finished one
+    (``wire``: as ``diff_between``)."""
     finished = sessions.in_time_order(db, site.id, PROCESSED)
     if not finished:
         raise Problem(409, "no-sessions", "No finished session",
                       f"site {site.id!r} has no finished session yet")
     before = reference_before(db, site.id, when) or finished[0]
-    doc = diff_between(db, site, before, finished[-1])
+    doc = diff_between(db, site, before, finished[-1], wire=wire)
     doc["since"] = when.isoformat().replace("+00:00", "Z")
     return doc

@@ -8,7 +8,7 @@ from app.api.deps import PrincipalDep, ReadDB, SettingsDep, SiteSlug, visible_si
 from app.api.responses import JSON
 from app.api.schemas import PROBLEMS, DiffOut
 from app.db.ids import utcnow
-from app.services.diffs import changes_since, diff_between, finished_session
+from app.services.diffs import changes_since, diff_between, finished_pair
 from app.services.when import parse_since
 
 router = APIRouter(prefix="/api/v1", tags=["diffs"], responses=PROBLEMS)
@@ -22,9 +22,9 @@ def get_diff(
     to: str = Query(min_length=1, max_length=64),
 ) -> JSON:
     record = visible_site(db, who, site)
-    before = finished_session(db, record, from_, "from")
-    after = finished_session(db, record, to, "to")
-    return JSON(diff_between(db, record, before, after))
+    pair = finished_pair(db, record, from_, to)
+    return JSON(diff_between(db, record, pair.before, pair.after, versions=pair.versions,
+                             wire=True))
 
 
 @router.get("/sites/{site}/changes", response_model=DiffOut,
@@ -36,4 +36,4 @@ def get_changes(
 ) -> JSON:
     record = visible_site(db, who, site)
     when = parse_since(since, utcnow(), settings.zone)
-    return JSON(changes_since(db, record, when))
+    return JSON(changes_since(db, record, when, wire=True))
