@@ -10,6 +10,7 @@ from typing import Annotated
 
 from fastapi import Depends, Path, Request
 from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
 
 from app.db import sites
 from app.db.database import Database
@@ -22,11 +23,16 @@ SITE_PATH = Path(description="site slug: lowercase letters, digits and '-', 1 to
                  pattern=SLUG.pattern, min_length=1, max_length=63)
 
 
-def get_settings(request: Request) -> Settings:
+# Dependencies that do no I/O are ``async def``: FastAPI runs a plain ``def`` dependency in
+# the thread pool, and each such hop costs more than the dependency itself (a diff request
+# went through seven of them).
+
+
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings  # type: ignore[no-any-return]
 
 
-def get_database(request: Request) -> Database:
+async def get_database(request: Request) -> Database:
     return request.app.state.database  # type: ignore[no-any-return]
 
 
@@ -66,7 +72,13 @@ def _unauthorized(detail: str) -> Problem:
                    headers={"WWW-Authenticate": 'Bearer realm="objmap"'})
 
 
-def principal(request: Request, settings: SettingsDep, database: DatabaseDep) -> Principal:
+def _site_of_token(database: Database, token: str) -> str | None:
+    with database.reading() as db:
+        return sites.site_of_token(db, token)
+
+
+async def principal(request: Request, settings: SettingsDep, database: DatabaseDep) -> Principal:
+    """The caller; only a site token needs the database (looked up in the thread pool)."""
     header = request.headers.get("authorization", "")
     scheme, _, token = header.partition(" ")
     if scheme.lower() != "bearer" or not token.strip():
@@ -75,8 +87,7 @@ def principal(request: Request, settings: SettingsDep, database: DatabaseDep) ->
     admin = settings.admin_token
     if admin and hmac.compare_digest(token.encode(), admin.encode()):
         return Principal(True, None)
-    with database.reading() as db:
-        site_id = sites.site_of_token(db, token)
+    site_id = await run_in_threadpool(_site_of_token, database, token)
     if site_id is None:
         raise _unauthorized("the token is not valid")
     return Principal(False, site_id)
@@ -85,7 +96,7 @@ def principal(request: Request, settings: SettingsDep, database: DatabaseDep) ->
 PrincipalDep = Annotated[Principal, Depends(principal)]
 
 
-def require_admin(who: PrincipalDep) -> Principal:
+async def require_admin(who: PrincipalDep) -> Principal:
     if not who.admin:
         raise Problem(403, "forbidden", "Forbidden", "this needs the administrator token")
     return who
@@ -105,7 +116,7 @@ def visible_site(db: Session, who: Principal, site_id: str) -> Site:
 SiteSlug = Annotated[str, SITE_PATH]
 
 
-def reject_nul(request: Request) -> None:
+async def reject_nul(request: Request) -> None:
     """422 for a NUL character in the path or the query (PostgreSQL text cannot hold one)."""
     where = "path" if "\x00" in request.url.path else next(
         (f"query.{k}" for k, v in request.query_params.multi_items() if "\x00" in k + v), None)
