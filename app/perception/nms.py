@@ -1,0 +1,73 @@
+"""Non-maximum suppression, greedy and class-wise, on numpy arrays.
+
+Boxes are (n, 4) ``[u_min, v_min, u_max, v_max]``; scores (n,); class ids (n,) integers.
+Each greedy step compares the best remaining box with all others at once, so the Python
+loop runs once per kept box, not once per pair.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
+    """Intersection over union of every box of ``boxes_a`` (n, 4) with every box of
+    ``boxes_b`` (m, 4): (n, m) float64, 0 where both areas are empty."""
+    a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 1, 4)
+    b = np.asarray(boxes_b, dtype=np.float64).reshape(1, -1, 4)
+    inter_w = np.clip(np.minimum(a[..., 2], b[..., 2]) - np.maximum(a[..., 0], b[..., 0]),
+                      0.0, None)
+    inter_h = np.clip(np.minimum(a[..., 3], b[..., 3]) - np.maximum(a[..., 1], b[..., 1]),
+                      0.0, None)
+    inter = inter_w * inter_h
+    area_a = np.clip(a[..., 2] - a[..., 0], 0.0, None) * np.clip(a[..., 3] - a[..., 1], 0.0,
+                                                                   None)
+    area_b = np.clip(b[..., 2] - b[..., 0], 0.0, None) * np.clip(b[..., 3] - b[..., 1], 0.0,
+                                                                   None)
+    union = area_a + area_b - inter
+    iou: np.ndarray = np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
+    return iou
+
+
+def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarray:
+    """Indices of the boxes kept by greedy NMS, best score first: a box is dropped when
+    its IoU with a better kept box is above ``iou_threshold``. Ties keep input order."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    scores = np.asarray(scores, dtype=np.float64).reshape(-1)
+    if len(boxes) != len(scores):
+        raise ValueError(f"{len(boxes)} boxes but {len(scores)} scores")
+    order = np.argsort(-scores, kind="stable")
+    u0, v0, u1, v1 = boxes.T
+    areas = np.clip(u1 - u0, 0.0, None) * np.clip(v1 - v0, 0.0, None)
+    keep: list[int] = []
+    while order.size:
+        best, rest = order[0], order[1:]
+        keep.append(int(best))
+        inter = (np.clip(np.minimum(u1[best], u1[rest]) - np.maximum(u0[best], u0[rest]),
+                         0.0, None)
+                 * np.clip(np.minimum(v1[best], v1[rest]) - np.maximum(v0[best], v0[rest]),
+                           0.0, None))
+        union = areas[best] + areas[rest] - inter
+        iou = np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
+        order = rest[iou <= iou_threshold]
+    return np.asarray(keep, dtype=np.int64)
+
+
+def batched_nms(boxes: np.ndarray, scores: np.ndarray, class_ids: np.ndarray,
+                iou_threshold: float) -> np.ndarray:
+    """Class-wise NMS: boxes suppress only boxes of their own class. Indices kept, best
+    score first.
+
+    One NMS over all classes at once: each class's boxes are shifted by
+    ``class_id · (extent + 1)`` along both axes, where ``extent`` is the span of all
+    coordinates, so boxes of different classes never overlap (torchvision's trick).
+    """
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    class_ids = np.asarray(class_ids).reshape(-1)
+    if len(class_ids) != len(boxes):
+        raise ValueError(f"{len(boxes)} boxes but {len(class_ids)} class ids")
+    if len(boxes) == 0:
+        return np.zeros(0, dtype=np.int64)
+    extent = float(boxes.max() - boxes.min()) + 1.0
+    shifted = boxes + (class_ids.astype(np.float64) * extent)[:, None]
+    return nms(shifted, scores, iou_threshold)
