@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
 from pydantic import Field, field_validator
@@ -18,6 +19,13 @@ class Settings(BaseSettings):
     database_url: str | None = None
     admin_token: str | None = None
     detector_model: Path | None = None
+    # onnxruntime's intra-op threads (0: one per physical core); the pipeline's decoding
+    # and letterboxing run beside them on a helper thread
+    detector_threads: int = Field(1, ge=0)
+    detector_layout: Literal["auto", "yolox", "yolov5", "yolov8", "fastestdet"] = "auto"
+    detector_batch_size: int = Field(8, gt=0)
+    detector_score_threshold: float = Field(0.35, gt=0, lt=1)
+    detector_iou_threshold: float = Field(0.45, gt=0, le=1)
     mqtt_url: str | None = None
     mqtt_topic_prefix: str = "objmap"
     mqtt_discovery_prefix: str = "homeassistant"
