@@ -892,7 +892,10 @@ def bench_diff(console: Console, sizes: Sizes, work: Path) -> dict[str, Any]:
             "history written directly through app.db.sessions.add (one-frame sessions) and "
             "app.db.results.store, from synthetic map states that evolve every session "
             f"({sizes.changes}, {sizes.unobserved_fraction:.0%} unobserved, 2 cm jitter); "
-            "server time = ASGI app; service = app.services.diffs.diff_between"
+            "server time = ASGI app; service = app.services.diffs.diff_between; over HTTP "
+            "the snapshot cache (32 maps) is on: random adjacent pairs mostly miss it, the "
+            "largest gap has one pair, served from it after the warm-up; the breakdown reads "
+            "the snapshots uncached"
         ),
         "pairs": rows,
         "adjacent": adjacent,
@@ -915,8 +918,9 @@ def bench_diff(console: Console, sizes: Sizes, work: Path) -> dict[str, Any]:
                       *(f"{r[k]['p50_ms']:.2f} / {r[k]['p95_ms']:.2f} ms"
                         for k in ("client", "server", "service")))
     console.print(table)
-    steps = Table(title="diff: where diff_between's time goes (in process, ms; median of 10 "
-                        "unless p95; no-GC = cyclic GC paused)", show_edge=False,
+    steps = Table(title="diff: where diff_between's time goes (in process, snapshots read "
+                        "uncached; ms; median of 10 unless p95; no-GC = cyclic GC paused)",
+                  show_edge=False,
                   header_style="bold")
     columns = {"fetch": "fetch_2_snapshots_ms", "parse": "parse_2_snapshots_ms",
                "diff": "domain_diff_ms", "doc": "diff_doc_ms", "json": "orjson_ms",
@@ -942,11 +946,13 @@ def _blob(db: Any, session_id: str) -> bytes:
 
 def diff_breakdown(service: Service, site: str, before_id: str, after_id: str,
                    repeats: int = 10) -> dict[str, Any]:
-    """Where ``diff_between`` spends its time: fetching and parsing the two snapshots, the
-    domain diff, the document and its JSON; and the whole chain with the cyclic GC paused."""
+    """Where ``diff_between`` spends its time: fetching and parsing the two snapshots (read
+    from the database every time: no snapshot cache), the domain diff, the document in the
+    form the route sends (``diff_wire_doc``: changes already JSON) and its JSON; and the
+    whole chain with the cyclic GC paused."""
     from app.db import sessions, snapshots
     from app.domain.diff import diff
-    from app.services.documents import diff_doc
+    from app.services.documents import diff_wire_doc
 
     parts: dict[str, list[float]] = {k: [] for k in (
         "fetch_2_snapshots_ms", "parse_2_snapshots_ms", "domain_diff_ms", "diff_doc_ms",
@@ -966,7 +972,7 @@ def diff_breakdown(service: Service, site: str, before_id: str, after_id: str,
                 t2 = time.perf_counter()
                 d = diff(a, b, 0.3)
                 t3 = time.perf_counter()
-                doc = diff_doc(site, before, after, d)
+                doc = diff_wire_doc(site, before, after, d)
                 t4 = time.perf_counter()
                 orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY)
                 t5 = time.perf_counter()
@@ -977,7 +983,7 @@ def diff_breakdown(service: Service, site: str, before_id: str, after_id: str,
                                   (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t5 - t0),
                                   strict=True):
                 parts[key].append(value)
-            changes = len(d.changes)
+            changes = len(d.rows)
     out: dict[str, Any] = {"changes": changes, "snapshot_kb": round(len(blobs[1]) / 1e3, 1)}
     out.update({k: _ms(statistics.median(v)) for k, v in parts.items()})
     out["total_p95_ms"] = _ms(_pct(parts["total_ms"], 95))
