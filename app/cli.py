@@ -14,7 +14,6 @@ from typing import Annotated, Any
 
 import httpx
 import typer
-from rich.console import Console
 from rich.progress import (
     BarColumn,
     DownloadColumn,
@@ -25,6 +24,9 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from app.cli_alarms import alarms_cli
+from app.cli_http import JsonOpt, SiteOpt, TokenOpt, UrlOpt, check, client_for, console, err
+from app.cli_webhooks import webhooks_cli
 from app.settings import Settings
 
 cli = typer.Typer(help="objmap: long-term object maps for home and service robots.",
@@ -32,13 +34,8 @@ cli = typer.Typer(help="objmap: long-term object maps for home and service robot
 token_cli = typer.Typer(help="Manage per-site access tokens (runs against the database).",
                         no_args_is_help=True)
 cli.add_typer(token_cli, name="token")
-console = Console()
-err = Console(stderr=True)
-
-UrlOpt = Annotated[str, typer.Option(envvar="OBJMAP_URL", help="service URL")]
-TokenOpt = Annotated[str | None, typer.Option(envvar="OBJMAP_TOKEN", help="bearer token")]
-SiteOpt = Annotated[str, typer.Option("--site", "-s", envvar="OBJMAP_SITE", help="site slug")]
-JsonOpt = Annotated[bool, typer.Option("--json", help="print the raw JSON document")]
+cli.add_typer(alarms_cli, name="alarms")
+cli.add_typer(webhooks_cli, name="webhooks")
 
 
 def _settings() -> Settings:
@@ -168,24 +165,6 @@ def demo(
         _run_server(settings, host, port)
 
 
-def _client(url: str, token: str | None) -> httpx.Client:
-    if not token:
-        err.print("[red]no token:[/] pass --token or set OBJMAP_TOKEN")
-        raise typer.Exit(2)
-    return httpx.Client(base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=60)
-
-
-def _check(response: httpx.Response) -> Any:
-    if response.status_code >= 400:
-        try:
-            doc = response.json()
-            err.print(f"[red]{doc.get('status')} {doc.get('title')}:[/] {doc.get('detail')}")
-        except ValueError:
-            err.print(f"[red]{response.status_code}[/] {response.text[:200]}")
-        raise typer.Exit(1)
-    return response.json()
-
-
 def _bundle_folder(folder: Path) -> Path:
     handle = tempfile.NamedTemporaryFile(suffix=".zip", delete=False)  # noqa: SIM115
     with handle, zipfile.ZipFile(handle, "w", zipfile.ZIP_DEFLATED) as archive:
@@ -230,7 +209,7 @@ def upload(
 ) -> None:
     """Upload sessions with a progress bar, then follow their jobs."""
     job_ids: list[str] = []
-    with _client(url, token) as client:
+    with client_for(url, token) as client:
         with Progress(TextColumn("{task.description}"), BarColumn(), DownloadColumn(),
                       TimeRemainingColumn(), console=console) as progress:
             uploads = _uploads(path)
@@ -249,7 +228,7 @@ def upload(
                         f"/api/v1/sites/{site}/sessions", content=chunks(),
                         headers={"Content-Type": content_type, "Content-Length": str(size)},
                     )
-                    job_ids.append(_check(response)["job"]["id"])
+                    job_ids.append(check(response)["job"]["id"])
             finally:
                 for file, _, temporary in uploads:
                     if temporary:
@@ -266,7 +245,7 @@ def _follow(client: httpx.Client, progress: Progress, job_ids: list[str]) -> Non
     pending = set(job_ids)
     while pending:
         for job_id in list(pending):
-            job = _check(client.get(f"/api/v1/jobs/{job_id}"))
+            job = check(client.get(f"/api/v1/jobs/{job_id}"))
             progress.update(tasks[job_id], completed=job["progress"])
             if job["status"] in ("succeeded", "failed"):
                 pending.discard(job_id)
@@ -306,8 +285,8 @@ def diff(
     as_json: JsonOpt = False,
 ) -> None:
     """What changed between two sessions."""
-    with _client(url, token) as client:
-        doc = _check(client.get(f"/api/v1/sites/{site}/diff", params={"from": from_, "to": to}))
+    with client_for(url, token) as client:
+        doc = check(client.get(f"/api/v1/sites/{site}/diff", params={"from": from_, "to": to}))
     print(json.dumps(doc, indent=2)) if as_json else _print_diff(doc)
 
 
@@ -321,8 +300,8 @@ def changes(
     as_json: JsonOpt = False,
 ) -> None:
     """What changed since a time."""
-    with _client(url, token) as client:
-        doc = _check(client.get(f"/api/v1/sites/{site}/changes", params={"since": since}))
+    with client_for(url, token) as client:
+        doc = check(client.get(f"/api/v1/sites/{site}/changes", params={"since": since}))
     print(json.dumps(doc, indent=2)) if as_json else _print_diff(doc)
 
 

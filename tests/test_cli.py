@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import subprocess
+import time
 from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
@@ -89,3 +90,70 @@ def test_upload_diff_changes_and_tokens(servers: Callable[[str], Server], tmp_pa
     with server.client() as c:
         gone = c.get("/api/v1/sites/home", headers={"Authorization": f"Bearer {secret}"})
     assert gone.status_code == 401
+
+
+def test_alarms_and_webhooks_commands(servers: Callable[[str], Server]) -> None:
+    """Raise an alarm, answer it with a patrol, read it; subscribe a receiver and read the
+    delivery log of the events that followed; rotate, replay and remove."""
+    from tests.notify.receiver import receiving
+
+    server = servers("cli-notify")
+    server.env["OBJMAP_WEBHOOK_ALLOW"] = "127.0.0.1"
+    server.start()
+    morning = manifest(objects=[("cup", [2.0, 0.0, 0.8]), ("laptop", [2.5, 0.5, 0.8])],
+                       start=datetime(2026, 12, 1, 8, tzinfo=UTC), name="morning")
+    evening = manifest(objects=[("cup", [2.0, 0.0, 0.8])],
+                       start=datetime(2026, 12, 1, 19, tzinfo=UTC), name="evening")
+    with receiving() as receiver, server.client() as c:
+        assert c.put("/api/v1/sites/home", json={"name": "Home"}).status_code == 201
+        added = run(server, "webhooks", "add", receiver.url(), "--site", "home",
+                    "-e", "alarm.answered", "-e", "patrol.requested")
+        assert added.returncode == 0, added.stderr
+        assert "whsec_" in added.stdout
+        hook_id = c.get("/api/v1/sites/home/webhooks").json()[0]["id"]
+
+        posted = c.post("/api/v1/sites/home/sessions", content=orjson.dumps(morning),
+                        headers={"Content-Type": "application/json"})
+        job = posted.json()["job"]["id"]
+        deadline = time.monotonic() + 30
+        while c.get(f"/api/v1/jobs/{job}").json()["status"] != "succeeded":
+            assert time.monotonic() < deadline, "the morning patrol was not processed"
+            time.sleep(0.1)
+        raised = run(server, "alarms", "raise", "--site", "home",
+                     "--fired-at", "2026-12-01T12:00:00Z", "--source", "hall sensor")
+        assert raised.returncode == 0, raised.stderr
+        assert "recorded (waiting)" in raised.stdout
+        c.post("/api/v1/sites/home/sessions", content=orjson.dumps(evening),
+               headers={"Content-Type": "application/json"}).raise_for_status()
+        receiver.wait_for(2, timeout=30)
+
+        listed = run(server, "alarms", "list", "--site", "home")
+        assert listed.returncode == 0, listed.stderr
+        assert "answered" in listed.stdout and "hall sensor" in listed.stdout
+        alarm_id = c.get("/api/v1/sites/home/alarms").json()[0]["id"]
+        shown = run(server, "alarms", "show", alarm_id, "--site", "home")
+        assert shown.returncode == 0, shown.stderr
+        assert "Missing" in shown.stdout and "laptop" in shown.stdout
+
+        log = run(server, "webhooks", "deliveries", hook_id, "--site", "home", "--json")
+        assert log.returncode == 0, log.stderr
+        entries = json.loads(log.stdout)
+        assert sorted(e["event"]["type"] for e in entries) == ["alarm.answered",
+                                                               "patrol.requested"]
+        assert {e["status"] for e in entries} == {"delivered"}
+        table = run(server, "webhooks", "deliveries", hook_id, "--site", "home")
+        assert "alarm.answered" in table.stdout and "delivered" in table.stdout
+
+        replayed = run(server, "webhooks", "replay", hook_id, entries[0]["id"], "--site", "home")
+        assert replayed.returncode == 0, replayed.stderr
+        receiver.wait_for(3, timeout=30)
+        assert receiver.requests[-1].headers["webhook-id"] == entries[0]["event"]["id"]
+
+        rotated = run(server, "webhooks", "rotate", hook_id, "--site", "home")
+        assert rotated.returncode == 0 and "whsec_" in rotated.stdout
+        removed = run(server, "webhooks", "remove", hook_id, "--site", "home")
+        assert removed.returncode == 0, removed.stderr
+        listed_hooks = run(server, "webhooks", "list", "--site", "home", "--json")
+        assert json.loads(listed_hooks.stdout) == []
+        missing = run(server, "webhooks", "remove", hook_id, "--site", "home")
+        assert missing.returncode == 1 and "404" in missing.stderr
