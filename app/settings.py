@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Literal
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -60,6 +60,13 @@ class Settings(BaseSettings):
             raise ValueError(f"unknown time zone {value!r} (an IANA name like Europe/Paris)"
                              ) from exc
         return value
+
+    @model_validator(mode="after")
+    def _lease_outlasts_a_send(self) -> Settings:
+        if self.delivery_lease_seconds <= 2 * self.webhook_timeout_seconds:
+            raise ValueError("delivery_lease_seconds must exceed twice webhook_timeout_seconds "
+                             "(a claimed delivery must be sent while its lease holds)")
+        return self
 
     @property
     def zone(self) -> ZoneInfo:

@@ -190,6 +190,14 @@ def replay(db: Session, delivery_id: str) -> Delivery | None:
     return delivery
 
 
+def release(db: Session, delivery_ids: list[str], worker: str) -> None:
+    """Give back leases this worker holds but will not use (the deliveries stay due)."""
+    if delivery_ids:
+        db.execute(update(Delivery).where(Delivery.id.in_(delivery_ids),
+                                          Delivery.locked_by == worker)
+                   .values(locked_by=None, locked_until=None))
+
+
 def release_leases(db: Session) -> int:
     """Free every lease (at the start of the only dispatcher of an SQLite database: the
     leases left are those of a process that died)."""

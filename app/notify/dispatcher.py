@@ -53,14 +53,26 @@ class Dispatcher:
         for channel in self.channels:
             with self.database.writing() as db:
                 due = outbox.claim_due(db, channel.name, self.name, self.lease)
+            claimed = time.monotonic()
             stopped: set[str] = set()
-            for item in due:
+            for n, item in enumerate(due):
+                if time.monotonic() - claimed > self._send_window():
+                    # slow receivers ate the lease: give the rest back rather than send
+                    # them after another dispatcher may have taken them over
+                    with self.database.writing() as db:
+                        outbox.release(db, [d.id for d in due[n:]], self.name)
+                    break
                 if item.webhook_id in stopped:
                     continue  # its subscription was disabled by an earlier item of the batch
                 if self._deliver(channel, item).disable and item.webhook_id:
                     stopped.add(item.webhook_id)
                 sent += 1
         return sent
+
+    def _send_window(self) -> float:
+        """How long after a claim a send may still start: the lease less one full send
+        (connect and read timeouts), so that every send ends while the lease holds."""
+        return self.lease.total_seconds() - 2.0 * self.settings.webhook_timeout_seconds
 
     def _deliver(self, channel: Channel, due: outbox.Due) -> Outcome:
         began = time.perf_counter()

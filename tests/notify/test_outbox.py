@@ -240,3 +240,34 @@ def test_event_settings_come_from_the_service_settings(tmp_path: Path) -> None:
     ctx = EventSettings.from_settings(settings)
     assert ctx.mqtt is True
     assert ctx.link("/api/v1/sites/home") == "https://objmap.home.arpa/api/v1/sites/home"
+
+
+def test_a_batch_stops_before_its_lease_runs_out(env: tuple[Database, Settings]) -> None:
+    """Slow sends must not run past the lease: the rest of the batch goes back, due."""
+    database, settings = env
+    settings = settings.model_copy(update={"delivery_lease_seconds": 0.5,
+                                           "webhook_timeout_seconds": 0.1})
+    with database.writing() as db:
+        for n in range(5):
+            outbox.emit(db, "home", "session.processed", {"n": n}, mqtt=False)
+
+    class Slow(Recorder):
+        def send(self, due: outbox.Due) -> Outcome:
+            threading.Event().wait(0.2)
+            return super().send(due)
+
+    channel = Slow()
+    dispatcher = Dispatcher(database, settings, [channel])
+    dispatcher.run_once()
+    assert 1 <= len(channel.sent) < 5
+    with database.reading() as db:
+        left = db.scalars(select(Delivery).where(Delivery.status == "pending")).all()
+        assert left and all(d.locked_by is None for d in left)
+    while dispatcher.run_once():
+        pass
+    assert len({d.id for d in channel.sent}) == 5
+
+
+def test_settings_refuse_a_lease_shorter_than_a_send(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="twice webhook_timeout_seconds"):
+        Settings(data_dir=tmp_path, delivery_lease_seconds=10, webhook_timeout_seconds=10)
