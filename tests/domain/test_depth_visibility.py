@@ -22,7 +22,8 @@ from app.domain.depth_visibility import (
 )
 from app.domain.observations import Camera, Frames
 from app.domain.visibility import frustum_pairs
-from tests.rendering import Scene, box_mesh, floor_mesh, kinect_noise, look_at, table_mesh
+from app.simulator.depth import kinect_noise
+from tests.rendering import Scene, box_mesh, floor_mesh, look_at, table_mesh
 
 CAMERA = Camera(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5,
                 depth_scale=1000.0, min_range=0.3, max_range=5.0)

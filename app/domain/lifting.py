@@ -1,0 +1,640 @@
+"""Lift the 2D detections of an RGB-D frame to 3D boxes in the map frame (DESIGN.md step 3).
+
+Seed 003, section III ("cuboid representation"), from a 2D box and the depth image:
+
+* only detections with confidence ``p(o|I) > 0.7`` are kept;
+* minimum object depth: the median of the 2 % smallest valid depths inside the 2D box;
+* maximum object depth: a flood fill from the minimum-depth pixel that joins neighbouring
+  pixels whose depths differ by less than θ (0.15 m); the largest depth it reaches;
+* mean depth = (min + max) / 2; the centroid is the 2D box centre back-projected at the
+  mean depth, the extent the 2D box's width and height at that depth and max − min along
+  the optical axis.
+
+The flood fill is a connected-components labelling of the graph whose nodes are the valid
+pixels of the box and whose edges join 4-neighbours with depths closer than θ
+(``flood_labels``, one ``scipy.ndimage.label`` call per box, no loop over pixels); the
+component of the seed pixel is the paper's flood-filled region.
+
+The paper's box is aligned with the camera, and its depth extent is whatever the flood
+fill reached: on a table it runs over the table top, so ``max − min`` measures the table,
+not the cup. The flood-filled pixels, back-projected, are a point set of the object's
+visible surface, and a better box is cheap to get from them (``method="oriented"``, the
+default):
+
+* a support surface under the object (a table top or the floor that the fill ran onto:
+  a large share of the points within a couple of centimetres of the lowest ones) is
+  removed, and its height is the bottom of the box;
+* the top is a high percentile of the remaining points' heights;
+* the footprint is the minimum-area rectangle of the points' (x, y), with trimmed
+  (percentile) extents against stray pixels, searched over yaw in [0, π/2);
+* the box is gravity-aligned (z up in the map frame), as the contract's ``box3d`` is.
+
+The paper's seed can lie on an occluder (the top of a box in front covers the bottom
+edge of the 2D box): the oriented box is fitted to the nearest flood-filled region that
+covers a fair share of the 2D box instead (``_object_region``); and once the support is
+removed, the flood fill runs again without it, so that a neighbour standing on the same
+table is not part of the object. When too few points remain, the paper's box is returned
+(status ``PAPER``). Both boxes are always returned, so the caller (or a test) can compare
+them; ``tests/domain/test_lifting.py`` measures both against depth rendered from known
+geometry.
+
+Known limit: an object without depth readings of its own (dark, glossy, or nearer than
+the sensor's minimum range) leaves only the surface behind or under it in its 2D box;
+both estimates then measure that surface (in the real 7-Scenes kitchen, a cup seen from
+above at 0.8 m gives a flat box on the table about 0.1 m from the cup).
+
+Frames: ``camera2map`` (4, 4) maps points from the camera's optical frame (x right,
+y down, z forward, metres) to the map frame (z up). Pixels: ``(u, v)`` with ``u`` the
+column and ``v`` the row; pixel (u, v) is centred on those coordinates, the convention of
+the intrinsics ``cx = 319.5`` for a 640-pixel-wide image.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
+from app.domain.observations import Camera
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+DepthImage = NDArray[Any]  # (H, W) integer (scaled by depth_scale) or float metres
+
+# status of a lifted detection
+ORIENTED = 0  # the oriented box of the flood-filled points
+PAPER = 1  # seed 003's box (asked for, or too few points for the oriented box)
+LOW_CONFIDENCE = 2  # confidence at or below the threshold: not lifted
+NO_DEPTH = 3  # no valid depth reading inside the 2D box: not liftable
+STATUS_NAMES = ("oriented", "paper", "low_confidence", "no_depth")
+
+
+class LiftingError(ValueError):
+    """Inputs that cannot be lifted: wrong shapes, a bad depth scale or pose."""
+
+
+@dataclass(frozen=True)
+class LiftParams:
+    """Tunables of the lifting; the defaults of seed 003 section III where it gives one.
+
+    ``min_confidence`` is the paper's 0.7 (kept: ``confidence > min_confidence``);
+    ``theta`` (metres) its flood-fill threshold; ``near_fraction`` its 2 %. The flood fill
+    runs on the box subsampled to at most ``max_side`` pixels per side (a larger box is
+    read every k-th pixel: the statistics need a few thousand samples, not 100 000).
+    The oriented box is fitted to the nearest flood-filled region that covers at least
+    ``min_region_fraction`` of the box (``_object_region``) and needs ``min_points``
+    samples of it; ``trim`` is the percentage
+    of points ignored at each end of every extent; a support surface is a share of at
+    least ``support_fraction`` of the points within ``support_tolerance`` metres above the
+    lowest ones (the ``trim``-th percentile of their heights). ``yaw_step`` (radians) is
+    the resolution of the footprint's yaw search, refined once to a fifth of it, on
+    ``max_fit_points`` points spread over the set; the extents are trimmed percentiles
+    of ``max_extent_points`` of them.
+    """
+
+    min_confidence: float = 0.7
+    theta: float = 0.15
+    near_fraction: float = 0.02
+    max_side: int = 96
+    method: Literal["oriented", "paper"] = "oriented"
+    min_points: int = 20
+    min_region_fraction: float = 0.2
+    trim: float = 1.0
+    support_tolerance: float = 0.025
+    support_fraction: float = 0.03
+    yaw_step: float = float(np.deg2rad(5.0))
+    max_fit_points: int = 128
+    max_extent_points: int = 1024
+
+
+@dataclass(frozen=True)
+class LiftedBoxes:
+    """3D boxes of a frame's detections in the map frame, one row per input detection.
+
+    ``center`` and ``size`` (N, 3) metres, ``yaw`` (N,) radians about map z: the chosen
+    estimate (``status`` ``ORIENTED`` or ``PAPER``), NaN where the detection was not
+    lifted (``LOW_CONFIDENCE``, ``NO_DEPTH``). ``paper_center``, ``paper_size`` and
+    ``paper_yaw`` hold seed 003's box for every lifted row. ``n_points`` (N,) counts the
+    flood-filled (subsampled) pixels; ``depth_min`` and ``depth_max`` (N,) are the
+    paper's minimum and maximum object depths along the optical axis, metres.
+    """
+
+    center: FloatArray
+    size: FloatArray
+    yaw: FloatArray
+    status: NDArray[np.int8]
+    n_points: IntArray
+    depth_min: FloatArray
+    depth_max: FloatArray
+    paper_center: FloatArray
+    paper_size: FloatArray
+    paper_yaw: FloatArray
+
+    def __len__(self) -> int:
+        return int(self.status.shape[0])
+
+    @property
+    def lifted(self) -> BoolArray:
+        """Rows that carry a box (``ORIENTED`` or ``PAPER``), (N,)."""
+        out: BoolArray = self.status <= PAPER
+        return out
+
+    @classmethod
+    def empty(cls, n: int = 0) -> LiftedBoxes:
+        """``n`` rows of nothing (status ``NO_DEPTH``)."""
+        nan3 = np.full((n, 3), np.nan)
+        return cls(
+            center=nan3.copy(), size=nan3.copy(), yaw=np.full(n, np.nan),
+            status=np.full(n, NO_DEPTH, np.int8), n_points=np.zeros(n, np.int64),
+            depth_min=np.full(n, np.nan), depth_max=np.full(n, np.nan),
+            paper_center=nan3.copy(), paper_size=nan3.copy(), paper_yaw=np.full(n, np.nan),
+        )
+
+    @classmethod
+    def concatenate(cls, parts: Sequence[LiftedBoxes]) -> LiftedBoxes:
+        """Rows of ``parts`` one after the other."""
+        if not parts:
+            return cls.empty()
+        return cls(**{
+            name: np.concatenate([getattr(p, name) for p in parts])
+            for name in cls.__dataclass_fields__
+        })
+
+    def take(self, rows: IntArray) -> LiftedBoxes:
+        """The rows ``rows``, in that order."""
+        return LiftedBoxes(**{
+            name: getattr(self, name)[rows] for name in self.__dataclass_fields__
+        })
+
+
+ROTATION_TOLERANCE = 1e-3
+
+
+def check_camera2map(camera2map: FloatArray) -> FloatArray:
+    """``camera2map`` as a float64 (4, 4) rigid transform, or ``LiftingError``.
+
+    A rotation block off orthonormal by at most ``ROTATION_TOLERANCE`` (poses written
+    with few digits, such as 7-Scenes', are off by 4e-4) is replaced by the nearest
+    rotation (polar decomposition), so that lifted points are moved rigidly.
+    """
+    m = np.array(camera2map, dtype=np.float64)
+    if m.shape != (4, 4):
+        raise LiftingError(f"camera2map must have shape (4, 4), got {m.shape}")
+    if not np.all(np.isfinite(m)):
+        raise LiftingError("camera2map has non-finite entries")
+    r = m[:3, :3]
+    off = float(np.abs(r.T @ r - np.eye(3)).max())
+    if off > ROTATION_TOLERANCE or np.linalg.det(r) < 0:
+        raise LiftingError(
+            f"camera2map's rotation is not a rotation matrix (R^T R - I is off by {off:.2g})"
+        )
+    if off > 1e-9:
+        u, _, vt = np.linalg.svd(r)
+        m[:3, :3] = u @ vt
+    return m
+
+
+def depth_in_metres(depth: DepthImage, depth_scale: float) -> NDArray[np.float32]:
+    """A depth image in metres, (H, W) float32, 0 where there is no reading.
+
+    ``depth`` is either integer (the contract's 16-bit PNG: metres = value / depth_scale)
+    or float (already metres; NaN, infinities and negative values become 0).
+    """
+    d = np.asarray(depth)
+    if d.ndim != 2:
+        raise LiftingError(f"a depth image must have shape (H, W), got {d.shape}")
+    if np.issubdtype(d.dtype, np.integer):
+        if not np.isfinite(depth_scale) or depth_scale <= 0:
+            raise LiftingError(f"depth_scale must be a positive number, got {depth_scale}")
+        return (d.astype(np.float32) / np.float32(depth_scale)).astype(np.float32)
+    if not np.issubdtype(d.dtype, np.floating):
+        raise LiftingError(f"a depth image must be integer or float, got {d.dtype}")
+    out = d.astype(np.float32)
+    out[~np.isfinite(out) | (out < 0)] = 0.0
+    return out
+
+
+@dataclass(frozen=True)
+class _Crop:
+    """One 2D box's subsampled depth: ``z`` (h, w) metres (0 = none), pixel origin, step."""
+
+    z: NDArray[np.float32]
+    valid: BoolArray
+    u0: int
+    v0: int
+    step: int
+    bbox: FloatArray  # the 2D box clipped to the image, [u_min, v_min, u_max, v_max]
+
+
+def _crop(
+    depth: DepthImage, metres: bool, scale: float, bbox: FloatArray, camera: Camera,
+    params: LiftParams,
+) -> _Crop | None:
+    height, width = depth.shape
+    u_min, v_min = max(float(bbox[0]), 0.0), max(float(bbox[1]), 0.0)
+    u_max, v_max = min(float(bbox[2]), float(width)), min(float(bbox[3]), float(height))
+    u0, v0 = int(np.floor(u_min)), int(np.floor(v_min))
+    u1, v1 = int(np.ceil(u_max)), int(np.ceil(v_max))
+    if u1 <= u0 or v1 <= v0:
+        return None
+    step = max(1, -(-max(u1 - u0, v1 - v0) // params.max_side))
+    raw = depth[v0:v1:step, u0:u1:step]
+    z = raw.astype(np.float32) if metres else raw.astype(np.float32) / np.float32(scale)
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(z) & (z > 0) & (z >= camera.min_range) & (z <= camera.max_range)
+    if not valid.any():
+        return None
+    return _Crop(z, valid, u0, v0, step, np.array([u_min, v_min, u_max, v_max]))
+
+
+_CROSS = ndimage.generate_binary_structure(2, 1)  # 4-connectivity
+
+
+def flood_labels(
+    z: NDArray[np.float32], valid: BoolArray, theta: float
+) -> NDArray[np.int32]:
+    """Flood-fill regions of a depth crop: connected components of the valid pixels,
+    4-neighbours joined where their depths differ by less than ``theta`` (seed 003 III).
+
+    ``z`` (h, w) metres and ``valid`` (h, w) bool. Returns labels (h, w), 0 on invalid
+    pixels. The graph is labelled exactly with ``scipy.ndimage.label`` on a grid of twice
+    the resolution whose even cells are the pixels and whose odd cells between two pixels
+    are the edges: two pixels share a label iff a path of edges joins them.
+    """
+    h, w = z.shape
+    grid = np.zeros((2 * h - 1, 2 * w - 1), bool)
+    grid[::2, ::2] = valid
+    grid[::2, 1::2] = valid[:, :-1] & valid[:, 1:] & (np.abs(z[:, 1:] - z[:, :-1]) < theta)
+    grid[1::2, ::2] = valid[:-1, :] & valid[1:, :] & (np.abs(z[1:, :] - z[:-1, :]) < theta)
+    labels = np.empty(grid.shape, np.int32)
+    ndimage.label(grid, structure=_CROSS, output=labels)
+    out: NDArray[np.int32] = labels[::2, ::2]
+    return out
+
+
+def _seed(crop: _Crop, near_fraction: float) -> tuple[float, int]:
+    """Seed 003's minimum object depth and the flat index of the pixel that carries it."""
+    flat = crop.z.ravel()
+    valid_index = np.flatnonzero(crop.valid.ravel())
+    values = flat[valid_index]
+    k = max(1, int(np.ceil(near_fraction * values.size)))
+    nearest = np.argpartition(values, k - 1)[:k] if k < values.size else np.arange(values.size)
+    z_min = _median(values[nearest])
+    seed = valid_index[nearest[np.argmin(np.abs(values[nearest] - z_min))]]
+    return z_min, int(seed)
+
+
+def _object_region(
+    crop_labels: NDArray[np.int32], crop: _Crop, seed_region: BoolArray, params: LiftParams
+) -> BoolArray:
+    """The flood-filled region that the oriented box is fitted to, (h·w,) bool.
+
+    The paper's seed, the nearest pixels of the box, belongs to an occluder when another
+    object covers an edge of the box (the top of a box in front, a chair back): its
+    region is then a sliver. Among the regions that cover at least
+    ``params.min_region_fraction`` of the box's valid pixels, the nearest (by median
+    depth) is the object: the background behind it is farther, a sliver is too small.
+    Without such a region, the paper's.
+    """
+    valid = crop.valid.ravel()
+    counts = np.bincount(crop_labels[valid])
+    big = np.flatnonzero(counts >= params.min_region_fraction * valid.sum())
+    if big.size <= 1:
+        return seed_region if big.size == 0 else crop_labels == big[0]
+    flat_z = crop.z.ravel().astype(np.float64)
+    depth = [_median(flat_z[crop_labels == label]) for label in big]
+    out: BoolArray = crop_labels == big[int(np.argmin(depth))]
+    return out
+
+
+def _heading(rotation: FloatArray) -> float:
+    """Yaw of the camera's x axis (right) in the map frame; its z axis if x is vertical."""
+    x_axis = rotation[:, 0]
+    if np.hypot(x_axis[0], x_axis[1]) < 1e-6:
+        z_axis = rotation[:, 2]
+        return float(np.arctan2(z_axis[1], z_axis[0]) - np.pi / 2)
+    return float(np.arctan2(x_axis[1], x_axis[0]))
+
+
+_CORNER_SIGNS = np.array(
+    [[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (-0.5, 0.5) for sz in (-0.5, 0.5)]
+)
+
+
+def paper_box(
+    bbox: FloatArray, z_min: float, z_max: float, camera: Camera, camera2map: FloatArray
+) -> tuple[FloatArray, FloatArray, float]:
+    """Seed 003's cuboid of one detection as a gravity-aligned box in the map frame.
+
+    In the camera frame the cuboid is centred on the 2D box centre back-projected at the
+    mean depth ``(z_min + z_max) / 2``, with extents ``Δu·z/fx``, ``Δv·z/fy`` and
+    ``z_max − z_min``. The map's boxes turn about z only, so it is returned as the
+    smallest box with the camera's heading as yaw that encloses the cuboid's 8 corners
+    (the same box for a level camera). Returns ``center`` (3,), ``size`` (3,) metres and
+    ``yaw`` in [-π/4, π/4) radians, map frame.
+    """
+    z_mean = 0.5 * (z_min + z_max)
+    u_c, v_c = 0.5 * (bbox[0] + bbox[2]), 0.5 * (bbox[1] + bbox[3])
+    centroid = np.array([(u_c - camera.cx) * z_mean / camera.fx,
+                         (v_c - camera.cy) * z_mean / camera.fy, z_mean])
+    extent = np.array([(bbox[2] - bbox[0]) * z_mean / camera.fx,
+                       (bbox[3] - bbox[1]) * z_mean / camera.fy, z_max - z_min])
+    rotation, translation = camera2map[:3, :3], camera2map[:3, 3]
+    yaw = _heading(rotation)
+    corners = (centroid + _CORNER_SIGNS * extent) @ rotation.T
+    c, s = np.cos(yaw), np.sin(yaw)
+    local = corners @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    size = local.max(axis=0) - local.min(axis=0)
+    yaw, size = _quarter_turn(yaw, size)
+    return rotation @ centroid + translation, size, yaw
+
+
+def _quarter_turn(yaw: float, size: FloatArray) -> tuple[float, FloatArray]:
+    """The same box with its yaw in [-π/4, π/4): a box at yaw a is the box at a − π/2
+    with its x and y extents swapped."""
+    turns = int(np.floor((yaw + np.pi / 4) / (np.pi / 2)))
+    if turns % 2:
+        size = size[[1, 0, 2]]
+    return float(yaw - turns * np.pi / 2), size
+
+
+def oriented_box(
+    points: FloatArray, params: LiftParams
+) -> tuple[FloatArray, FloatArray, float] | None:
+    """A gravity-aligned box around an object's visible surface points.
+
+    ``points`` (P, 3) map frame, z up, metres. A support surface under the object (see
+    the module docstring) is removed and gives the bottom; the footprint is the
+    minimum-area rectangle of trimmed extents over yaw. Returns ``center`` (3,), ``size``
+    (3,) and ``yaw`` in [-π/4, π/4), or None with fewer than ``params.min_points``
+    points.
+    """
+    if len(points) < params.min_points:
+        return None
+    on_support, bottom = _support(points[:, 2], params)
+    return _fit_box(points if on_support is None else points[~on_support], bottom, params)
+
+
+def _support(z: FloatArray, params: LiftParams) -> tuple[BoolArray | None, float | None]:
+    """The points (P,) on a horizontal surface under the object, and its height; None
+    and None when there is none (fewer than ``support_fraction`` of the points within
+    ``support_tolerance`` of the lowest ones) or when nothing stands on it (fewer than
+    ``min_points`` above it: a flat object, a book or a magazine, is its own surface)."""
+    z_low = _trimmed_bounds(z, params.trim)[0]
+    on_support = z <= z_low + params.support_tolerance
+    n_support = int(on_support.sum())
+    if (n_support < params.support_fraction * z.size
+            or z.size - n_support < params.min_points):
+        return None, None
+    return on_support, _median(z[on_support])
+
+
+def _fit_box(
+    points: FloatArray, bottom: float | None, params: LiftParams
+) -> tuple[FloatArray, FloatArray, float] | None:
+    """Centre (3,), size (3,) and yaw of the box of ``points`` (P, 3) standing on
+    ``bottom`` (or on their own trimmed lowest height when None)."""
+    if len(points) < params.min_points:
+        return None
+    center, size, yaw = _fit_boxes([points], np.array([np.nan if bottom is None else bottom]),
+                                   params)
+    return center[0], size[0], float(yaw[0])
+
+
+def _fit_boxes(
+    sets: Sequence[FloatArray], bottom: FloatArray, params: LiftParams
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The boxes of B point sets (P_b, 3) at once: centres (B, 3), sizes (B, 3), yaws (B,).
+
+    ``bottom`` (B,) is each box's support height, NaN for none (then the trimmed lowest
+    point). Every set is resampled to a fixed number of points spread over it, so that
+    all boxes go through the same array operations: ``max_fit_points`` for the yaw
+    search (the shape, not the detail), ``max_extent_points`` for the extents.
+    """
+    lengths = np.array([len(p) for p in sets], dtype=np.int64)
+    flat = np.concatenate(sets)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    mean = np.add.reduceat(flat, starts, axis=0) / lengths[:, None]
+
+    def sample(m: int) -> FloatArray:
+        spread = np.arange(m) / max(m - 1, 1)
+        index = starts[:, None] + (spread[None, :] * (lengths[:, None] - 1)).astype(np.int64)
+        picked: FloatArray = flat[index] - mean[:, None, :]  # (B, m, 3) about the mean
+        return picked
+
+    yaw = _min_area_yaw(sample(params.max_fit_points)[..., :2], params)
+    points = sample(params.max_extent_points)
+    z_low, z_high = _trimmed_bounds(points[..., 2], params.trim)
+    low_z = np.where(np.isnan(bottom), z_low, bottom - mean[:, 2])
+    c, s = np.cos(yaw), np.sin(yaw)
+    axes = np.stack([np.stack([c, s], axis=1), np.stack([-s, c], axis=1)], axis=1)  # (B,2,2)
+    low, high = _trimmed_bounds(axes @ points[..., :2].transpose(0, 2, 1), params.trim)
+    middle = 0.5 * (low + high)  # (B, 2) in the box frame
+    center = mean + np.stack(
+        [c * middle[:, 0] - s * middle[:, 1], s * middle[:, 0] + c * middle[:, 1],
+         0.5 * (z_high + low_z)], axis=1,
+    )
+    size = np.stack([high[:, 0] - low[:, 0], high[:, 1] - low[:, 1],
+                     np.maximum(z_high - low_z, 0.0)], axis=1)
+    return center, size, yaw
+
+
+def _median(values: NDArray[np.floating[Any]]) -> float:
+    """Median of a 1-D array, without ``np.median``'s overhead."""
+    n = values.size
+    ordered = np.sort(values)
+    return float(0.5 * (ordered[(n - 1) // 2] + ordered[n // 2]))
+
+
+def _trimmed_bounds(values: FloatArray, trim: float) -> tuple[FloatArray, FloatArray]:
+    """The ``trim``-th and ``(100 − trim)``-th percentiles along the last axis, nearest
+    rank. (numpy's vectorised sort beats both ``np.percentile`` and a two-kth
+    ``np.partition`` by several times on rows of this size.)"""
+    n = values.shape[-1]
+    low = int(np.floor(trim / 100.0 * (n - 1)))
+    ordered = np.sort(values, axis=-1)
+    return ordered[..., low], ordered[..., n - 1 - low]
+
+
+_REFINE = np.linspace(-1.0, 1.0, 11)
+
+
+def _min_area_yaw(xy: FloatArray, params: LiftParams) -> FloatArray:
+    """Yaws (B,) in [-π/4, π/4) of the minimum-area rectangles of trimmed extents around
+    B point sets ``xy`` (B, M, 2): a search over [0, π/2) in steps of ``yaw_step``, then
+    around the best angle of each set."""
+
+    def search(angles: FloatArray) -> FloatArray:  # (B, A) candidate angles
+        c, s = np.cos(angles), np.sin(angles)
+        # the box's x axis at every angle, then its y axis: (B, 2A, 2), projections (B, 2A, M)
+        axes = np.concatenate([np.stack([c, s], axis=2), np.stack([-s, c], axis=2)], axis=1)
+        low, high = _trimmed_bounds(axes @ xy.transpose(0, 2, 1), params.trim)
+        extent = (high - low).reshape(len(xy), 2, -1)
+        area = extent[:, 0] * extent[:, 1] + 1e-9 * (extent[:, 0] + extent[:, 1])
+        best: FloatArray = angles[np.arange(len(xy)), np.argmin(area, axis=1)]
+        return best
+
+    coarse = np.arange(0.0, np.pi / 2, params.yaw_step)
+    yaw = search(np.broadcast_to(coarse, (len(xy), coarse.size)))
+    yaw = search(yaw[:, None] + _REFINE[None, :] * params.yaw_step)
+    # the rectangle at yaw a is the one at a − π/2 with its sides swapped
+    out: FloatArray = yaw - np.floor((yaw + np.pi / 4) / (np.pi / 2)) * (np.pi / 2)
+    return out
+
+
+def lift_frame(
+    bboxes: FloatArray,
+    confidence: FloatArray,
+    depth: DepthImage,
+    camera: Camera,
+    camera2map: FloatArray,
+    params: LiftParams = LiftParams(),
+) -> LiftedBoxes:
+    """Lift the 2D detections of one frame to 3D boxes in the map frame (seed 003 III).
+
+    Parameters
+    ----------
+    bboxes
+        (N, 4) ``[u_min, v_min, u_max, v_max]`` pixels; boxes reaching outside the image
+        are clipped to it.
+    confidence
+        (N,) detection confidences in [0, 1]; rows at or below
+        ``params.min_confidence`` are not lifted (``LOW_CONFIDENCE``).
+    depth
+        (H, W) depth image along the optical axis: integer (metres = value /
+        ``camera.depth_scale``) or float metres; 0 (or NaN) = no reading. Readings outside
+        ``[camera.min_range, camera.max_range]`` are ignored.
+    camera
+        Pinhole intrinsics (pixels) and range (metres).
+    camera2map
+        (4, 4) transform from the camera's optical frame to the map frame (z up).
+    params
+        Thresholds and the estimate returned as ``center``/``size``/``yaw``.
+
+    Returns
+    -------
+    LiftedBoxes
+        One row per input row, in order.
+    """
+    boxes = np.asarray(bboxes, dtype=np.float64).reshape(-1, 4)
+    conf = np.asarray(confidence, dtype=np.float64).reshape(-1)
+    if conf.shape[0] != boxes.shape[0]:
+        raise LiftingError(f"{boxes.shape[0]} boxes but {conf.shape[0]} confidences")
+    if not np.all(np.isfinite(boxes)):
+        raise LiftingError("bboxes have non-finite entries")
+    camera2map = check_camera2map(camera2map)
+    image = np.asarray(depth)
+    if image.ndim != 2:
+        raise LiftingError(f"a depth image must have shape (H, W), got {image.shape}")
+    metres = np.issubdtype(image.dtype, np.floating)
+    if not metres and not (np.isfinite(camera.depth_scale) and camera.depth_scale > 0):
+        raise LiftingError(f"depth_scale must be a positive number, got {camera.depth_scale}")
+    n = boxes.shape[0]
+    out = LiftedBoxes.empty(n)
+    out.status[conf <= params.min_confidence] = LOW_CONFIDENCE
+    rotation, translation = camera2map[:3, :3], camera2map[:3, 3]
+    fits: list[tuple[int, FloatArray, float]] = []  # (row, object points, support height)
+    for row in np.flatnonzero(conf > params.min_confidence).tolist():
+        crop = _crop(image, metres, camera.depth_scale, boxes[row], camera, params)
+        if crop is None:
+            continue
+        z_min, seed = _seed(crop, params.near_fraction)
+        # the flood fill: connected components of the threshold graph over the crop
+        crop_labels = flood_labels(crop.z, crop.valid, params.theta).ravel()
+        flat_z = crop.z.ravel()
+        region = crop_labels == crop_labels[seed]
+        z_max = float(flat_z[region].max())
+        out.depth_min[row], out.depth_max[row] = z_min, z_max
+        p_center, p_size, p_yaw = paper_box(crop.bbox, z_min, z_max, camera, camera2map)
+        out.paper_center[row], out.paper_size[row], out.paper_yaw[row] = p_center, p_size, p_yaw
+        out.center[row], out.size[row], out.yaw[row] = p_center, p_size, p_yaw
+        out.status[row] = PAPER
+        out.n_points[row] = int(region.sum())
+        if params.method != "oriented":
+            continue
+        pixels = np.flatnonzero(_object_region(crop_labels, crop, region, params))
+        out.n_points[row] = pixels.size
+        if pixels.size < params.min_points:
+            continue
+        i, j = np.divmod(pixels, crop.z.shape[1])
+        z = flat_z[pixels].astype(np.float64)
+        u = crop.u0 + crop.step * j
+        v = crop.v0 + crop.step * i
+        points = np.stack(
+            [(u - camera.cx) * z / camera.fx, (v - camera.cy) * z / camera.fy, z], axis=1
+        ) @ rotation.T + translation
+        on_support, bottom = _support(points[:, 2], params)
+        if on_support is not None and bottom is not None:
+            # the support joined the object to whatever else stands on it: flood-fill
+            # again without the support's pixels, and keep the largest piece
+            above = ~on_support
+            ia, ja = i[above], j[above]
+            r0, c0 = int(ia.min()), int(ja.min())
+            nodes = np.zeros((int(ia.max()) - r0 + 1, int(ja.max()) - c0 + 1), bool)
+            nodes[ia - r0, ja - c0] = True
+            window = crop.z[r0:r0 + nodes.shape[0], c0:c0 + nodes.shape[1]]
+            mine = np.zeros(pixels.size, np.int32)
+            mine[above] = flood_labels(window, nodes, params.theta)[ia - r0, ja - c0]
+            piece = above & (mine == np.bincount(mine[above]).argmax())
+            points = points[piece if piece.sum() >= params.min_points else above]
+        fits.append((row, points, np.nan if bottom is None else bottom))
+    if fits:
+        # the oriented boxes of all the frame's detections at once
+        rows = np.array([f[0] for f in fits], dtype=np.int64)
+        center, size, yaw = _fit_boxes([f[1] for f in fits], np.array([f[2] for f in fits]),
+                                       params)
+        out.center[rows], out.size[rows], out.yaw[rows] = center, size, yaw
+        out.status[rows] = ORIENTED
+    return out
+
+
+def lift_frames(
+    bboxes: FloatArray,
+    confidence: FloatArray,
+    frame: IntArray,
+    depths: Sequence[DepthImage | None],
+    cameras: Sequence[Camera],
+    camera_index: IntArray,
+    camera2map: FloatArray,
+    params: LiftParams = LiftParams(),
+) -> LiftedBoxes:
+    """Lift the 2D detections of many frames; rows come back in the input order.
+
+    ``bboxes`` (N, 4), ``confidence`` (N,) and ``frame`` (N,) index the F frames, whose
+    ``depths`` (F,) are images or None (no depth: its detections are ``NO_DEPTH``),
+    ``camera_index`` (F,) index ``cameras`` and ``camera2map`` is (F, 4, 4).
+    """
+    boxes = np.asarray(bboxes, dtype=np.float64).reshape(-1, 4)
+    conf = np.asarray(confidence, dtype=np.float64).reshape(-1)
+    frame = np.asarray(frame, dtype=np.int64).reshape(-1)
+    if not (boxes.shape[0] == conf.shape[0] == frame.shape[0]):
+        raise LiftingError("bboxes, confidence and frame must have the same length")
+    poses = np.asarray(camera2map, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) != len(depths):
+        raise LiftingError(
+            f"camera2map must be (F, 4, 4) for {len(depths)} depth images, got {poses.shape}"
+        )
+    if frame.size and (frame.min() < 0 or frame.max() >= len(depths)):
+        raise LiftingError("frame indexes outside the depth images")
+    order = np.argsort(frame, kind="stable")
+    starts = np.searchsorted(frame[order], np.arange(len(depths) + 1))
+    parts: list[LiftedBoxes] = []
+    for f in np.flatnonzero(np.diff(starts)).tolist():
+        rows = order[starts[f]:starts[f + 1]]
+        image = depths[f]
+        if image is None:
+            part = LiftedBoxes.empty(rows.size)
+            part.status[conf[rows] <= params.min_confidence] = LOW_CONFIDENCE
+        else:
+            part = lift_frame(boxes[rows], conf[rows], image,
+                              cameras[int(camera_index[f])], poses[f], params)
+        parts.append(part)
+    lifted = LiftedBoxes.concatenate(parts)
+    inverse = np.empty_like(order)
+    inverse[order] = np.arange(order.size)
+    return lifted.take(inverse) if len(lifted) else LiftedBoxes.empty(0)

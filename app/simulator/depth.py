@@ -1,0 +1,168 @@
+"""Depth images of yawed boxes on a floor, ray-cast with numpy (no renderer needed).
+
+Used by the lifting benchmark (``app.bench_lifting``) to make RGB-D frames of known
+geometry, and cross-checked against open3d's ``RaycastingScene`` in the tests. A pixel
+(u, v) is the ray through the pixel centre at those coordinates; its depth is the z of the
+nearest hit in the camera's optical frame (x right, y down, z forward), and ``instance``
+names what it hit: the box index, -1 for the floor, -2 for nothing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from app.domain.observations import Camera
+from app.simulator.geometry import box_corners
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+FLOOR = -1
+NOTHING = -2
+
+
+@dataclass(frozen=True)
+class Rendered:
+    """``depth`` (H, W) float32 metres along the optical axis (0 = no hit) and
+    ``instance`` (H, W) int32: the box hit, ``FLOOR`` or ``NOTHING``."""
+
+    depth: NDArray[np.float32]
+    instance: NDArray[np.int32]
+
+    def depth_u16(self, depth_scale: float = 1000.0) -> NDArray[np.uint16]:
+        """The depth as the contract's 16-bit image (value = metres × depth_scale)."""
+        scaled = np.rint(self.depth.astype(np.float64) * depth_scale)
+        return np.clip(scaled, 0, 65535).astype(np.uint16)
+
+    def bboxes(self, n_boxes: int, min_pixels: int = 50) -> tuple[FloatArray, IntArray]:
+        """Tight 2D boxes ``[u_min, v_min, u_max, v_max]`` (K, 2) of the boxes seen in at
+        least ``min_pixels`` pixels, and their box indices (K,)."""
+        v, u = np.nonzero(self.instance >= 0)
+        ids = self.instance[v, u]
+        counts = np.bincount(ids, minlength=n_boxes)
+        seen = np.flatnonzero(counts >= min_pixels)
+        out = np.zeros((seen.size, 4))
+        for k, i in enumerate(seen):
+            mine = ids == i
+            out[k] = [u[mine].min(), v[mine].min(), u[mine].max() + 1, v[mine].max() + 1]
+        return out, seen.astype(np.int64)
+
+
+def kinect_noise(depth: NDArray[np.float32], rng: np.random.Generator,
+                 dropout: float = 0.02, depth_scale: float = 1000.0) -> NDArray[np.uint16]:
+    """A Kinect-like 16-bit depth image from a rendered one (H, W) metres: axial noise
+    σ = 1.2 mm + 1.9 mm·(z − 0.4 m)² (Nguyen, Izadi and Lovell 2012), a share ``dropout``
+    of readings missing, quantised to 1 / ``depth_scale`` metres."""
+    noisy = np.zeros(depth.shape)
+    hit = np.flatnonzero(depth > 0)
+    z = depth.ravel()[hit].astype(np.float64)
+    kept = rng.random(z.size) >= dropout
+    sigma = 0.0012 + 0.0019 * (z[kept] - 0.4) ** 2
+    noisy.ravel()[hit[kept]] = z[kept] + rng.normal(size=int(kept.sum())) * sigma
+    return np.clip(np.rint(noisy * depth_scale), 0, 65535).astype(np.uint16)
+
+
+def pixel_rays(camera: Camera) -> FloatArray:
+    """Ray directions (H·W, 3) in the optical frame with z = 1, row-major over (v, u)."""
+    v, u = np.mgrid[0:camera.height, 0:camera.width]
+    return np.stack(
+        [(u.ravel() - camera.cx) / camera.fx, (v.ravel() - camera.cy) / camera.fy,
+         np.ones(u.size)], axis=1,
+    )
+
+
+def render_boxes(
+    camera: Camera,
+    camera2map: FloatArray,
+    center: FloatArray,
+    size: FloatArray,
+    yaw: FloatArray,
+    floor_z: float | None = 0.0,
+) -> Rendered:
+    """Ray-cast boxes (B, 3) / (B, 3) / (B,) (map frame, yaw about z) and the plane
+    ``z = floor_z`` from the camera at ``camera2map`` (4, 4)."""
+    rotation, eye = camera2map[:3, :3], camera2map[:3, 3]
+    rays = pixel_rays(camera)  # t along a ray with z = 1 is the depth itself
+    direction = rays @ rotation.T
+    best = np.full(len(rays), np.inf)
+    hit = np.full(len(rays), NOTHING, np.int32)
+    if floor_z is not None:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (floor_z - eye[2]) / direction[:, 2]
+        t = np.where(np.isfinite(t) & (t > 0), t, np.inf)
+        hit[t < best] = FLOOR
+        best = np.minimum(best, t)
+    # only the rays inside a box's projected corners can hit it
+    windows = box_bboxes(camera, camera2map, center, size, yaw)
+    for b in range(len(center)):
+        if np.isnan(windows[b]).any():
+            rows = np.arange(len(rays))
+        else:
+            u0, v0, u1, v1 = windows[b]
+            u = np.arange(max(int(u0) - 1, 0), min(int(np.ceil(u1)) + 1, camera.width))
+            v = np.arange(max(int(v0) - 1, 0), min(int(np.ceil(v1)) + 1, camera.height))
+            rows = (v[:, None] * camera.width + u[None, :]).ravel()
+        if rows.size == 0:
+            continue
+        c, s = np.cos(yaw[b]), np.sin(yaw[b])
+        to_box = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+        origin = to_box @ (eye - center[b])
+        d = direction[rows] @ to_box.T
+        half = 0.5 * np.asarray(size[b], dtype=np.float64)
+        inside = np.abs(origin) <= half
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1 = (-half - origin) / d
+            t2 = (half - origin) / d
+        t_near = np.where(d == 0, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2)).max(1)
+        t_far = np.where(d == 0, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2)).min(1)
+        t = np.where((t_near <= t_far) & (t_near > 0), t_near, np.inf)
+        closer = t < best[rows]
+        hit[rows[closer]] = b
+        best[rows[closer]] = t[closer]
+    depth = np.where(np.isfinite(best), best, 0.0).astype(np.float32)
+    shape = (camera.height, camera.width)
+    return Rendered(depth.reshape(shape), hit.reshape(shape))
+
+
+def scene_boxes(
+    rng: np.random.Generator, n_boxes: int, *, area: float = 3.0
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``n_boxes`` household-sized boxes standing on the floor, not overlapping in (x, y):
+    centres (B, 3), sizes (B, 3) and yaws (B,), within ``area`` metres of the origin."""
+    centers: list[FloatArray] = []
+    sizes: list[FloatArray] = []
+    yaws: list[float] = []
+    tries = 0
+    while len(centers) < n_boxes and tries < 100 * n_boxes:
+        tries += 1
+        size = rng.uniform([0.08, 0.08, 0.08], [0.6, 0.6, 0.9])
+        xy = rng.uniform(-area, area, 2)
+        radius = 0.5 * np.hypot(size[0], size[1])
+        if any(np.hypot(*(xy - c[:2])) < radius + 0.5 * np.hypot(s[0], s[1]) + 0.05
+               for c, s in zip(centers, sizes, strict=True)):
+            continue
+        centers.append(np.array([xy[0], xy[1], 0.5 * size[2]]))
+        sizes.append(size)
+        yaws.append(float(rng.uniform(-np.pi, np.pi)))
+    return np.array(centers).reshape(-1, 3), np.array(sizes).reshape(-1, 3), np.array(yaws)
+
+
+def box_bboxes(
+    camera: Camera, camera2map: FloatArray, center: FloatArray, size: FloatArray,
+    yaw: FloatArray,
+) -> FloatArray:
+    """2D boxes (B, 4) of the projected corners of boxes (amodal, clipped to the image;
+    NaN for a box with a corner behind the camera)."""
+    corners = box_corners(center, size, yaw)  # (B, 8, 3)
+    in_camera = (corners - camera2map[:3, 3]) @ camera2map[:3, :3]
+    z = in_camera[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = camera.fx * in_camera[..., 0] / z + camera.cx
+        v = camera.fy * in_camera[..., 1] / z + camera.cy
+    out = np.stack([u.min(1), v.min(1), u.max(1), v.max(1)], axis=1)
+    out = np.clip(out, 0, [camera.width, camera.height, camera.width, camera.height])
+    out[(z <= 0).any(axis=1)] = np.nan
+    return out
