@@ -18,7 +18,6 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import onnxruntime as ort
-from PIL import Image
 
 from app.perception.classes import COCO80
 from app.perception.decoders import (
@@ -29,11 +28,11 @@ from app.perception.decoders import (
     decode_yolox,
 )
 from app.perception.errors import ImageError, ModelError
-from app.perception.images import check_image, open_image
+from app.perception.images import Decoded, check_image, decode
 from app.perception.layouts import INPUT_SPECS, InputSpec, Layout, detect_layout, parse_layout
-from app.perception.letterbox import Placement, boxes_to_image
+from app.perception.letterbox import Placement, boxes_to_image, place
 from app.perception.nms import batched_nms
-from app.perception.preprocess import fill_input
+from app.perception.preprocess import Source, fill_input
 
 if TYPE_CHECKING:
     from app.settings import Settings
@@ -245,21 +244,29 @@ class Detector:
 
     def _prepare(self, offset: int, chunk: Sequence[bytes | np.ndarray], out: np.ndarray
                  ) -> Batch:
-        images: list[Image.Image | np.ndarray] = []
+        images: list[Source] = []
         for index, source in enumerate(chunk, start=offset):
             if isinstance(source, bytes | bytearray | memoryview):
                 try:
-                    images.append(open_image(bytes(source)))
+                    images.append(self.read_image(bytes(source)))
                 except ImageError as exc:
                     raise ImageError(f"images[{index}]: {exc}", index=index) from exc
             else:
                 images.append(check_image(source, f"images[{index}]", index=index))
         return self.preprocess(images, out)
 
-    def preprocess(self, images: Sequence[Image.Image | np.ndarray],
-                   out: np.ndarray | None = None) -> Batch:
-        """At most ``batch_size`` images (Pillow images in RGB, arrays in BGR) into one input
-        tensor, written into ``out`` ((batch_size, 3, H, W) float32) when given."""
+    def read_image(self, data: bytes) -> Decoded:
+        """An image file decoded as the pipeline does: a JPEG far larger than the model's
+        input at a reduced scale (``images.decode``). ImageError if it does not decode."""
+        return decode(data, shrink_to=self._resized_hw)
+
+    def _resized_hw(self, image_hw: tuple[int, int]) -> tuple[int, int]:
+        return place(image_hw, self.input_hw, self.spec.fit).resized_hw
+
+    def preprocess(self, images: Sequence[Source], out: np.ndarray | None = None) -> Batch:
+        """At most ``batch_size`` images (Pillow images in RGB, ``images.Decoded`` files,
+        arrays in BGR) into one input tensor, written into ``out`` ((batch_size, 3, H, W)
+        float32) when given."""
         if not 0 < len(images) <= self.batch_size:
             raise ValueError(f"a batch holds 1 to {self.batch_size} images, got {len(images)}")
         rows = self.fixed_batch or len(images)

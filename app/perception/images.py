@@ -12,6 +12,8 @@ from __future__ import annotations
 import io
 import struct
 import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 from PIL import Image
@@ -25,8 +27,23 @@ MAX_PIXELS = 64_000_000
 _COLOUR_MODES = {"RGB", "RGBA", "RGBX", "L", "LA", "P", "PA", "CMYK", "YCbCr", "1"}
 
 
-def open_image(data: bytes, max_pixels: int = MAX_PIXELS) -> Image.Image:
+@dataclass(frozen=True, slots=True)
+class Decoded:
+    """A decoded image in RGB, and its size (height, width) as stored in the file:
+    ``image`` is smaller when a JPEG was decoded at a reduced scale."""
+
+    image: Image.Image
+    stored_hw: tuple[int, int]
+
+
+def decode(data: bytes, max_pixels: int = MAX_PIXELS,
+           shrink_to: Callable[[tuple[int, int]], tuple[int, int]] | None = None) -> Decoded:
     """The image encoded in ``data`` (JPEG, PNG, ...), fully decoded, in RGB.
+
+    ``shrink_to`` maps the stored (height, width) to the size the caller will resize the
+    image to; a JPEG at least twice that size is then decoded at 1/2, 1/4 or 1/8 scale in
+    libjpeg (its DCT scaling, never below that size), which costs a fraction of a full
+    decode: a 1280 × 960 frame for a 416 × 416 detector decodes at 640 × 480.
 
     Raises ImageError for bytes that are not a complete image, more than ``max_pixels``
     pixels, or a mode that is not 8-bit colour or grey (a 16-bit depth PNG, for example).
@@ -42,13 +59,22 @@ def open_image(data: bytes, max_pixels: int = MAX_PIXELS) -> Image.Image:
             if image.mode not in _COLOUR_MODES:
                 raise ImageError(f"not an 8-bit colour image (Pillow mode {image.mode}, "
                                  f"{image.format}); a depth image?")
+            if shrink_to is not None and image.format == "JPEG":
+                target_h, target_w = shrink_to((height, width))
+                image.draft(image.mode, (target_w, target_h))
             image.load()
     except ImageError:
         raise
     except (OSError, SyntaxError, ValueError, EOFError, struct.error,
             Image.DecompressionBombError) as exc:
         raise ImageError(f"not a decodable image: {exc}") from exc
-    return image if image.mode == "RGB" else image.convert("RGB")
+    return Decoded(image if image.mode == "RGB" else image.convert("RGB"), (height, width))
+
+
+def open_image(data: bytes, max_pixels: int = MAX_PIXELS) -> Image.Image:
+    """The image encoded in ``data`` (JPEG, PNG, ...), fully decoded at its stored size, in
+    RGB; ImageError as ``decode``."""
+    return decode(data, max_pixels).image
 
 
 def decode_image(data: bytes, max_pixels: int = MAX_PIXELS) -> np.ndarray:

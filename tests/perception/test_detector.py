@@ -9,6 +9,7 @@ gets and answers with a synthetic output tensor.
 
 from __future__ import annotations
 
+import io
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from PIL import Image
 from pydantic import ValidationError
 
 from app.domain.labels import normalise_label
@@ -175,6 +177,25 @@ def test_streaming_gives_the_same_detections_in_order(yolox: Detector, sample: b
     assert streamed == yolox.detect_encoded(frames)
     assert streamed[0] == streamed[2] != streamed[1]
     assert yolox.detect_encoded([]) == []
+
+
+def test_a_large_frame_decoded_at_half_scale_gives_the_same_boxes(yolox: Detector,
+                                                                  sample: bytes) -> None:
+    """The COCO sample upscaled 2× (1000 × 670): its JPEG is decoded at 1/2 for the
+    416 × 416 input, and the boxes come back in the large frame's pixels."""
+    large = Image.open(io.BytesIO(sample)).resize((1000, 670), Image.Resampling.BICUBIC)
+    buffer = io.BytesIO()
+    large.save(buffer, format="JPEG", quality=95)
+    assert yolox.read_image(buffer.getvalue()).image.size == (500, 335)
+    [found] = yolox.detect_encoded([buffer.getvalue()])
+    [original] = yolox.detect_encoded([sample])
+    doubled = [(d.label, d.confidence, tuple(2 * x for x in d.bbox)) for d in original]
+    pairs, extra = _match(doubled, found)
+    for i, d, iou in pairs:
+        if doubled[i][1] >= FIRM:
+            assert d is not None and iou > 0.85, (doubled[i], d)
+            assert d.confidence == pytest.approx(doubled[i][1], abs=0.1)
+    assert all(d.confidence < FIRM for d in extra), extra
 
 
 def test_a_corrupt_frame_names_its_index(yolox: Detector, sample: bytes) -> None:

@@ -9,7 +9,7 @@ import pytest
 from PIL import Image
 
 from app.perception.errors import ImageError
-from app.perception.images import check_image, decode_image, open_image
+from app.perception.images import check_image, decode, decode_image, open_image
 
 
 def _encoded(image: Image.Image, fmt: str) -> bytes:
@@ -78,3 +78,23 @@ def test_check_image_names_what_it_got() -> None:
         check_image(np.zeros((0, 2, 3), np.uint8))
     with pytest.raises(ImageError):
         check_image(np.zeros((2, 2), np.uint8))
+
+
+def test_a_large_jpeg_is_decoded_at_a_reduced_scale() -> None:
+    big = Image.fromarray(np.random.default_rng(1).integers(0, 256, (960, 1280, 3), np.uint8))
+    jpeg = _encoded(big, "JPEG")
+    asked: list[tuple[int, int]] = []
+
+    def to_yolox(stored_hw: tuple[int, int]) -> tuple[int, int]:
+        asked.append(stored_hw)
+        return (312, 416)
+
+    decoded = decode(jpeg, shrink_to=to_yolox)
+    assert asked == [(960, 1280)]
+    assert decoded.stored_hw == (960, 1280)
+    assert decoded.image.size == (640, 480)  # 1/2: 1/4 would be below 416 × 312
+    assert decode(jpeg, shrink_to=lambda hw: (100, 100)).image.size == (160, 120)  # 1/8
+    assert decode(jpeg, shrink_to=lambda hw: (600, 800)).image.size == (1280, 960)
+    assert decode(jpeg).image.size == (1280, 960)
+    png = decode(_encoded(big, "PNG"), shrink_to=to_yolox)  # only JPEG has DCT scaling
+    assert png.image.size == (1280, 960) and png.stored_hw == (960, 1280)
