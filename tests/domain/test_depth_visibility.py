@@ -172,3 +172,63 @@ def test_depth_grid_is_the_median_of_valid_readings() -> None:
     assert np.isnan(stacked.depth[1]).all()
     np.testing.assert_allclose(stacked.depth[2, 0, 0], 1.5)
     assert np.isnan(stacked.depth[2, 1, 1])
+
+
+def test_real_kitchen_depth_never_hides_what_was_detected() -> None:
+    """7-Scenes kitchen: the cup, the table and a chair, lifted from the YOLOX detections,
+    are never hidden in the frames that detected them (real Kinect depth: noise, holes,
+    the cup's rim and the black TV without readings); a board pasted into the depth in
+    front of the cup hides it."""
+    from app.domain.lifting import LiftParams, lift_frames
+    from tests.conftest import shared_data
+    from tests.kitchen import CAMERA as KINECT
+    from tests.kitchen import load_kitchen
+
+    kitchen = load_kitchen(shared_data("real", "rgbd_7scenes_redkitchen"))
+    labels = np.concatenate([np.array(d[0], dtype=str) for d in kitchen.detections])
+    frame = np.concatenate([np.full(len(d[0]), f) for f, d in enumerate(kitchen.detections)])
+    lifted = lift_frames(
+        np.concatenate([d[2] for d in kitchen.detections]),
+        np.concatenate([d[1] for d in kitchen.detections]), frame, list(kitchen.depth),
+        [KINECT], np.zeros(len(kitchen.names), np.int64), kitchen.camera2map,
+        LiftParams(min_confidence=0.5),
+    )
+    frames = Frames(t=np.arange(len(kitchen.names), dtype=float),
+                    camera=np.zeros(len(kitchen.names), np.int64),
+                    camera2map=kitchen.camera2map)
+    grids = DepthGrids.stack([DepthGrid.from_image(d, KINECT.depth_scale)
+                              for d in kitchen.depth])
+    lines = ["real kitchen: reasons over the 100 frames (in_view, no_depth, outside_image, "
+             "out_of_range, hidden) / in the frames that detected the object"]
+    boxes = {}
+    for name in ("cup", "dining table", "chair", "tv"):
+        rows = np.flatnonzero((labels == name) & lifted.lifted)
+        middle = np.median(lifted.center[rows], axis=0)
+        rows = rows[np.linalg.norm(lifted.center[rows] - middle, axis=1) < 0.2]
+        box = (np.median(lifted.center[rows], axis=0), np.median(lifted.size[rows], axis=0),
+               float(np.median(lifted.yaw[rows])))
+        boxes[name] = box
+        seen = expected_in_frames(box[0][None], box[1][None], np.array([box[2]]), frames,
+                                  (KINECT,), grids)
+        reason = seen.reason[0]
+        detected = np.unique(frame[rows])
+        lines.append(f"  {name:13s} {np.bincount(reason, minlength=5).tolist()} / "
+                     f"{np.bincount(reason[detected], minlength=5).tolist()}")
+        assert not np.any(reason[detected] == HIDDEN), name
+        assert np.sum(seen.expected[0, detected]) >= 0.8 * detected.size, name
+    print("\n" + "\n".join(lines))
+    # a board 0.5 m in front of the camera, over the cup, in a frame where it is in view
+    center, size, yaw = boxes["cup"]
+    seen = expected_in_frames(center[None], size[None], np.array([yaw]), frames, (KINECT,),
+                              grids)
+    f = int(np.flatnonzero(seen.reason[0] == IN_VIEW)[0])
+    in_camera = (center - kitchen.camera2map[f, :3, 3]) @ kitchen.camera2map[f, :3, :3]
+    u = int(KINECT.fx * in_camera[0] / in_camera[2] + KINECT.cx)
+    v = int(KINECT.fy * in_camera[1] / in_camera[2] + KINECT.cy)
+    boarded = kitchen.depth[f].copy()
+    boarded[max(v - 40, 0):v + 40, max(u - 40, 0):u + 40] = 500
+    reason = pair_reasons(np.array([f]), np.array([0]), center[None], size[None],
+                          np.array([yaw]), frames, (KINECT,),
+                          DepthGrids.stack([DepthGrid.from_image(boarded) if g == f else None
+                                            for g in range(len(frames))]))
+    assert reason[0] == HIDDEN
