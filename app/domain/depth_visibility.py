@@ -22,8 +22,8 @@ For one (object, frame) pair, with the object an oriented box in the map frame:
    reading count as not nearer: missing depth is not evidence of an occluder.
 
 Depth enters as a ``DepthGrid`` per frame: the median of the valid readings in blocks of
-``cell × cell`` pixels (4 × 4 by default: 160 × 120 float32, 77 kB for a 640 × 480
-frame). It is made once per frame, when the frame is read, so that the map update can keep
+``cell × cell`` pixels (4 × 4 by default: 160 × 120 float16, 38 kB for a 640 × 480
+frame; float16 resolves 2 mm at 4 m, far below the depth noise). It is made once per frame, when the frame is read, so that the map update can keep
 the depth of thousands of frames in memory instead of re-reading the images.
 
 Frames: ``camera2map`` (F, 4, 4) maps the optical frame (x right, y down, z forward) to
@@ -87,10 +87,10 @@ class DepthVisibilityParams:
 @dataclass(frozen=True)
 class DepthGrid:
     """A frame's depth at coarse resolution: ``depth`` (ceil(H / cell), ceil(W / cell))
-    float32 metres along the optical axis, the median of each block's valid readings,
+    float16 metres along the optical axis, the median of each block's valid readings,
     NaN where fewer than ``min_cell_valid`` of its pixels hold one."""
 
-    depth: NDArray[np.float32]
+    depth: NDArray[np.float16]
     cell: int
 
     @classmethod
@@ -126,17 +126,17 @@ class DepthGrid:
         low = np.maximum((count - 1) // 2, 0)[..., None]
         high = (count // 2)[..., None]
         median = 0.5 * (np.take_along_axis(blocks, low, 2) + np.take_along_axis(blocks, high, 2))
-        grid = median[..., 0].astype(np.float32)
+        grid = median[..., 0].astype(np.float16)
         grid[count < params.min_cell_valid * cell * cell] = np.nan
         return cls(grid, cell)
 
 
 @dataclass(frozen=True)
 class DepthGrids:
-    """The grids of a session's F frames, ``depth`` (F, GH, GW) float32, NaN-padded; a
+    """The grids of a session's F frames, ``depth`` (F, GH, GW) float16, NaN-padded; a
     frame without depth is all NaN (no evidence: its objects are never hidden)."""
 
-    depth: NDArray[np.float32]
+    depth: NDArray[np.float16]
     cell: int
 
     def __len__(self) -> int:
@@ -151,7 +151,7 @@ class DepthGrids:
         size = cells.pop() if cells else (cell or DepthVisibilityParams().cell)
         gh = max((g.depth.shape[0] for g in grids if g is not None), default=1)
         gw = max((g.depth.shape[1] for g in grids if g is not None), default=1)
-        out = np.full((len(grids), gh, gw), np.nan, np.float32)
+        out = np.full((len(grids), gh, gw), np.nan, np.float16)
         for f, g in enumerate(grids):
             if g is not None:
                 out[f, :g.depth.shape[0], :g.depth.shape[1]] = g.depth
@@ -266,7 +266,7 @@ def _reasons(
     gh, gw = grids.depth.shape[1:]
     on_grid = in_window & (cu >= 0) & (cu < gw) & (cv >= 0) & (cv < gh)
     values = grids.depth[frame[test][:, None], np.clip(cv, 0, gh - 1), np.clip(cu, 0, gw - 1)]
-    values = np.where(on_grid, values, np.nan)
+    values = np.where(on_grid, values.astype(np.float32), np.nan)
     cells = on_grid.sum(axis=1)
     readings = np.sum(~np.isnan(values), axis=1)
     with np.errstate(invalid="ignore"):

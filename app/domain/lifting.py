@@ -43,6 +43,10 @@ the sensor's minimum range) leaves only the surface behind or under it in its 2D
 both estimates then measure that surface (in the real 7-Scenes kitchen, a cup seen from
 above at 0.8 m gives a flat box on the table about 0.1 m from the cup).
 
+API: ``lift_frame`` lifts one frame's detections, ``lift_frames`` those of many frames
+(rows in input order), ``to_detections`` turns the lifted rows into the map-frame
+``observations.Detections`` that tracking takes.
+
 Frames: ``camera2map`` (4, 4) maps points from the camera's optical frame (x right,
 y down, z forward, metres) to the map frame (z up). Pixels: ``(u, v)`` with ``u`` the
 column and ``v`` the row; pixel (u, v) is centred on those coordinates, the convention of
@@ -59,7 +63,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from app.domain.observations import Camera
+from app.domain.observations import Camera, Detections
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -638,3 +642,26 @@ def lift_frames(
     inverse = np.empty_like(order)
     inverse[order] = np.arange(order.size)
     return lifted.take(inverse) if len(lifted) else LiftedBoxes.empty(0)
+
+
+def to_detections(
+    lifted: LiftedBoxes,
+    frame: IntArray,
+    label: NDArray[np.str_],
+    confidence: FloatArray,
+) -> tuple[Detections, IntArray]:
+    """The lifted rows as map-frame ``Detections`` (what tracking takes), in input order.
+
+    ``frame``, ``label`` (normalised names) and ``confidence`` are (N,) and row-aligned
+    with ``lifted``. Returns the detections and the input rows (K,) that they come from;
+    rows that were not lifted (``LOW_CONFIDENCE``, ``NO_DEPTH``) are left out.
+    """
+    rows = np.flatnonzero(lifted.lifted).astype(np.int64)
+    return Detections(
+        frame=np.asarray(frame, dtype=np.int64)[rows],
+        label=np.asarray(label, dtype=str)[rows],
+        confidence=np.asarray(confidence, dtype=np.float64)[rows],
+        center=lifted.center[rows].copy(),
+        size=lifted.size[rows].copy(),
+        yaw=lifted.yaw[rows].copy(),
+    ), rows

@@ -32,6 +32,7 @@ from app.domain.lifting import (
     lift_frame,
     lift_frames,
     oriented_box,
+    to_detections,
 )
 from app.domain.observations import Camera
 from app.simulator.depth import kinect_noise, render_boxes
@@ -209,6 +210,10 @@ def test_lift_frames_keeps_the_input_order() -> None:
                            [CAMERA], np.zeros(3, np.int64),
                            np.concatenate([poses, np.eye(4)[None]]))) == 0
     assert len(LiftedBoxes.concatenate([])) == 0
+    detections, rows = to_detections(lifted, frame, np.array(["box"] * 4), np.full(4, 0.9))
+    assert rows.tolist() == [0, 2]
+    assert detections.frame.tolist() == [1, 0]
+    np.testing.assert_allclose(detections.center, lifted.center[[0, 2]])
 
 
 def test_the_numpy_box_renderer_matches_open3d() -> None:
