@@ -23,8 +23,13 @@ For one (object, frame) pair, with the object an oriented box in the map frame:
 
 Depth enters as a ``DepthGrid`` per frame: the median of the valid readings in blocks of
 ``cell × cell`` pixels (4 × 4 by default: 160 × 120 float16, 38 kB for a 640 × 480
-frame; float16 resolves 2 mm at 4 m, far below the depth noise). It is made once per frame, when the frame is read, so that the map update can keep
-the depth of thousands of frames in memory instead of re-reading the images.
+frame; float16 resolves 2 mm at 4 m, far below the depth noise). It is made once per
+frame, when the frame is read, so that the map update can keep the depth of thousands of
+frames in memory instead of re-reading the images.
+
+``observe_with_depth`` is ``visibility.observe`` for a session with depth: the frustum
+and range test for every pair, this depth test in the frames that have depth, and
+visibility's co-visibility and box-occluder rules in the frames that have none.
 
 Frames: ``camera2map`` (F, 4, 4) maps the optical frame (x right, y down, z forward) to
 the map frame (z up); boxes are ``center`` (N, 3), ``size`` (N, 3) metres and ``yaw``
@@ -41,7 +46,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from app.domain.observations import Camera, Frames
-from app.domain.visibility import Sightings
+from app.domain.visibility import (
+    Occluders,
+    Sightings,
+    VisibilityParams,
+    frustum_pairs,
+    keep_covisible,
+    remove_occluded,
+)
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -141,6 +153,13 @@ class DepthGrids:
 
     def __len__(self) -> int:
         return int(self.depth.shape[0])
+
+    @property
+    def has_depth(self) -> BoolArray:
+        """Frames (F,) with at least one reading: where the depth test applies; the
+        others need the box-occluder and co-visibility rules of ``visibility``."""
+        out: BoolArray = np.any(~np.isnan(self.depth), axis=(1, 2))
+        return out
 
     @classmethod
     def stack(cls, grids: Sequence[DepthGrid | None], cell: int | None = None) -> DepthGrids:
@@ -329,3 +348,47 @@ def remove_hidden(
                           cameras, grids, params)
     keep = reason != HIDDEN
     return Sightings(sightings.frame[keep], sightings.point[keep])
+
+
+def observe_with_depth(
+    points: FloatArray,
+    size: FloatArray,
+    yaw: FloatArray,
+    point_owner: IntArray,
+    observers: FloatArray,
+    frames: Frames,
+    cameras: tuple[Camera, ...],
+    occluders: Occluders,
+    params: VisibilityParams,
+    grids: DepthGrids | None,
+    depth_params: DepthVisibilityParams = DepthVisibilityParams(),
+) -> Sightings:
+    """``visibility.observe`` for sessions with depth: the frame-point pairs in which the
+    session observed the point's place, (frame, point) sorted.
+
+    The arguments are those of ``visibility.observe`` plus the boxes' ``size`` (N, 3) and
+    ``yaw`` (N,) and the session's ``grids`` (one per frame, or None). The frustum and
+    range test applies to every pair; in frames with depth (``grids.has_depth``) the
+    depth test decides what hides a point, which sees walls and whatever stands in the
+    way; in frames without, the rules of ``visibility`` stay (co-visibility with a past
+    line of sight, occlusion by boxes). Without grids this is ``visibility.observe``.
+    """
+    sightings = frustum_pairs(points, frames, cameras)
+    if grids is not None:
+        if len(grids) != len(frames):
+            raise DepthVisibilityError(f"{len(grids)} depth grids for {len(frames)} frames")
+        with_depth = grids.has_depth[sightings.frame]
+    else:
+        with_depth = np.zeros(len(sightings.frame), bool)
+    seen_by_depth = Sightings(sightings.frame[with_depth], sightings.point[with_depth])
+    if grids is not None:
+        seen_by_depth = remove_hidden(seen_by_depth, points, size, yaw, frames, cameras, grids,
+                                      depth_params)
+    rest = Sightings(sightings.frame[~with_depth], sightings.point[~with_depth])
+    rest = keep_covisible(rest, points, observers, frames, params)
+    rest = remove_occluded(rest, points, point_owner, frames, occluders,
+                           params.occluder_margin)
+    frame = np.concatenate([seen_by_depth.frame, rest.frame])
+    point = np.concatenate([seen_by_depth.point, rest.point])
+    order = np.lexsort((point, frame))
+    return Sightings(frame[order], point[order])

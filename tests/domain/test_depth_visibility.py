@@ -17,11 +17,13 @@ from app.domain.depth_visibility import (
     DepthGrids,
     DepthVisibilityParams,
     expected_in_frames,
+    observe_with_depth,
     pair_reasons,
     remove_hidden,
 )
+from app.domain.map_state import MAX_OBSERVERS
 from app.domain.observations import Camera, Frames
-from app.domain.visibility import frustum_pairs
+from app.domain.visibility import Occluders, VisibilityParams, frustum_pairs, observe
 from app.simulator.depth import kinect_noise
 from tests.rendering import Scene, box_mesh, floor_mesh, look_at, table_mesh
 
@@ -139,6 +141,34 @@ def test_remove_hidden_after_the_frustum_test(rendered: Rendered) -> None:
         zip(kept.frame.tolist(), kept.point.tolist(), strict=True))
 
 
+def test_observe_with_depth_replaces_the_box_rules_where_there_is_depth(
+    rendered: Rendered,
+) -> None:
+    """With depth, the hidden cup goes and everything in view stays, even objects that no
+    past line of sight vouches for; frames without depth keep ``visibility``'s rules."""
+    n = len(OBJECTS)
+    owner = np.arange(n, dtype=np.int64)
+    no_observers = np.full((n, MAX_OBSERVERS, 3), np.nan)
+    params = VisibilityParams()
+    grids = _grids(rendered.depth)
+    seen = observe_with_depth(rendered.center, rendered.size, rendered.yaw, owner,
+                              no_observers, rendered.frames, (CAMERA,), Occluders.none(),
+                              params, grids)
+    in_view = frustum_pairs(rendered.center, rendered.frames, (CAMERA,))
+    expected = set(zip(in_view.frame.tolist(), in_view.point.tolist(), strict=True)) - {
+        (0, OBJECTS.index(CUP_BEHIND)), (1, OBJECTS.index(CUP_BEHIND))}
+    assert set(zip(seen.frame.tolist(), seen.point.tolist(), strict=True)) == expected
+    # no depth at all: exactly visibility.observe (here: no past observer, nothing seen)
+    for no_depth in (None, _grids([None, None, None])):
+        plain = observe_with_depth(rendered.center, rendered.size, rendered.yaw, owner,
+                                   no_observers, rendered.frames, (CAMERA,),
+                                   Occluders.none(), params, no_depth)
+        reference = observe(rendered.center, owner, no_observers, rendered.frames, (CAMERA,),
+                            Occluders.none(), params)
+        assert sorted(zip(plain.frame.tolist(), plain.point.tolist(), strict=True)) == sorted(
+            zip(reference.frame.tolist(), reference.point.tolist(), strict=True))
+
+
 def test_a_nearer_wall_hides_only_beyond_the_tolerance() -> None:
     """A synthetic flat depth at 2.0 m, an object 2.05 m / 2.5 m / 3.0 m ahead."""
     frames = Frames(t=np.zeros(1), camera=np.zeros(1, np.int64),
@@ -170,6 +200,7 @@ def test_depth_grid_is_the_median_of_valid_readings() -> None:
     stacked = DepthGrids.stack([grid, None, DepthGrid.from_image(np.full((4, 4), 1.5))])
     assert stacked.depth.shape == (3, 2, 2)
     assert np.isnan(stacked.depth[1]).all()
+    assert stacked.has_depth.tolist() == [True, False, True]
     np.testing.assert_allclose(stacked.depth[2, 0, 0], 1.5)
     assert np.isnan(stacked.depth[2, 1, 1])
 
