@@ -21,10 +21,11 @@ from numpy.typing import NDArray
 from app.domain.observations import Camera
 
 # open3d-cpu is in the test extra; its wheel needs the Debian library libusb-1.0-0
-o3d = pytest.importorskip(
-    "open3d", reason="open3d (pip: open3d-cpu; apt: libusb-1.0-0) is needed to render depth",
-    exc_type=ImportError,
-)
+try:
+    import open3d as o3d
+except ImportError as error:  # not installed, or installed without libusb-1.0-0
+    pytest.skip(f"open3d (pip: open3d-cpu; apt: libusb-1.0-0) is needed to render depth: "
+                f"{error}", allow_module_level=True)
 
 FloatArray = NDArray[np.float64]
 

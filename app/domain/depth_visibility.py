@@ -124,22 +124,22 @@ class DepthGrid:
         else:
             z = image.astype(np.float32)
         with np.errstate(invalid="ignore"):
-            z[~(z > 0) | ~np.isfinite(z)] = np.nan
+            z[~(z > 0) | np.isnan(z)] = np.inf  # no reading: sorts last
         cell = params.cell
         h, w = z.shape
         gh, gw = -(-h // cell), -(-w // cell)
-        padded = np.full((gh * cell, gw * cell), np.nan, np.float32)
-        padded[:h, :w] = z
-        blocks = np.sort(
-            padded.reshape(gh, cell, gw, cell).transpose(0, 2, 1, 3).reshape(gh, gw, -1),
-            axis=2,
-        )  # NaN sort last
-        count = np.sum(~np.isnan(blocks), axis=2)
-        low = np.maximum((count - 1) // 2, 0)[..., None]
-        high = (count // 2)[..., None]
-        median = 0.5 * (np.take_along_axis(blocks, low, 2) + np.take_along_axis(blocks, high, 2))
-        grid = median[..., 0].astype(np.float16)
-        grid[count < params.min_cell_valid * cell * cell] = np.nan
+        if (gh * cell, gw * cell) != (h, w):
+            padded = np.full((gh * cell, gw * cell), np.inf, np.float32)
+            padded[:h, :w] = z
+            z = padded
+        blocks = z.reshape(gh, cell, gw, cell).swapaxes(1, 2).reshape(gh * gw, cell * cell)
+        blocks.sort(axis=1)
+        count = np.count_nonzero(blocks < np.inf, axis=1)
+        rows = np.arange(gh * gw)
+        median = 0.5 * (blocks[rows, np.maximum((count - 1) // 2, 0)]
+                        + blocks[rows, np.minimum(count // 2, cell * cell - 1)])
+        median[count < params.min_cell_valid * cell * cell] = np.nan
+        grid = median.reshape(gh, gw).astype(np.float16)
         return cls(grid, cell)
 
 
@@ -202,7 +202,7 @@ def pair_reasons(
     cameras: Sequence[Camera],
     grids: DepthGrids,
     params: DepthVisibilityParams = DepthVisibilityParams(),
-    chunk: int = 65_536,
+    chunk: int = 16_384,
 ) -> NDArray[np.int8]:
     """Why each (frame, object) pair (K,) is expected or not (see the module docstring).
 
@@ -276,23 +276,25 @@ def _reasons(
                      params.min_window, params.max_window).astype(np.int64)
     gu = np.floor(u[test] / cell).astype(np.int64)
     gv = np.floor(v[test] / cell).astype(np.int64)
-    span = np.arange(-params.max_window, params.max_window + 1)
-    du = np.tile(span, span.size)
-    dv = np.repeat(span, span.size)
-    in_window = (np.abs(du)[None, :] <= radius[:, None]) & (np.abs(dv)[None, :] <= radius[:, None])
-    cu = gu[:, None] + du[None, :]
-    cv = gv[:, None] + dv[None, :]
     gh, gw = grids.depth.shape[1:]
-    on_grid = in_window & (cu >= 0) & (cu < gw) & (cv >= 0) & (cv < gh)
-    values = grids.depth[frame[test][:, None], np.clip(cv, 0, gh - 1), np.clip(cu, 0, gw - 1)]
-    values = np.where(on_grid, values.astype(np.float32), np.nan)
-    cells = on_grid.sum(axis=1)
-    readings = np.sum(~np.isnan(values), axis=1)
-    with np.errstate(invalid="ignore"):
-        nearer = np.sum(values < threshold[:, None], axis=1)
-    hidden = nearer >= params.hidden_fraction * cells
-    silent = readings < params.min_evidence * cells
-    reason[test] = np.where(hidden & (nearer > 0), HIDDEN, np.where(silent, NO_DEPTH, IN_VIEW))
+    verdict = np.empty(test.size, np.int8)
+    for r in np.unique(radius).tolist():  # a few window sizes: one gather each
+        mine = np.flatnonzero(radius == r)
+        span = np.arange(-r, r + 1)
+        cu = gu[mine, None] + np.tile(span, span.size)[None, :]
+        cv = gv[mine, None] + np.repeat(span, span.size)[None, :]
+        on_grid = (cu >= 0) & (cu < gw) & (cv >= 0) & (cv < gh)
+        values = grids.depth[frame[test[mine]][:, None], np.clip(cv, 0, gh - 1),
+                             np.clip(cu, 0, gw - 1)].astype(np.float32)
+        values[~on_grid] = np.nan
+        cells = on_grid.sum(axis=1)
+        readings = np.count_nonzero(~np.isnan(values), axis=1)
+        with np.errstate(invalid="ignore"):
+            nearer = np.count_nonzero(values < threshold[mine, None], axis=1)
+        hidden = (nearer >= params.hidden_fraction * cells) & (nearer > 0)
+        silent = readings < params.min_evidence * cells
+        verdict[mine] = np.where(hidden, HIDDEN, np.where(silent, NO_DEPTH, IN_VIEW))
+    reason[test] = verdict
     return reason.astype(np.int8)
 
 
