@@ -8,6 +8,7 @@ dispatcher running); tests use sites of their own.
 
 from __future__ import annotations
 
+import json
 import time
 import uuid
 from collections.abc import Iterator
@@ -418,3 +419,20 @@ def test_expire_unanswered_counts_from_when_the_alarm_was_recorded(fresh: str,
     finally:
         database.dispose()
     assert len(events_of(url, site, "alarm.unanswered")) == 1
+
+
+def test_extra_fields_beyond_64_bit_integers_are_ignored_not_a_crash(
+    client: TestClient,
+) -> None:
+    """Unknown fields are allowed and not kept; they must not reach the fingerprint's
+    encoder (orjson refuses integers beyond 64 bits: a 500 before)."""
+    client.put("/api/v1/sites/big", json={"name": "Big"}, headers=ADMIN_HEADERS)
+    body = {"fired_at": "2026-12-01T12:00:00Z", "extra": 2**70}
+    r = client.post("/api/v1/sites/big/alarms", content=json.dumps(body),
+                    headers={**ADMIN_HEADERS, "Content-Type": "application/json",
+                             "Idempotency-Key": "k1"})
+    assert r.status_code == 202, r.text
+    again = client.post("/api/v1/sites/big/alarms", content=json.dumps({**body, "extra": 1}),
+                        headers={**ADMIN_HEADERS, "Content-Type": "application/json",
+                                 "Idempotency-Key": "k1"})
+    assert again.status_code == 202 and again.headers["idempotent-replayed"] == "true"

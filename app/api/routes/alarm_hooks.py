@@ -190,7 +190,8 @@ def hook_alarm(
     if hook is None or site is None:
         raise not_found("this alarm hook")
     key = idempotency_key or body.event_id or None
-    request = {"hook": hook.id, **body.model_dump()}
+    # the fields an alarm keeps: ignored extra fields neither count nor need to be JSON
+    request = {"hook": hook.id, **body.model_dump(exclude=set(body.model_extra or ()))}
     alarm, created = alarms.record(
         db, site, fired_at=body.fired_at or utcnow(), source=body.source or hook.name,
         kind=body.kind, details=body.details, idempotency_key=key,

@@ -32,7 +32,7 @@ def post_alarm(
         idempotency_key=idempotency_key or body.event_id or None,
         notify=EventSettings.from_settings(settings),
         # a reused key with another body is a 422, not the other alarm
-        request_hash=alarms.fingerprint(body.model_dump()),
+        request_hash=alarms.fingerprint(body.model_dump(exclude=set(body.model_extra or ()))),
         key_location="header.idempotency-key" if idempotency_key else "body.event_id",
     )
     return JSON({"alarm": alarms.document(db, alarm)}, status_code=202,
