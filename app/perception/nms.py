@@ -1,8 +1,9 @@
 """Non-maximum suppression, greedy and class-wise, on numpy arrays.
 
 Boxes are (n, 4) ``[u_min, v_min, u_max, v_max]``; scores (n,); class ids (n,) integers.
-Each greedy step compares the best remaining box with all others at once, so the Python
-loop runs once per kept box, not once per pair.
+The IoUs of all pairs are computed at once (for more than ``MATRIX_MAX`` boxes, those of
+each kept box with the remaining ones), so the Python loop does one array operation per
+kept box, never one per pair.
 """
 
 from __future__ import annotations
@@ -29,6 +30,10 @@ def box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
     return iou
 
 
+# Up to this many boxes, NMS computes all pairwise IoUs at once (8 MB of float64 at most)
+MATRIX_MAX = 1024
+
+
 def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarray:
     """Indices of the boxes kept by greedy NMS, best score first: a box is dropped when
     its IoU with a better kept box is above ``iou_threshold``. Ties keep input order."""
@@ -37,6 +42,24 @@ def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarr
     if len(boxes) != len(scores):
         raise ValueError(f"{len(boxes)} boxes but {len(scores)} scores")
     order = np.argsort(-scores, kind="stable")
+    if len(order) <= MATRIX_MAX:
+        kept: np.ndarray = order[_greedy_matrix(boxes[order], iou_threshold)]
+        return kept
+    return _greedy_rows(boxes, order, iou_threshold)
+
+
+def _greedy_matrix(boxes: np.ndarray, iou_threshold: float) -> np.ndarray:
+    """Greedy NMS of boxes sorted best first, from their IoU matrix: positions kept."""
+    over = box_iou(boxes, boxes) > iou_threshold
+    alive = np.ones(len(boxes), dtype=bool)
+    for i in range(len(boxes)):
+        if alive[i]:
+            alive[i + 1:] &= ~over[i, i + 1:]
+    return np.flatnonzero(alive)
+
+
+def _greedy_rows(boxes: np.ndarray, order: np.ndarray, iou_threshold: float) -> np.ndarray:
+    """Greedy NMS one kept box at a time against all remaining ones (memory O(n))."""
     u0, v0, u1, v1 = boxes.T
     areas = np.clip(u1 - u0, 0.0, None) * np.clip(v1 - v0, 0.0, None)
     keep: list[int] = []

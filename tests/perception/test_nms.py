@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.perception.nms import batched_nms, box_iou, nms
+from app.perception.nms import MATRIX_MAX, batched_nms, box_iou, nms
 
 
 def _reference_nms(boxes: np.ndarray, scores: np.ndarray, threshold: float) -> list[int]:
@@ -84,3 +84,15 @@ def test_batched_nms_equals_nms_per_class() -> None:
 def test_mismatched_lengths_are_refused() -> None:
     with pytest.raises(ValueError, match="2 boxes but 1 scores"):
         nms(np.zeros((2, 4)), np.zeros(1), 0.5)
+
+
+def test_many_boxes_take_the_row_by_row_path_with_the_same_result() -> None:
+    rng = np.random.default_rng(13)
+    n = MATRIX_MAX + 200
+    corner = rng.uniform(0, 2000, (n, 2))
+    boxes = np.concatenate([corner, corner + rng.uniform(5, 120, (n, 2))], axis=1)
+    scores = rng.uniform(0, 1, n)
+    kept = nms(boxes, scores, 0.4)
+    assert kept.tolist() == _reference_nms(boxes, scores, 0.4)
+    first = nms(boxes[:MATRIX_MAX], scores[:MATRIX_MAX], 0.4)  # the matrix path
+    assert first.tolist() == _reference_nms(boxes[:MATRIX_MAX], scores[:MATRIX_MAX], 0.4)
