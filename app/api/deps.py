@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import hmac
 import re
-from collections.abc import Iterator
+from collections.abc import AsyncIterator, Iterator
 from dataclasses import dataclass
 from typing import Annotated
 
@@ -36,11 +36,21 @@ async def get_database(request: Request) -> Database:
     return request.app.state.database  # type: ignore[no-any-return]
 
 
-def read_db(database: Annotated[Database, Depends(get_database)]) -> Iterator[Session]:
+async def read_db(database: Annotated[Database, Depends(get_database)]
+                  ) -> AsyncIterator[Session]:
     """A read transaction, closed when the handler returns (not after the response has
-    been streamed to a slow client)."""
-    with database.reading() as db:
+    been streamed to a slow client). Opening it does no I/O (the session connects on its
+    first query), so it happens here in the event loop; closing it (a rollback) runs in the
+    thread pool: one hop there instead of two."""
+    scope = database.reading()
+    db = scope.__enter__()
+    try:
         yield db
+    except BaseException as exc:
+        if not await run_in_threadpool(scope.__exit__, type(exc), exc, exc.__traceback__):
+            raise
+    else:
+        await run_in_threadpool(scope.__exit__, None, None, None)
 
 
 def write_db(database: Annotated[Database, Depends(get_database)]) -> Iterator[Session]:
