@@ -9,6 +9,7 @@ class-wise NMS (``nms``) and boxes back to the original pixels (``letterbox``).
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterable, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
@@ -67,6 +68,31 @@ class Batch:
 
     tensor: np.ndarray
     placements: tuple[Placement, ...]
+
+
+_SHARED: dict[tuple[Any, ...], Detector] = {}
+_SHARED_LOCK = threading.Lock()
+
+
+def shared_detector(settings: Settings) -> Detector:
+    """The process's detector for ``settings``' ``OBJMAP_DETECTOR_*`` values, loaded on
+    first use (a tenth of a second to a second) and shared by every caller after it: a
+    Detector is safe to use from several threads. ModelError as ``from_settings``; a
+    failed load is not cached, and a model file replaced in place (a new modification
+    time) is loaded anew."""
+    path = settings.detector_model
+    try:
+        stamp = path.stat().st_mtime_ns if path is not None else None
+    except OSError:
+        stamp = None  # from_settings says what is wrong with it
+    key = (path, stamp, settings.detector_threads, settings.detector_layout,
+           settings.detector_batch_size, settings.detector_score_threshold,
+           settings.detector_iou_threshold)
+    with _SHARED_LOCK:
+        detector = _SHARED.get(key)
+        if detector is None:
+            detector = _SHARED[key] = Detector.from_settings(settings)
+        return detector
 
 
 def _chunked(items: Iterable[Any], size: int) -> Iterator[tuple[int, list[Any]]]:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,7 @@ from pydantic import ValidationError
 from app.domain.labels import normalise_label
 from app.manifest import DetectionModel
 from app.perception.classes import COCO80
-from app.perception.detector import Detection2D, Detector
+from app.perception.detector import Detection2D, Detector, shared_detector
 from app.perception.errors import ImageError, ModelError
 from app.perception.images import decode_image
 from app.perception.layouts import Layout
@@ -228,6 +229,23 @@ def test_thread_and_threshold_settings_reach_the_detector() -> None:
         detector_iou_threshold=0.3, detector_batch_size=3))
     assert (detector.threads, detector.score_threshold, detector.iou_threshold) == (1, 0.6, 0.3)
     assert detector.batch_size == 1  # the model's batch dimension is fixed at 1
+
+
+def test_the_shared_detector_is_loaded_once_per_configuration(tmp_path: Path) -> None:
+    model = tmp_path / "model.onnx"
+    model.write_bytes(shared_data("real", "models", "FastestDet.onnx").read_bytes())
+    settings = Settings(detector_model=model)
+    first = shared_detector(settings)
+    assert shared_detector(Settings(detector_model=model)) is first
+    other = shared_detector(Settings(detector_model=model, detector_score_threshold=0.5))
+    assert other is not first and other.score_threshold == 0.5
+    os.utime(model, ns=(1, 1))  # the file replaced in place
+    assert shared_detector(settings) is not first
+    model.write_bytes(b"broken")
+    with pytest.raises(ModelError, match="cannot be loaded"):
+        shared_detector(settings)
+    with pytest.raises(ModelError, match="OBJMAP_DETECTOR_MODEL"):
+        shared_detector(Settings(detector_model=None))
 
 
 # -- unusable models ----------------------------------------------------------------------
