@@ -3,6 +3,7 @@ data, see its MANIFEST): depth, gravity-aligned poses and the YOLOX-nano detecti
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,7 +45,9 @@ def world2map(gravity: FloatArray) -> FloatArray:
     return out
 
 
+@functools.cache
 def load_kitchen(root: Path) -> Kitchen:
+    """The 100 frames under ``root``, read once per test session."""
     frames = json.loads((root / "detections_yolox_nano.json").read_text())["frames"]
     to_map = world2map(np.loadtxt(root / "gravity-direction.txt"))
     names = sorted(frames)
