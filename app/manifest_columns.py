@@ -374,14 +374,21 @@ def _bbox_outside(a: SessionArrays) -> NDArray[np.bool_]:
 def capability_issues(columns: ManifestColumns, files: Container[str] | None,
                       detector_configured: bool) -> list[ManifestIssue]:
     """What this server cannot process: files the bundle lacks (``files`` is None for a
-    bare JSON manifest), frames asking for server-side detection, 2D-only detections."""
+    bare JSON manifest), frames asking for server-side detection when no detector is
+    configured (or without their image: a bare manifest), 2D-only detections without a
+    depth image to lift them with (none in a bare manifest)."""
     a = columns.arrays
     n = a.n_frames
     has_rgb = np.array([p is not None for p in a.frame_rgb], dtype=bool)
     missing_rgb = _missing(a.frame_rgb, files)
     missing_depth = _missing(a.frame_depth, files)
-    asks = ~a.frame_detected & has_rgb
-    flat = np.isnan(a.det_center[:, 0])  # no box3d
+    # the images come only in a bundle: a bare JSON manifest names files it cannot send
+    bare = files is None
+    asks = ~a.frame_detected & has_rgb & (bare or not detector_configured)
+    # a 2D-only detection (no box3d) is lifted by the worker with the frame's depth
+    flat = np.isnan(a.det_center[:, 0])
+    if not bare:
+        flat &= np.array([a.frame_depth[f] is None for f in a.det_frame.tolist()], dtype=bool)
     per_frame = (missing_rgb.astype(np.int64) + missing_depth + asks
                  + _per_frame(a.det_frame, flat, n))
     kept = _kept_frames(0, per_frame)
@@ -393,16 +400,25 @@ def capability_issues(columns: ManifestColumns, files: Container[str] | None,
             if missing[i]:
                 out.append(ManifestIssue(f"frames[{i}].{name}", "missing_file",
                                          f"file {paths[i]!r} is not in the bundle"))
-        if asks[i]:
-            out.append(_server_detection(i, detector_configured))
+        if asks[i] and not detector_configured:
+            out.append(ManifestIssue(
+                f"frames[{i}].detections", "no_detector",
+                "this frame asks for server-side detection, but no detector is configured "
+                "(OBJMAP_DETECTOR_MODEL)",
+            ))
+        elif asks[i]:
+            out.append(ManifestIssue(
+                f"frames[{i}].rgb", "file_required",
+                "server-side detection needs the rgb image: send the session as a bundle",
+            ))
         for j, _ in dets:
             where = f"frames[{i}].detections[{j}].box3d"
             if a.frame_depth[i] is None:
                 out.append(ManifestIssue(where, "depth_required",
                                          "a 2D-only detection needs the frame's depth image"))
             else:
-                out.append(ManifestIssue(where, "unsupported", "lifting 2D boxes with depth is "
-                                         "not available in this version; send box3d"))
+                out.append(ManifestIssue(where, "file_required", "a 2D-only detection is "
+                                         "lifted with the depth image: send a bundle"))
         return out
 
     issues = _frame_issues(per_frame, kept, a.det_frame, flat, issues_of)
@@ -418,13 +434,3 @@ def _missing(paths: tuple[str | None, ...], files: Container[str] | None) -> NDA
         return np.zeros(len(paths), dtype=bool)
     return np.array([p is not None and p not in files for p in paths], dtype=bool)
 
-
-def _server_detection(i: int, detector_configured: bool) -> ManifestIssue:
-    if not detector_configured:
-        return ManifestIssue(
-            f"frames[{i}].detections", "no_detector",
-            "this frame asks for server-side detection, but no detector is configured "
-            "(OBJMAP_DETECTOR_MODEL)",
-        )
-    return ManifestIssue(f"frames[{i}].detections", "unsupported",
-                         "server-side detection is not available in this version")

@@ -85,4 +85,10 @@ class Settings(BaseSettings):
 
     @property
     def bundle_dir(self) -> Path:
+        """Where bundles are extracted while an upload is checked (``.staging-<id>``)."""
         return self.data_dir / "bundles"
+
+    @property
+    def blob_dir(self) -> Path:
+        """The content-addressed store of session files (app.blobs.BlobStore)."""
+        return self.data_dir / "blobs"

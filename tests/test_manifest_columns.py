@@ -360,26 +360,23 @@ def reference_capabilities(m: SessionManifest, files: set[str] | None,
             if path is not None and files is not None and path not in files:
                 out.append(ManifestIssue(f"frames[{i}].{name}", "missing_file",
                                          f"file {path!r} is not in the bundle"))
-        if frame.detections is None and frame.rgb is not None:
-            if not detector:
-                out.append(ManifestIssue(
-                    f"frames[{i}].detections", "no_detector",
-                    "this frame asks for server-side detection, but no detector is "
-                    "configured (OBJMAP_DETECTOR_MODEL)"))
-            else:
-                out.append(ManifestIssue(f"frames[{i}].detections", "unsupported",
-                                         "server-side detection is not available in this "
-                                         "version"))
+        if frame.detections is None and frame.rgb is not None and not detector:
+            out.append(ManifestIssue(
+                f"frames[{i}].detections", "no_detector",
+                "this frame asks for server-side detection, but no detector is "
+                "configured (OBJMAP_DETECTOR_MODEL)"))
+        elif frame.detections is None and frame.rgb is not None and files is None:
+            out.append(ManifestIssue(f"frames[{i}].rgb", "file_required",
+                                     "server-side detection needs the rgb image: send the "
+                                     "session as a bundle"))
         for j, det in enumerate(frame.detections or ()):
-            if det.box3d is None:
-                where = f"frames[{i}].detections[{j}].box3d"
-                if frame.depth is None:
-                    out.append(ManifestIssue(where, "depth_required", "a 2D-only detection "
-                                             "needs the frame's depth image"))
-                else:
-                    out.append(ManifestIssue(where, "unsupported", "lifting 2D boxes with "
-                                             "depth is not available in this version; send "
-                                             "box3d"))
+            where = f"frames[{i}].detections[{j}].box3d"
+            if det.box3d is None and frame.depth is None:
+                out.append(ManifestIssue(where, "depth_required", "a 2D-only detection "
+                                         "needs the frame's depth image"))
+            elif det.box3d is None and files is None:
+                out.append(ManifestIssue(where, "file_required", "a 2D-only detection is "
+                                         "lifted with the depth image: send a bundle"))
         if len(out) >= 20:
             break
     if m.cloud is not None and files is not None and m.cloud not in files:

@@ -8,6 +8,7 @@ from typing import Any
 
 from sqlalchemy import (
     JSON,
+    BigInteger,
     Boolean,
     Float,
     ForeignKey,
@@ -19,6 +20,7 @@ from sqlalchemy import (
     Text,
     UniqueConstraint,
 )
+from sqlalchemy import false as sa_false
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 from app.db.types import UTCDateTime
@@ -127,6 +129,40 @@ class DetectionRecord(Base):
     sy: Mapped[float | None] = mapped_column(Float)
     sz: Mapped[float | None] = mapped_column(Float)
     yaw: Mapped[float | None] = mapped_column(Float)
+    # derived by the worker's perceive step (app.services.perceive), never by an upload:
+    # ``source`` "upload" or "detector" (server-side detection); ``lifted`` when the box
+    # columns were lifted from the 2D box and the depth image
+    source: Mapped[str] = mapped_column(String(16), server_default="upload")
+    lifted: Mapped[bool] = mapped_column(Boolean, server_default=sa_false())
+
+
+class SessionFile(Base):
+    """A file of a session's bundle, stored in the blob store under its SHA-256."""
+
+    __tablename__ = "session_files"
+
+    session_id: Mapped[str] = mapped_column(
+        ForeignKey("sessions.id", ondelete="CASCADE"), primary_key=True
+    )
+    path: Mapped[str] = mapped_column(String(512), primary_key=True)
+    sha256: Mapped[str] = mapped_column(String(64), index=True)
+    size: Mapped[int] = mapped_column(BigInteger)
+    kind: Mapped[str] = mapped_column(String(8))
+
+
+class SessionPerception(Base):
+    """The worker's perceive step of a session (derived, deterministic, done once):
+    detection on the frames that asked for it, lifting, and the depth grids for
+    visibility (an ``.npz`` blob, None when no frame has depth)."""
+
+    __tablename__ = "session_perception"
+
+    session_id: Mapped[str] = mapped_column(
+        ForeignKey("sessions.id", ondelete="CASCADE"), primary_key=True
+    )
+    perceived_at: Mapped[datetime]
+    depth_grids_sha256: Mapped[str | None] = mapped_column(String(64))
+    summary: Mapped[dict[str, Any]]
 
 
 class SessionResult(Base):

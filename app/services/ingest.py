@@ -1,8 +1,12 @@
 """Session upload: validate everything, then store the session and its job atomically.
 
 Nothing is written before the whole upload has been checked; the session, its frames,
-its detections and its job go into the database in one transaction; bundle files are
-extracted to a staging folder first and moved into place only after the commit.
+its detections, its files and its job go into the database in one transaction. A bundle
+is extracted to a staging folder, its images are checked (app.services.frame_files), and
+its files are put in the content-addressed blob store before that transaction commits:
+blobs are durable when the rows that point at them commit, and a crash between the two
+leaves only orphan blobs (``BlobStore.remove_orphans``). The staging folder is removed in
+every case.
 """
 
 from __future__ import annotations
@@ -16,7 +20,8 @@ from typing import Any
 import orjson
 from pydantic import ValidationError
 
-from app.db import jobs, sessions, sites
+from app.blobs import BlobStore
+from app.db import files, jobs, sessions, sites
 from app.db.database import Database
 from app.db.ids import new_id, utcnow
 from app.db.models import Job, SessionRecord, Site
@@ -32,6 +37,7 @@ from app.manifest_columns import (
     model_columns,
 )
 from app.services.bundles import Bundle, Limits, remove_tree
+from app.services.frame_files import image_issues, put_files
 from app.session_arrays import SessionArrays
 from app.settings import Settings
 
@@ -209,14 +215,17 @@ def _store(
 ) -> tuple[SessionRecord, Job, bool]:
     session_id = new_id()
     staging = settings.bundle_dir / f".staging-{session_id}"
+    stored: list[files.StoredFile] = []
     try:
         if staged.bundle is not None:
             staged.bundle.extract(staging)
+            _raise_issues(image_issues(staged.arrays, staging))
+            stored = put_files(BlobStore(settings.blob_dir), staging, staged.arrays,
+                               staged.header.cloud)
         with database.writing() as db:
             sites.serialise_writes(db, site.id)
             previous = _previous(db, site.id, sha256, idempotency_key)
             if previous is not None:
-                remove_tree(staging)
                 job = jobs.for_session(db, previous.id)
                 assert job is not None
                 return previous, job, False
@@ -227,12 +236,10 @@ def _store(
                 idempotency_key=idempotency_key, content_sha256=sha256, source=staged.source,
                 arrays=staged.arrays,
             )
+            files.add(db, session_id, stored)
             job = jobs.add(db, site.id, session_id)
-    except BaseException:
+    finally:
         remove_tree(staging)
-        raise
-    if staged.bundle is not None:
-        staging.rename(settings.bundle_dir / session_id)
     return record, job, True
 
 

@@ -18,12 +18,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from PIL import Image
 from sqlalchemy import func, select
 
+from app.blobs import BlobStore
+from app.db import files as session_files
 from app.db.database import Database
-from app.db.models import Job
+from app.db.files import StoredFile
+from app.db.models import Job, SessionFile, SessionRecord
 from tests.conftest import ADMIN_HEADERS, migrated_database, serve, wait_for_job
 from tests.factories import CAMERA, manifest
 
@@ -96,15 +101,22 @@ class Home:
     def post_doc(self, doc: Doc, **headers: str) -> Any:
         return self.client.post(self.sessions, json=doc, headers={**ADMIN_HEADERS, **headers})
 
-    def job_count(self) -> int:
+    def _database(self) -> Database:
         database: Database = self.client.app.state.database  # type: ignore[attr-defined]
-        with database.reading() as db:
+        return database
+
+    def job_count(self) -> int:
+        with self._database().reading() as db:
             return int(db.scalar(select(func.count()).select_from(Job)
                                  .where(Job.site_id == self.slug)) or 0)
 
+    def stored_files(self, session_id: str) -> dict[str, StoredFile]:
+        with self._database().reading() as db:
+            return session_files.of_session(db, session_id)
+
     def assert_stored_nothing(self, sessions: int = 0) -> list[Doc]:
-        """The site has ``sessions`` sessions and jobs; no upload, staging or bundle file
-        is left over except the bundles of those sessions."""
+        """The site has ``sessions`` sessions and jobs; no upload or staging file is left
+        over, and only those sessions have files."""
         r = self.client.get(self.sessions, headers=ADMIN_HEADERS)
         assert r.status_code == 200, r.text
         listed = r.json()
@@ -112,10 +124,13 @@ class Home:
         assert self.job_count() == sessions
         settings = self._settings(self.client)
         assert files_under(settings.upload_dir) == set()
-        new = files_under(settings.bundle_dir) - self.bundles_before
-        ids = {s["id"] for s in listed}
-        stray = [p for p in new if p.relative_to(settings.bundle_dir).parts[0] not in ids]
-        assert stray == []
+        assert files_under(settings.bundle_dir) - self.bundles_before == set()
+        with self._database().reading() as db:
+            owners = set(db.scalars(
+                select(SessionFile.session_id).join(
+                    SessionRecord, SessionRecord.id == SessionFile.session_id)
+                .where(SessionRecord.site_id == self.slug)))
+        assert owners <= {s["id"] for s in listed}
         return listed
 
 
@@ -335,7 +350,16 @@ def test_unsupported_content_type_is_415(home: Home, content_type: str) -> None:
 
 # ---------------------------------------------------------------- bundles
 
-FILE = b"\x89PNG\r\n\x1a\n fake image bytes"
+def encoded(image: np.ndarray, fmt: str = "PNG") -> bytes:
+    buffer = io.BytesIO()
+    Image.fromarray(image).save(buffer, format=fmt)
+    return buffer.getvalue()
+
+
+H, W = CAMERA["height"], CAMERA["width"]
+RGB = encoded(np.full((H, W, 3), 90, np.uint8))
+DEPTH = encoded(np.full((H, W), 1500, np.uint16))
+FILE = RGB
 
 
 def with_files(doc: Doc) -> Doc:
@@ -351,8 +375,8 @@ def with_files(doc: Doc) -> Doc:
 def bundle_files(doc: Doc) -> dict[str, bytes]:
     files = {"manifest.json": raw(doc), "cloud.ply": b"ply\nformat ascii 1.0\nend_header\n"}
     for frame in doc["frames"]:
-        files[frame["rgb"]] = FILE
-        files[frame["depth"]] = FILE
+        files[frame["rgb"]] = RGB
+        files[frame["depth"]] = DEPTH
     return files
 
 
@@ -482,11 +506,82 @@ def test_valid_bundle_is_accepted(home: Home, kind: str, content_type: str) -> N
     assert r.headers["location"] == f"/api/v1/jobs/{out['job']['id']}"
     assert "idempotent-replayed" not in r.headers
     assert wait_for_job(home.client, out["job"]["id"])["status"] == "succeeded"
-    settings = home.client.app.state.settings  # type: ignore[attr-defined]
-    stored = settings.bundle_dir / out["session"]["id"]
-    assert {str(p.relative_to(stored)) for p in stored.rglob("*") if p.is_file()} == set(files)
-    assert (stored / "rgb/000002.png").read_bytes() == FILE
+    stored = home.stored_files(out["session"]["id"])
+    assert set(stored) == set(files)
+    store = BlobStore(home.client.app.state.settings.blob_dir)  # type: ignore[attr-defined]
+    assert store.path(stored["rgb/000002.png"].sha256).read_bytes() == RGB
+    assert store.path(stored["depth/000002.png"].sha256).read_bytes() == DEPTH
+    assert {f.kind for p, f in stored.items() if p.startswith("depth/")} == {"depth"}
+    assert stored["cloud.ply"].kind == "cloud"
+    assert stored["manifest.json"].kind == "other"
     home.assert_stored_nothing(sessions=1)
+
+
+# ---------------------------------------------------------------- images (issue 3)
+
+
+def _with(name: str, data: bytes) -> bytes:
+    return make_zip({**GOOD_FILES, name: data})
+
+
+SMALL = (H // 2, W // 2)
+BAD_IMAGES = [
+    ("depth-wrong-size", _with("depth/000001.png", encoded(np.zeros(SMALL, np.uint16))),
+     "frames[1].depth"),
+    ("depth-8-bit", _with("depth/000002.png", encoded(np.zeros((H, W), np.uint8))),
+     "frames[2].depth"),
+    ("depth-rgb", _with("depth/000003.png", encoded(np.zeros((H, W, 3), np.uint8))),
+     "frames[3].depth"),
+    ("depth-jpeg", _with("depth/000000.png", encoded(np.zeros((H, W), np.uint8), "JPEG")),
+     "frames[0].depth"),
+    ("depth-corrupt-png", _with("depth/000004.png", DEPTH[:40] + b"\0" * 16 + DEPTH[56:]),
+     "frames[4].depth"),
+    ("depth-truncated-png", _with("depth/000001.png", DEPTH[: len(DEPTH) // 2]),
+     "frames[1].depth"),
+    ("depth-not-an-image", _with("depth/000002.png", b"\x89PNG\r\n\x1a\n fake bytes"),
+     "frames[2].depth"),
+    ("rgb-wrong-size", _with("rgb/000003.png", encoded(np.zeros((*SMALL, 3), np.uint8))),
+     "frames[3].rgb"),
+    ("rgb-16-bit", _with("rgb/000000.png", DEPTH), "frames[0].rgb"),
+    ("rgb-truncated-jpeg",
+     _with("rgb/000001.png", encoded(np.random.default_rng(0).integers(
+         0, 255, (H, W, 3), dtype=np.uint8), "JPEG")[:5000]), "frames[1].rgb"),
+    ("rgb-empty", _with("rgb/000002.png", b""), "frames[2].rgb"),
+]
+
+
+@pytest.mark.parametrize(("body", "location"), [c[1:] for c in BAD_IMAGES],
+                         ids=[c[0] for c in BAD_IMAGES])
+def test_bad_image_is_refused(home: Home, body: bytes, location: str) -> None:
+    assert_problem(home.post(body, "application/zip"), 422, location)
+    home.assert_stored_nothing()
+
+
+def test_jpeg_rgb_and_float_tiff_depth_are_accepted(home: Home) -> None:
+    files = dict(GOOD_FILES)
+    files["rgb/000000.png"] = encoded(np.full((H, W, 3), 7, np.uint8), "JPEG")
+    files["depth/000001.png"] = encoded(
+        np.random.default_rng(1).uniform(0.5, 3.0, (H, W)).astype(np.float32), "TIFF")
+    r = home.post(make_zip(files), "application/zip")
+    assert r.status_code == 202, r.text
+    assert wait_for_job(home.client, r.json()["job"]["id"])["status"] == "succeeded"
+    home.assert_stored_nothing(sessions=1)
+
+
+@pytest.mark.parametrize(("value", "status"), [(b"0.0", 422), (b"-1000.0", 422),
+                                               (b"1e999", 422), (b"NaN", 400)])
+def test_zero_or_nan_depth_scale_is_refused(home: Home, value: bytes, status: int) -> None:
+    body = raw(base()).replace(b'"depth_scale": 1000.0', b'"depth_scale": ' + value)
+    location = "cameras.head.depth_scale" if status == 422 else "body"
+    assert_problem(home.post(body), status, location)
+    home.assert_stored_nothing()
+
+
+def test_2d_only_in_a_bare_manifest_is_refused(home: Home) -> None:
+    doc = with_files(base())
+    _two_d_only(doc)
+    assert_problem(home.post_doc(doc), 422, "frames[0].detections[0].box3d")
+    home.assert_stored_nothing()
 
 
 # ---------------------------------------------------------------- limits (own app)
