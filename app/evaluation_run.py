@@ -36,29 +36,34 @@ def _load(path: Path) -> Any:
     return json.loads(path.read_text())
 
 
-def evaluate_scenario(folder: Path, console: Console | None = None) -> dict[str, Any]:
-    """Scores of one scenario folder (``index.json``, ``sessions/``, ``gt/``)."""
+def evaluate_scenario(folder: Path, console: Console | None = None,
+                      bundles: bool = False) -> dict[str, Any]:
+    """Scores of one scenario folder (``index.json``, ``sessions/``, ``gt/``); with
+    ``bundles``, a session that has a bundle (``index.json``'s ``bundle``: an L2 zip of
+    2D boxes and depth images) is uploaded as that bundle, so the worker lifts it."""
     index = _load(folder / "index.json")
     with tempfile.TemporaryDirectory(prefix="objmap-eval-") as tmp:
         settings = Settings(data_dir=Path(tmp), in_process_worker=False, admin_token=None)
         upgrade(settings.resolved_database_url)
         database = Database.connect(settings.resolved_database_url)
         try:
-            return _evaluate(folder, index, settings, database, console)
+            return _evaluate(folder, index, settings, database, console, bundles)
         finally:
             database.dispose()
 
 
 def _evaluate(folder: Path, index: dict[str, Any], settings: Settings, database: Database,
-              console: Console | None) -> dict[str, Any]:
+              console: Console | None, bundles: bool = False) -> dict[str, Any]:
     with database.writing() as db:
         sites.create(db, SITE, index.get("scenario", SITE), settings.move_threshold)
     ids: list[str] = []
     n_detections = 0
     started = time.perf_counter()
     for entry in index["sessions"]:
-        path = folder / entry["file"]
-        staged = ingest.stage(path, "application/json", settings)
+        as_bundle = bundles and entry.get("bundle") is not None
+        path = folder / (entry["bundle"] if as_bundle else entry["file"])
+        staged = ingest.stage(path, "application/zip" if as_bundle else "application/json",
+                              settings)
         n_detections += staged.arrays.n_detections
         with database.reading() as db:
             site = sites.get(db, SITE)

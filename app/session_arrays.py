@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from app.domain.depth_visibility import DepthGrids
 from app.domain.geometry import rotations_from_quaternions
 from app.domain.labels import normalise_label
 from app.domain.observations import Camera, Detections, Frames, SessionObservations
@@ -46,11 +47,12 @@ class SessionArrays:
     def n_detections(self) -> int:
         return int(self.det_frame.shape[0])
 
-    def observations(self) -> SessionObservations:
+    def observations(self, depth: DepthGrids | None = None) -> SessionObservations:
         """The pure core's view: poses as 4x4 camera2map, 3D detections only.
 
         Frames whose detector did not run (no ``detections`` key) are poses of the graph
-        but not observations: they are left out, and the detections renumbered.
+        but not observations: they are left out, and the detections renumbered. ``depth``
+        (one grid per frame of the session) is cut to the frames kept.
         """
         kept = np.flatnonzero(self.frame_detected)
         renumber = np.full(self.n_frames, -1, dtype=np.int64)
@@ -73,6 +75,7 @@ class SessionArrays:
             cameras=self.cameras,
             frames=Frames(self.frame_t[kept], self.frame_camera[kept], camera2map),
             detections=detections,
+            depth=None if depth is None else DepthGrids(depth.depth[kept], depth.cell),
         )
 
 

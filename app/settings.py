@@ -26,6 +26,9 @@ class Settings(BaseSettings):
     detector_batch_size: int = Field(8, gt=0)
     detector_score_threshold: float = Field(0.35, gt=0, lt=1)
     detector_iou_threshold: float = Field(0.45, gt=0, le=1)
+    # lifting 2D boxes with depth keeps detections above this confidence (seed 003's
+    # 0.7; on sim-public's L2 bundle it gives a better change F1 than lifting them all)
+    lift_min_confidence: float = Field(0.7, ge=0, lt=1)
     mqtt_url: str | None = None
     mqtt_topic_prefix: str = "objmap"
     mqtt_discovery_prefix: str = "homeassistant"

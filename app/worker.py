@@ -15,18 +15,23 @@ import logging
 import os
 import socket
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from datetime import timedelta
+from typing import Any
 
 from sqlalchemy import text
 
+from app.blobs import BlobStore
 from app.db import jobs
 from app.db.database import Database
 from app.db.ids import new_id
+from app.domain.lifting import LiftParams
 from app.domain.map_update import MapParams
 from app.notify.events import EventSettings
-from app.services.processing import process_site
+from app.perception.detector import Detector, shared_detector
+from app.services import perceive
+from app.services.processing import fail_session, process_site
 from app.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -74,6 +79,7 @@ class Worker:
         self.database = database
         self.settings = settings
         self.params = params or MapParams()
+        self.blobs = BlobStore(settings.blob_dir)
         self.name = worker_name()
         self.wake = threading.Event()
         self.stopping = threading.Event()
@@ -144,8 +150,9 @@ class Worker:
                 jobs.heartbeat(db, site_id, self.name, fraction)
 
         try:
+            perceived = self._perceive(site_id, progress)
             outcome = process_site(self.database, site_id, self.params, progress,
-                                   EventSettings.from_settings(self.settings))
+                                   EventSettings.from_settings(self.settings), blobs=self.blobs)
         except Exception as exc:
             log.exception("processing site %s failed (job %s)", site_id, job_id)
             with self.database.writing() as db:
@@ -153,7 +160,13 @@ class Worker:
                                    self.settings.job_max_attempts,
                                    f"{type(exc).__name__}: {exc}")
             return
-        result = {"replayed_sessions": outcome.replayed, "from_seq": outcome.from_seq}
+        result: dict[str, Any] = {"replayed_sessions": outcome.replayed,
+                                  "from_seq": outcome.from_seq}
+        if perceived:
+            result["perception"] = perceived
+            warnings = [w for p in perceived.values() for w in p["warnings"]]
+            if warnings:
+                result["warnings"] = warnings
         with self.database.writing() as db:
             # jobs whose sessions were already stored by an earlier run end here
             jobs.finish(db, jobs.running_for(db, site_id, self.name), jobs.SUCCEEDED,
@@ -161,6 +174,28 @@ class Worker:
             job = jobs.get(db, job_id)
             if job is not None and job.status == jobs.SUCCEEDED:
                 job.result = result
+
+    def _detector(self) -> Detector | None:
+        if self.settings.detector_model is None:
+            return None
+        return shared_detector(self.settings)
+
+    def _perceive(self, site_id: str, progress: Callable[[float], None]
+                  ) -> dict[str, dict[str, Any]]:
+        """Detect and lift the site's new sessions (once each), with per-frame progress;
+        a session that cannot be perceived fails alone, as a bad session does in the
+        replay."""
+        out: dict[str, dict[str, Any]] = {}
+        for record in perceive.pending(self.database, site_id):
+            try:
+                out[record.id] = perceive.perceive_session(
+                    self.database, self.blobs, record, self._detector, progress,
+                    LiftParams(min_confidence=self.settings.lift_min_confidence))
+            except Exception as exc:
+                log.exception("perceiving session %s failed", record.id)
+                fail_session(self.database, site_id, record.id,
+                             f"{type(exc).__name__}: {exc}")
+        return out
 
     def run_forever(self) -> None:
         self.recover()

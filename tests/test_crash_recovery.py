@@ -270,14 +270,14 @@ def test_kill_during_a_recomputation_leaves_no_session_marked_processed_without_
 
         real = app_worker.process_site
 
-        def dies_after_one_session(*args: Any) -> Any:
+        def dies_after_one_session(*args: Any, **kwargs: Any) -> Any:
             database_, site_id, params, progress, notify = args
 
             def then_die(fraction: float) -> None:
                 progress(fraction)
                 raise Killed
 
-            return real(database_, site_id, params, then_die, notify)
+            return real(database_, site_id, params, then_die, notify, **kwargs)
 
         monkeypatch.setattr(app_worker, "process_site", dies_after_one_session)
         with pytest.raises(Killed):

@@ -13,7 +13,8 @@
    place of an unclaimed map object is that object under another name (label confusion).
 4. Find the expected map objects (seed 003 section V-A): those whose place the session
    observed in at least ``min_expected_frames`` views (``visibility``: frustum, range,
-   co-visibility, occlusion by boxes that arrived this session) and that the detector,
+   co-visibility, occlusion by boxes that arrived this session; where the frame has a
+   depth image, ``depth_visibility``'s test of what stands in front) and that the detector,
    calibrated on the objects it did find this session, would most probably have seen
    (``detection_rate``).
 5. Re-identify moves (seed 001, cases 2 and 3): an unmatched accepted session object and
@@ -34,6 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from app.domain.depth_visibility import observe_with_depth
 from app.domain.detection_rate import DetectionRateParams, calibrate, miss_probability
 from app.domain.geometry import ball_pairs, extents_similar, points_in_boxes
 from app.domain.map_state import MAX_OBSERVERS, MapState, ObjectState, merge_observers
@@ -351,9 +353,11 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
     stayed[t_match] = state.present[m_match]
 
     # 4. expected map objects: their place was in view for enough (weighted) frames
-    map_view = observe(
-        state.position, state.number, state.observers, frames, session.cameras,
-        _occluders(tracks, accepted & ~stayed, params.visibility), params.visibility,
+    # (with depth images: whatever the depth shows in front of a place hides it)
+    map_view = observe_with_depth(
+        state.position, state.size, state.yaw, state.number, state.observers, frames,
+        session.cameras, _occluders(tracks, accepted & ~stayed, params.visibility),
+        params.visibility, session.depth,
     )
     expected = map_view.counts(n_map)
     view_w = weights[map_view.frame]

@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:  # depth_visibility imports this module
+    from app.domain.depth_visibility import DepthGrids
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -79,8 +83,15 @@ class Detections:
 
 @dataclass(frozen=True)
 class SessionObservations:
-    """Everything the map update needs from one session."""
+    """Everything the map update needs from one session.
+
+    ``depth`` holds one low-resolution depth grid per frame (row-aligned with
+    ``frames``) when the session sent depth images: the map update then expects an
+    object only where the depth does not show something nearer in front of it
+    (``depth_visibility``); None keeps the box-occluder rules of ``visibility``.
+    """
 
     cameras: tuple[Camera, ...]
     frames: Frames
     detections: Detections
+    depth: DepthGrids | None = None

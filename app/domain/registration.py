@@ -264,6 +264,7 @@ def align_session(
             size=det.size,
             yaw=det.yaw + alignment.yaw,
         ),
+        depth=session.depth,  # camera-frame depth: unchanged by the session's alignment
     )
     moved_tracks = replace(
         tracks, center=alignment.apply(tracks.center), yaw=tracks.yaw + alignment.yaw

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from app.blobs import BlobStore
 from app.db import jobs, results, sessions, sites
 from app.db.database import Database
 from app.db.models import SessionRecord
@@ -26,6 +27,7 @@ from app.domain.movability import ClassMovability, movability
 from app.notify.events import EventSettings
 from app.services import alarms, events
 from app.services.documents import diff_doc
+from app.services.perceive import load_grids
 
 log = logging.getLogger(__name__)
 
@@ -66,11 +68,14 @@ def process_site(
     params: MapParams | None = None,
     progress: Progress | None = None,
     notify: EventSettings | None = None,
+    blobs: BlobStore | None = None,
 ) -> Outcome:
     """Recompute the site's map from the first stale session on. Caller holds the site lock.
 
     Sessions whose job finishes here emit ``session.processed`` (and ``changes.detected``);
-    sessions only recomputed after a late upload do not emit again.
+    sessions only recomputed after a late upload do not emit again. With ``blobs``, the
+    depth grids that the perceive step stored (app.services.perceive) make the update's
+    visibility occlusion-aware.
     """
     params = params or MapParams()
     notify = notify or EventSettings()
@@ -103,10 +108,11 @@ def process_site(
         with database.reading() as db:
             arrays = sessions.load_arrays(db, record)
         try:
-            update = apply_session(state, arrays.observations(), params)
+            grids = load_grids(database, blobs, record.id) if blobs is not None else None
+            update = apply_session(state, arrays.observations(grids), params)
         except Exception as exc:  # a bad session must not block its site forever
             log.exception("session %s failed", record.id)
-            _fail(database, site_id, record.id, f"{type(exc).__name__}: {exc}")
+            fail_session(database, site_id, record.id, f"{type(exc).__name__}: {exc}")
             failed.append(record.id)
             continue
         # attribute every stored detection (2D-only ones have none)
@@ -128,7 +134,8 @@ def process_site(
     return Outcome(replayed=len(todo) - len(failed), failed=failed, from_seq=k)
 
 
-def _fail(database: Database, site_id: str, session_id: str, error: str) -> None:
+def fail_session(database: Database, site_id: str, session_id: str, error: str) -> None:
+    """The session failed (and its job): it stays out of the map, its site goes on."""
     with database.writing() as db:
         sessions.set_status(db, [session_id], "failed", error)
         failed_jobs = [j.id for j in jobs.open_for_site(db, site_id) if j.session_id == session_id]

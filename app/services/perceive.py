@@ -1,0 +1,230 @@
+"""The worker's perceive step: frames in, 3D detections and depth grids out (issue 3).
+
+Before a session's map update, once per session (DESIGN.md pipeline steps 2 and 3):
+
+1. **Detect**: frames that sent ``rgb`` and no ``detections`` key are run through the
+   server's detector (``OBJMAP_DETECTOR_MODEL``, batched, streamed from the blob store);
+   its detections become 2D rows of the session with ``source = "detector"``.
+2. **Lift**: every 2D-only detection of a frame with depth (uploaded or detected) is
+   lifted to a map-frame box (``app.domain.lifting``); its box columns are filled and
+   ``lifted`` set. A detected frame without depth gives no 3D detection (counted in the
+   summary as a warning) and stays out of the map update's observations, so its objects
+   are ``unknown``, never ``missing``.
+3. **Depth grids**: each depth image's low-resolution summary (``DepthGrid``) for the
+   occlusion-aware visibility of the map update, stored as one ``.npz`` blob.
+
+Depth images are read one frame at a time (bounded memory); everything is written in one
+transaction with the ``session_perception`` row that marks the step done, so a replay of
+the site never lifts or detects again. Lifting and detection are deterministic for a
+given model and parameters: the map stays a function of the session log.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from PIL import Image
+from sqlalchemy import insert, update
+
+from app.blobs import BlobStore
+from app.db import files, sessions
+from app.db.database import Database
+from app.db.ids import utcnow
+from app.db.models import DetectionRecord, FrameRecord, SessionRecord
+from app.domain.depth_visibility import DepthGrid, DepthGrids
+from app.domain.geometry import rotations_from_quaternions
+from app.domain.labels import normalise_label
+from app.domain.lifting import LiftParams, lift_frame
+from app.perception.detector import Detection2D, Detector
+from app.session_arrays import SessionArrays
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[float], None]
+DetectorSource = Callable[[], Detector | None]
+
+
+class PerceptionError(RuntimeError):
+    """A session cannot be perceived (no detector for frames that ask for one)."""
+
+
+@dataclass
+class _Frame2D:
+    """The 2D rows of one frame to lift: detection indexes (``-1`` for new detector
+    rows, see ``new``), boxes and confidences."""
+
+    rows: list[int] = field(default_factory=list)
+    new: list[Detection2D] = field(default_factory=list)
+
+
+def needs_perception(record: SessionRecord) -> bool:
+    """Only bundles carry images: a bare JSON session has nothing to perceive."""
+    return record.source == "bundle"
+
+
+def pending(database: Database, site_id: str) -> list[SessionRecord]:
+    """The site's sessions waiting for the perceive step, in time order."""
+    with database.reading() as db:
+        todo = sessions.in_time_order(db, site_id, statuses=("queued",))
+        return [r for r in todo if needs_perception(r) and files.perception(db, r.id) is None]
+
+
+def load_grids(database: Database, blobs: BlobStore, session_id: str) -> DepthGrids | None:
+    """The stored depth grids of a session (one per frame), or None."""
+    with database.reading() as db:
+        row = files.perception(db, session_id)
+        digest = row.depth_grids_sha256 if row is not None else None
+    if digest is None:
+        return None
+    with np.load(blobs.path(digest)) as data:
+        return DepthGrids(data["depth"], int(data["cell"]))
+
+
+def read_depth(data: bytes) -> np.ndarray:
+    """A depth image's pixels: uint16 (scaled) or float32 metres."""
+    with Image.open(io.BytesIO(data)) as image:
+        out = np.asarray(image)
+    return out.astype(np.float32) if out.dtype.kind == "f" else out.astype(np.uint16)
+
+
+def _camera2map(arrays: SessionArrays, i: int) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, :3] = rotations_from_quaternions(arrays.frame_orientation[i:i + 1])[0]
+    m[:3, 3] = arrays.frame_position[i]
+    return m
+
+
+def perceive_session(
+    database: Database, blobs: BlobStore, record: SessionRecord, detector: DetectorSource,
+    progress: Progress | None = None, lift_params: LiftParams | None = None,
+) -> dict[str, Any]:
+    """Detect, lift and summarise the depth of one session; return the summary stored."""
+    params = lift_params or LiftParams()
+    with database.reading() as db:
+        arrays = sessions.load_arrays(db, record)
+        stored = files.of_session(db, record.id)
+
+    def blob(path: str) -> bytes:
+        return blobs.path(stored[path].sha256).read_bytes()
+
+    n = arrays.n_frames
+    has_rgb = np.array([p is not None for p in arrays.frame_rgb], dtype=bool)
+    has_depth = np.array([p is not None for p in arrays.frame_depth], dtype=bool)
+    asks = np.flatnonzero(~arrays.frame_detected & has_rgb)
+    frames2d = [_Frame2D() for _ in range(n)]
+    flat = np.flatnonzero(np.isnan(arrays.det_center[:, 0]) & ~np.isnan(arrays.det_bbox[:, 0]))
+    for k in flat.tolist():
+        frames2d[int(arrays.det_frame[k])].rows.append(k)
+
+    started = time.perf_counter()
+    detected = 0
+    if asks.size:
+        model = detector()
+        if model is None:
+            raise PerceptionError(
+                f"{asks.size} frames ask for server-side detection, but no detector is "
+                "configured (OBJMAP_DETECTOR_MODEL)")
+        sources: Iterator[bytes] = (blob(arrays.frame_rgb[i] or "") for i in asks.tolist())
+        for i, found in zip(asks.tolist(), model.iter_detect(sources), strict=True):
+            frames2d[i].new = found
+            detected += len(found)
+    detect_s = time.perf_counter() - started
+
+    # lift frame by frame, one depth image in memory at a time
+    grids: list[DepthGrid | None] = [None] * n
+    lifted_rows: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
+    new_rows: list[dict[str, Any]] = []
+    next_idx = arrays.n_detections
+    newly_observed: list[int] = []
+    no_depth_frames = 0
+    depth_frames = np.flatnonzero(has_depth).tolist()
+    ask_set = set(asks.tolist())
+    last_report = time.monotonic()
+    for step, i in enumerate(range(n)):
+        frame = frames2d[i]
+        camera = arrays.cameras[int(arrays.frame_camera[i])]
+        if has_depth[i]:
+            depth = read_depth(blob(arrays.frame_depth[i] or ""))
+            grids[i] = DepthGrid.from_image(depth, camera.depth_scale)
+            boxes = [arrays.det_bbox[k] for k in frame.rows] + [d.bbox for d in frame.new]
+            conf = ([float(arrays.det_confidence[k]) for k in frame.rows]
+                    + [d.confidence for d in frame.new])
+            out = lift_frame(np.array(boxes, dtype=np.float64).reshape(-1, 4),
+                             np.array(conf, dtype=np.float64), depth, camera,
+                             _camera2map(arrays, i), params) if boxes else None
+            del depth
+        else:
+            out = None
+            if i in ask_set:
+                no_depth_frames += 1
+        if i in ask_set and has_depth[i]:
+            newly_observed.append(i)
+        for j, k in enumerate(frame.rows):
+            if out is not None and out.lifted[j]:
+                lifted_rows[k] = (out.center[j], out.size[j], float(out.yaw[j]))
+        for j, d in enumerate(frame.new):
+            r = len(frame.rows) + j
+            box = out is not None and bool(out.lifted[r])
+            c = out.center[r] if out is not None and box else [None] * 3
+            s = out.size[r] if out is not None and box else [None] * 3
+            new_rows.append({
+                "session_id": record.id, "idx": next_idx, "frame_idx": i,
+                "label": normalise_label(d.label), "raw_label": d.label,
+                "confidence": d.confidence,
+                "u_min": d.bbox[0], "v_min": d.bbox[1], "u_max": d.bbox[2], "v_max": d.bbox[3],
+                "cx": _num(c[0]), "cy": _num(c[1]), "cz": _num(c[2]),
+                "sx": _num(s[0]), "sy": _num(s[1]), "sz": _num(s[2]),
+                "yaw": float(out.yaw[r]) if out is not None and box else None,
+                "source": "detector", "lifted": box,
+            })
+            next_idx += 1
+        if progress is not None and time.monotonic() - last_report > 0.5:
+            progress((step + 1) / max(n, 1))
+            last_report = time.monotonic()
+
+    digest = None
+    if depth_frames:
+        stack = DepthGrids.stack(grids)
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, depth=stack.depth, cell=np.array(stack.cell))
+        digest = blobs.put_bytes(buffer.getvalue())
+    summary = {
+        "frames": n,
+        "frames_with_depth": len(depth_frames),
+        "detector_frames": int(asks.size),
+        "detector_detections": detected,
+        "detect_s": round(detect_s, 3),
+        "lifted": len(lifted_rows) + sum(1 for r in new_rows if r["lifted"]),
+        "not_lifted": int(flat.size) - len(lifted_rows)
+        + sum(1 for r in new_rows if not r["lifted"]),
+        "warnings": ([f"{no_depth_frames} frames asked for detection without a depth image: "
+                      "their detections give no 3D boxes"] if no_depth_frames else []),
+    }
+    with database.writing() as db:
+        for k, (center, size, yaw) in lifted_rows.items():
+            db.execute(update(DetectionRecord).where(
+                DetectionRecord.session_id == record.id, DetectionRecord.idx == k,
+            ).values(cx=float(center[0]), cy=float(center[1]), cz=float(center[2]),
+                     sx=float(size[0]), sy=float(size[1]), sz=float(size[2]), yaw=yaw,
+                     lifted=True))
+        if new_rows:
+            db.execute(insert(DetectionRecord), new_rows)
+        if newly_observed:
+            # the detector ran on these frames and their boxes could be lifted: they are
+            # observations now (frames without depth stay out: nothing could be placed)
+            db.execute(update(FrameRecord).where(
+                FrameRecord.session_id == record.id, FrameRecord.idx.in_(newly_observed),
+            ).values(detected=True))
+        files.add_perception(db, record.id, utcnow(), digest, summary)
+    log.info("perceived session %s: %s", record.id, summary)
+    return summary
+
+
+def _num(value: Any) -> float | None:
+    return None if value is None else float(value)
