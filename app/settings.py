@@ -29,6 +29,9 @@ class Settings(BaseSettings):
     # lifting 2D boxes with depth keeps detections above this confidence (seed 003's
     # 0.7; on sim-public's L2 bundle it gives a better change F1 than lifting them all)
     lift_min_confidence: float = Field(0.7, ge=0, lt=1)
+    # the map update's occlusion test from the depth grids of RGB-D sessions; off by
+    # default: on sim-public's L2 bundle it gave one false `missing` (see the README)
+    depth_visibility: bool = False
     mqtt_url: str | None = None
     mqtt_topic_prefix: str = "objmap"
     mqtt_discovery_prefix: str = "homeassistant"

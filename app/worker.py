@@ -152,7 +152,8 @@ class Worker:
         try:
             perceived = self._perceive(site_id, progress)
             outcome = process_site(self.database, site_id, self.params, progress,
-                                   EventSettings.from_settings(self.settings), blobs=self.blobs)
+                                   EventSettings.from_settings(self.settings),
+                                   blobs=self.blobs if self.settings.depth_visibility else None)
         except Exception as exc:
             log.exception("processing site %s failed (job %s)", site_id, job_id)
             with self.database.writing() as db:

@@ -16,7 +16,7 @@ from app.db.models import DetectionRecord, SessionPerception
 from app.evaluation_run import evaluate_scenario
 from tests.conftest import ADMIN_HEADERS, shared_data, wait_for_job
 
-L2_GAP = 0.25  # measured: box3d 0.95, L2 0.75 (issue 3 asks for 0.05: see the README)
+L2_GAP = 0.22  # measured: box3d 0.951, L2 0.765; issue 3 asks for 0.05 (see the README)
 
 
 def test_l2_bundle_is_lifted_once_and_processed(client: TestClient) -> None:

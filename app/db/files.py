@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import insert, select
 from sqlalchemy.orm import Session
 
 from app.db.models import SessionFile, SessionPerception
@@ -31,7 +31,7 @@ def add(db: Session, session_id: str, files: Iterable[StoredFile]) -> None:
     rows = [{"session_id": session_id, "path": f.path, "sha256": f.sha256, "size": f.size,
              "kind": f.kind} for f in files]
     if rows:
-        db.execute(SessionFile.__table__.insert(), rows)
+        db.execute(insert(SessionFile), rows)
 
 
 def of_session(db: Session, session_id: str) -> dict[str, StoredFile]:
