@@ -8,7 +8,7 @@ from datetime import datetime
 from typing import Any
 
 import numpy as np
-from sqlalchemy import delete, insert, select
+from sqlalchemy import BindParameter, bindparam, delete, insert, select
 from sqlalchemy.orm import Session
 
 from app.db import snapshots
@@ -45,15 +45,26 @@ def version(db: Session, session_id: str) -> datetime | None:
     )
 
 
+# The diff read path's statements, built once: building a select costs about as much as
+# running it (~0.2 ms each on a small machine); the bound parameters vary per request.
+_IDS: BindParameter[list[str]] = bindparam("ids", expanding=True)
+_VERSIONS = select(SessionResult.session_id, SessionResult.processed_at).where(
+    SessionResult.session_id.in_(_IDS))
+_BLOBS = select(SessionResult.session_id, SessionResult.processed_at,
+                SessionResult.snapshot).where(SessionResult.session_id.in_(_IDS))
+_WITH_VERSIONS = (
+    select(SessionRecord, SessionResult.processed_at)
+    .outerjoin(SessionResult, SessionResult.session_id == SessionRecord.id)
+    .where(SessionRecord.site_id == bindparam("site_id"), SessionRecord.id.in_(_IDS))
+)
+
+
 def snapshots_of(db: Session, session_ids: list[str],
                  versions: dict[str, datetime | None] | None = None) -> list[MapState | None]:
     """Light snapshots of several sessions: one query for their versions (unless the
     caller read them already, ``versions``), one for the blobs the cache does not hold."""
     if versions is None:
-        versions = dict(db.execute(
-            select(SessionResult.session_id, SessionResult.processed_at)
-            .where(SessionResult.session_id.in_(session_ids))
-        ).all())
+        versions = dict(db.execute(_VERSIONS, {"ids": session_ids}).all())
     stamps = {sid: stamp for sid, stamp in versions.items() if stamp is not None}
     found: dict[str, MapState] = {}
     with _cache_lock:
@@ -64,10 +75,7 @@ def snapshots_of(db: Session, session_ids: list[str],
                 found[sid] = cached
     missing = [sid for sid in stamps if sid not in found]
     if missing:
-        rows = db.execute(
-            select(SessionResult.session_id, SessionResult.processed_at, SessionResult.snapshot)
-            .where(SessionResult.session_id.in_(missing))
-        ).all()
+        rows = db.execute(_BLOBS, {"ids": missing}).all()
         with _cache_lock:
             for sid, stamp, blob in rows:
                 found[sid] = _cache[(sid, stamp)] = snapshots.load(blob)
@@ -81,11 +89,7 @@ def sessions_with_versions(
 ) -> dict[str, tuple[SessionRecord, datetime | None]]:
     """The site's sessions of these ids, each with its result's version (``version``;
     None when it has no result), in one query."""
-    rows = db.execute(
-        select(SessionRecord, SessionResult.processed_at)
-        .outerjoin(SessionResult, SessionResult.session_id == SessionRecord.id)
-        .where(SessionRecord.site_id == site_id, SessionRecord.id.in_(session_ids))
-    ).all()
+    rows = db.execute(_WITH_VERSIONS, {"site_id": site_id, "ids": session_ids})
     return {record.id: (record, stamp) for record, stamp in rows}
 
 
