@@ -5,8 +5,9 @@ decoding, letterboxing, inference, decoding of the outputs, class-wise NMS, boxe
 to the image. The bare figure is ``session.run`` alone, same session, on the same input
 tensors, preprocessed beforehand. The two are timed in alternating passes over all
 frames (``repeats`` of each), and compared by their median passes, so that the load of a
-shared machine hits both alike; the CPU time of each pass (every thread of the process)
-is compared too, which the load of other processes does not move. A serial pass then
+shared machine hits both alike; so are their best passes (the least disturbed), and the
+CPU time of each pass (every thread of the process), which the load of other processes
+moves less. A serial pass then
 times each stage on its own: their sum over inference is the overhead the pipeline would
 have without its helper thread.
 """
@@ -96,6 +97,9 @@ def bench_detection(console: Console, model_path: str | Path, frames: Sequence[s
     overhead = (pipeline_s / bare_s - 1) * 100
     cpu_overhead = (statistics.median(cpu["pipeline"]) / statistics.median(cpu["bare"]) - 1
                     ) * 100
+    # the least disturbed pass of each (timeit's estimator): on a loaded machine, the one
+    # where the helper thread found a free core
+    best_overhead = (min(times["pipeline"]) / min(times["bare"]) - 1) * 100
     stages = _stages(detector, files)
     serial_extra = sum(ms for name, ms in stages.items() if name != "inference")
     out: dict[str, Any] = {
@@ -113,6 +117,7 @@ def bench_detection(console: Console, model_path: str | Path, frames: Sequence[s
         "goal_overhead_pct": GOAL_OVERHEAD_PCT,
         "met": overhead <= GOAL_OVERHEAD_PCT,
         "cpu_overhead_pct": round(cpu_overhead, 1),
+        "best_pass_overhead_pct": round(best_overhead, 1),
         "passes_s": {name: [round(t, 3) for t in values] for name, values in times.items()},
         "cpu_passes_s": {name: [round(t, 3) for t in values] for name, values in cpu.items()},
         "stages_ms_per_frame": stages,
@@ -132,6 +137,7 @@ def bench_detection(console: Console, model_path: str | Path, frames: Sequence[s
     for name, ms in stages.items():
         table.add_row(f"  {name}, serial", f"{ms:.2f} ms/frame")
     table.add_row("overhead if nothing overlapped", f"{out['serial_overhead_pct']:.1f} %")
+    table.add_row("overhead, best pass of each", f"{out['best_pass_overhead_pct']:.1f} %")
     table.add_row("CPU time overhead (all threads)", f"{out['cpu_overhead_pct']:.1f} %")
     console.print(table)
     return out
@@ -145,7 +151,9 @@ def markdown_rows(figures: dict[str, Any]) -> list[str]:
         f"| Detection pipeline, {f['model']} ({f['input']}, {f['threads']} thread(s)), "
         f"{f['frames']} kitchen JPEGs → detections | {f['pipeline_fps']:.1f} frames/s | | |",
         f"| Bare `session.run`, same tensors | {f['bare_fps']:.1f} frames/s | | |",
-        f"| Detection pipeline overhead over bare inference | {f['overhead_pct']:.1f} % "
-        f"(serial, not overlapped: {f['serial_overhead_pct']:.0f} %) | "
+        f"| Detection pipeline overhead over bare inference, median pass | "
+        f"{f['overhead_pct']:.1f} % (best passes {f['best_pass_overhead_pct']:.0f} %, "
+        f"CPU time {f['cpu_overhead_pct']:.0f} %, not overlapped "
+        f"{f['serial_overhead_pct']:.0f} %) | "
         f"≤ {f['goal_overhead_pct']:.0f} % | {met} |",
     ]
