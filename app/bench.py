@@ -76,6 +76,10 @@ class Sizes:
         "moves": 3, "removals": 1, "returns": 1, "additions": 1,
     })
     unobserved_fraction: float = 0.01
+    lift_frames: int = 30
+    lift_repeats: int = 5
+    detect_frames: int = 100
+    detect_repeats: int = 5
     seed: int = 20261102
 
 
@@ -85,6 +89,7 @@ QUICK = Sizes(
     map_objects=(100, 1_000), map_frames=(100, 1_000), map_repeats=3,
     diff_objects=1_000, diff_sessions=30, diff_gaps=(1, 29), diff_requests=15,
     list_objects=5_000, list_requests=20, sim_days=3,
+    lift_frames=5, lift_repeats=2, detect_frames=20, detect_repeats=3,
 )
 
 GOALS = {
@@ -1174,6 +1179,36 @@ def _yes(met: bool | None) -> str:
     return "" if met is None else "yes" if met else "**no**"
 
 
+# --------------------------------------------------------------------------------------
+# 6. perception: lifting 2D boxes with depth, and server-side detection
+
+
+def bench_lifting_step(console: Console, sizes: Sizes) -> dict[str, Any]:
+    from app.bench_lifting import bench_lifting
+
+    return bench_lifting(console, n_frames=sizes.lift_frames, repeats=sizes.lift_repeats)
+
+
+def _shared_real() -> Path:
+    default = Path(__file__).resolve().parents[2] / "shared"
+    return Path(os.environ.get("OBJMAP_SHARED_DIR", default)) / "data" / "real"
+
+
+def bench_detection_step(console: Console, sizes: Sizes) -> dict[str, Any]:
+    """The detector on the real kitchen JPEGs of ``../shared`` (skipped without them)."""
+    from app.perception.bench import bench_detection
+
+    real = _shared_real()
+    model = real / "models" / "yolox_nano.onnx"
+    frames = sorted((real / "rgbd_7scenes_redkitchen").glob("frame-*.color.jpg"))
+    if not model.exists() or not frames:
+        _note(console, f"detection: skipped, {model} or the kitchen frames not found "
+                       "(set OBJMAP_SHARED_DIR)")
+        return {"skipped": f"{model} not found"}
+    return bench_detection(console, model, frames[:sizes.detect_frames], threads=1,
+                           repeats=sizes.detect_repeats)
+
+
 def markdown(figures: dict[str, Any]) -> str:
     """The README table of a run."""
     m = figures["machine"]
@@ -1244,6 +1279,19 @@ def markdown(figures: dict[str, Any]) -> str:
             f"| Processing, {p['scenario']} ({p['sessions']} sessions, {p['detections']:,} "
             f"detections) | {p['sessions_per_s']:.2f} sessions/s, "
             f"{p['detections_per_s']:,.0f} det/s | | |")
+    lift = figures.get("lifting")
+    if lift:
+        o = lift["oriented"]
+        lines.append(
+            f"| Lifting 2D boxes with depth (oriented box), {lift['boxes']} boxes on "
+            f"{lift['frames']} rendered 640×480 frames, best pass | {o['boxes_per_s']:,.0f} "
+            f"boxes/s ({o['ms_per_box']:.2f} ms/box) | ≥ {lift['goal_boxes_per_s']} boxes/s | "
+            f"{_yes(lift['met'])} |")
+    det = figures.get("detection")
+    if det and "skipped" not in det:
+        from app.perception.bench import markdown_rows
+
+        lines += markdown_rows(det)
     lines += [
         "",
         "HTTP: uvicorn (h11) on 127.0.0.1 in a thread of the benchmark process, httpx "
@@ -1259,7 +1307,8 @@ def run_benchmarks(console: Console, quick: bool = False,
     """Run the benchmarks, print rich tables and a markdown table; return every figure.
 
     ``sizes`` overrides the preset (``QUICK`` or ``FULL``); ``only`` restricts the run to
-    some of ``ingest``, ``map_update``, ``diff``, ``objects``, ``processing``.
+    some of ``ingest``, ``map_update``, ``diff``, ``objects``, ``processing``, ``lifting``,
+    ``detection``.
     """
     import logging
 
@@ -1277,6 +1326,8 @@ def run_benchmarks(console: Console, quick: bool = False,
         "diff": lambda w: bench_diff(console, sizes, w),
         "objects": lambda w: bench_objects(console, sizes, w),
         "processing": lambda w: bench_processing(console, sizes, w),
+        "lifting": lambda w: bench_lifting_step(console, sizes),
+        "detection": lambda w: bench_detection_step(console, sizes),
     }
     quiet = logging.getLogger("app")
     level = quiet.level

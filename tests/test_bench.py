@@ -17,6 +17,7 @@ TINY = Sizes(
     map_objects=(100,), map_frames=(50,), map_repeats=1,
     diff_objects=200, diff_sessions=5, diff_gaps=(1, 4), diff_requests=2,
     list_objects=300, list_requests=2, sim_days=2,
+    lift_frames=2, lift_repeats=1, detect_frames=2, detect_repeats=1,
 )
 
 
@@ -49,6 +50,14 @@ def test_every_benchmark_produces_positive_figures() -> None:
     processing = figures["processing"]
     assert processing["sessions"] > 0
     assert processing["sessions_per_s"] > 0 and processing["detections_per_s"] > 0
+
+    lifting = figures["lifting"]
+    assert lifting["boxes"] > 0 and lifting["oriented"]["boxes_per_s"] > 0
+    assert "Lifting 2D boxes" in figures["markdown"]
+    detection = figures["detection"]
+    if "skipped" not in detection:  # needs the models of ../shared
+        assert detection["pipeline_fps"] > 0 and detection["bare_fps"] > 0
+        assert "Detection pipeline" in figures["markdown"]
 
     assert "| Benchmark | Measured | Goal | Met |" in figures["markdown"]
     assert "Diff far / adjacent p50" in out.getvalue()
