@@ -8,6 +8,8 @@
 #   OBJMAP_DB_PASSWORD   the PostgreSQL password (default "objmap": change it outside a
 #                        trial)
 #   OBJMAP_PORT          the published API port (default 8000)
+#   OBJMAP_PUBLIC_URL    the API's address as webhook receivers and Home Assistant see it
+#   OBJMAP_MQTT_URL      e.g. mqtt://192.168.1.10:1883 to publish events and HA discovery
 
 name: objmap
 
@@ -20,6 +22,12 @@ x-objmap: &objmap
     OBJMAP_DATABASE_URL: postgresql+psycopg://objmap:${OBJMAP_DB_PASSWORD:-objmap}@postgres:5432/objmap
     OBJMAP_DATA_DIR: /data
     OBJMAP_ADMIN_TOKEN: ${OBJMAP_ADMIN_TOKEN:-}
+    # notifications: links in events, the broker, webhook targets the SSRF guard allows,
+    # and the key encrypting webhook secrets (unset: generated into the shared data volume)
+    OBJMAP_PUBLIC_URL: ${OBJMAP_PUBLIC_URL:-http://localhost:8000}
+    OBJMAP_MQTT_URL: ${OBJMAP_MQTT_URL:-}
+    OBJMAP_WEBHOOK_ALLOW: ${OBJMAP_WEBHOOK_ALLOW:-}
+    OBJMAP_SECRET_KEY: ${OBJMAP_SECRET_KEY:-}
   volumes:
     - objmap-data:/data
 
