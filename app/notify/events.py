@@ -65,10 +65,17 @@ def fit(payload: dict[str, Any], limit: int = MAX_PAYLOAD_BYTES) -> dict[str, An
     """Cut the longest ``changes`` lists until the payload fits; mark what was cut.
 
     Change lists are already ranked (most important first), so the cut keeps the head.
+    A caller's alarm ``details`` too large to leave room is dropped first (marked
+    ``details_truncated``; the alarm's document keeps them). The cut is made on a copy:
+    the documents given (an alarm's stored answer) stay whole.
     """
     if size(payload) <= limit:
         return payload
-    lists = list(_change_lists(payload))
+    payload = orjson.loads(orjson.dumps(payload))
+    for holder in _holders(payload, "details", dict):
+        if size(holder["details"]) > limit // 4:
+            holder["details"], holder["details_truncated"] = None, True
+    lists = _holders(payload, "changes", list)
     for holder in lists:
         holder["changes_total"] = len(holder["changes"])
     while size(payload) > limit:
@@ -81,15 +88,15 @@ def fit(payload: dict[str, Any], limit: int = MAX_PAYLOAD_BYTES) -> dict[str, An
     return payload
 
 
-def _change_lists(node: Any) -> list[dict[str, Any]]:
-    """Every dict in ``node`` that holds a ``changes`` list."""
+def _holders(node: Any, key: str, kind: type) -> list[dict[str, Any]]:
+    """Every dict in ``node`` whose ``key`` holds a value of type ``kind``."""
     found: list[dict[str, Any]] = []
     if isinstance(node, dict):
-        if isinstance(node.get("changes"), list):
+        if isinstance(node.get(key), kind):
             found.append(node)
         for value in node.values():
-            found.extend(_change_lists(value))
+            found.extend(_holders(value, key, kind))
     elif isinstance(node, list):
         for value in node:
-            found.extend(_change_lists(value))
+            found.extend(_holders(value, key, kind))
     return found

@@ -38,3 +38,26 @@ def test_long_change_lists_are_cut_to_the_bound_keeping_the_head() -> None:
 def test_a_payload_that_cannot_be_cut_is_an_error() -> None:
     with pytest.raises(ValueError, match="cannot be cut"):
         fit({"data": {"blob": "x" * 30_000}})
+
+
+def test_cutting_leaves_the_given_documents_whole() -> None:
+    """The answer in an ``alarm.answered`` event is the alarm's stored answer: the cut
+    must not reach it (it did, and the alarm's GET showed half its changes)."""
+    answer = {"changes": [_change(i) for i in range(2000)]}
+    doc = envelope("alarm.answered", {"alarm": {"answer": answer}}, AT)
+    assert doc["data"]["alarm"]["answer"]["truncated"] is True
+    assert answer == {"changes": [_change(i) for i in range(2000)]}
+
+
+def test_large_alarm_details_are_dropped_rather_than_failing_the_event() -> None:
+    """A caller's ``details`` are not change lists; too large, they made the event (and
+    the request or the site's processing that emitted it) fail."""
+    changes = [_change(i) for i in range(20)]
+    alarm = {"id": "a1", "details": {"note": "x" * 19_000},
+             "answer": {"summary": "Missing: cup.", "changes": changes}}
+    doc = envelope("alarm.answered", {"alarm": alarm}, AT)
+    assert size(doc) <= MAX_PAYLOAD_BYTES
+    sent = doc["data"]["alarm"]
+    assert sent["details"] is None and sent["details_truncated"] is True
+    assert sent["answer"]["changes"] == changes and "truncated" not in sent["answer"]
+    assert alarm["details"] == {"note": "x" * 19_000}
