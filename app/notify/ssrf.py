@@ -2,7 +2,8 @@
 
 A target must be ``http`` or ``https``. Its name is resolved once; every address it
 resolves to is checked, and addresses on loopback, link-local (``169.254.0.0/16`` and
-``fe80::/10``: cloud metadata services live there), unspecified, multicast, reserved, or
+``fe80::/10``: cloud metadata services live there, as do AWS's ``fd00:ec2::254`` and
+Alibaba's ``100.100.100.200``), unspecified, multicast, reserved, or
 belonging to this host's own interfaces are refused, unless the operator allows them in
 ``OBJMAP_WEBHOOK_ALLOW``. Private LAN addresses (``192.168.x.x``, ``10.x``, ``fd00::/8``)
 are fine: Home Assistant lives there.
@@ -42,6 +43,10 @@ Resolver = Callable[[str, int], list[str]]
 # 0.0.0.0/8 ("this network") reaches the host itself on Linux; ipaddress calls it private
 _THIS_NETWORK = ipaddress.ip_network("0.0.0.0/8")
 _LOCAL_CACHE_SECONDS = 30.0
+# cloud metadata services outside link-local: AWS's IPv6 one is unique-local (fd00::/8,
+# otherwise allowed for LANs), Alibaba Cloud's is in the shared 100.64.0.0/10
+_METADATA = frozenset({ipaddress.ip_address("fd00:ec2::254"),
+                       ipaddress.ip_address("100.100.100.200")})
 
 
 class Refused(ValueError):
@@ -133,6 +138,8 @@ def why_refused(address: Address, own: frozenset[Address]) -> str | None:
         return "a loopback address"
     if address.is_link_local:
         return "a link-local address (cloud metadata services live there)"
+    if address in _METADATA:
+        return "a cloud metadata service's address"
     if address.is_unspecified or address in _THIS_NETWORK:
         return "an unspecified address"
     if address.is_multicast:

@@ -30,7 +30,9 @@ def guard(allow: str = "", resolver: ssrf.Resolver = ssrf.system_resolver,
 
 @pytest.mark.parametrize(("url", "why"), [
     ("http://169.254.169.254/latest/meta-data/", "169.254.169.254 is a link-local address"),
-    ("http://[fd00:ec2::254]/", None),  # AWS's IPv6 metadata is unique-local: see below
+    # AWS's IPv6 metadata is unique-local, Alibaba's in the shared 100.64.0.0/10
+    ("http://[fd00:ec2::254]/latest/meta-data/", "fd00:ec2::254 is a cloud metadata"),
+    ("http://100.100.100.200/latest/meta-data/", "100.100.100.200 is a cloud metadata"),
     ("http://127.0.0.1:5432/", "127.0.0.1 is a loopback address"),
     ("http://localhost:8000/", "127.0.0.1 is a loopback address (localhost resolves to it)"),
     ("http://2130706433/", "127.0.0.1 is a loopback address"),
@@ -47,10 +49,7 @@ def guard(allow: str = "", resolver: ssrf.Resolver = ssrf.system_resolver,
     ("http://user:pass@192.168.1.10/", "credentials in the URL"),
     ("http://[::1", "not a valid URL"),
 ])
-def test_internal_targets_are_refused(url: str, why: str | None) -> None:
-    if why is None:
-        assert guard().check(url).addresses == ("fd00:ec2::254",)
-        return
+def test_internal_targets_are_refused(url: str, why: str) -> None:
     with pytest.raises(Refused) as info:
         guard().check(url)
     assert why in str(info.value)
