@@ -7,6 +7,7 @@ from datetime import UTC, datetime
 from typing import Annotated, Any
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from app.cli_http import (
@@ -46,7 +47,7 @@ def list_alarms(site: SiteOpt, url: UrlOpt = DEFAULT_URL, token: TokenOpt = None
         table.add_column(column)
     for doc in docs:
         counts = (doc.get("answer") or {}).get("counts") or {}
-        table.add_row(doc["id"], short_time(doc["fired_at"]), doc.get("source") or "—",
+        table.add_row(doc["id"], short_time(doc["fired_at"]), escape(doc.get("source") or "—"),
                       _coloured(doc["status"]),
                       *(str(counts.get(k, "—")) for k in ("missing", "new", "moved",
                                                           "unobserved")))
@@ -68,20 +69,20 @@ def show_alarm(alarm_id: Annotated[str, typer.Argument(help="alarm id")], site: 
 
 def _print_alarm(doc: dict[str, Any]) -> None:
     console.print(f"[bold]alarm {doc['id']}[/] fired {short_time(doc['fired_at'])} "
-                  f"({doc.get('source') or 'no source'}): {_coloured(doc['status'])}")
+                  f"({escape(doc.get('source') or 'no source')}): {_coloured(doc['status'])}")
     answer = doc.get("answer")
     if not answer:
         console.print("no patrol has finished since it fired")
         return
     if answer.get("summary"):
-        console.print(answer["summary"])
+        console.print(escape(answer["summary"]))
     table = Table(show_edge=False, header_style="bold")
     for column in ("change", "object", "label", "near", "surprise", "p"):
         table.add_column(column)
     for change in answer["changes"]:
         surprise = change.get("surprise")
-        table.add_row(_coloured(change["type"]), change["object_id"], change["label"],
-                      change.get("near") or "—",
+        table.add_row(_coloured(change["type"]), change["object_id"], escape(change["label"]),
+                      escape(change.get("near") or "—"),
                       "—" if surprise is None else f"{surprise:.2f}",
                       f"{change['probability']:.2f}")
     console.print(table)
@@ -101,4 +102,4 @@ def raise_alarm(site: SiteOpt,
         doc = check(client.post(f"/api/v1/sites/{site}/alarms", json=body))["alarm"]
     reference = (doc.get("reference_session") or {}).get("name", "none")
     console.print(f"alarm [bold]{doc['id']}[/] recorded ({doc['status']}); "
-                  f"reference patrol: {reference}")
+                  f"reference patrol: {escape(str(reference))}")

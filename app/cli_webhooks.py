@@ -6,6 +6,7 @@ import json
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from app.cli_http import (
@@ -36,7 +37,7 @@ def add(target: Annotated[str, typer.Argument(metavar="URL", help="receiver URL"
     body = {"url": target, **({"events": event} if event else {})}
     with client_for(url, token) as client:
         doc = check(client.post(f"/api/v1/sites/{site}/webhooks", json=body))
-    console.print(f"subscription [bold]{doc['id']}[/] for {doc['url']} "
+    console.print(f"subscription [bold]{doc['id']}[/] for {escape(doc['url'])} "
                   f"({', '.join(doc['events'] or ['all events'])})")
     console.print(f"signing secret (keep it, it is not shown again): [bold]{doc['secret']}[/]")
 
@@ -54,8 +55,9 @@ def list_hooks(site: SiteOpt, url: UrlOpt = DEFAULT_URL, token: TokenOpt = None,
     for column in ("id", "url", "events", "enabled", "created"):
         table.add_column(column)
     for doc in docs:
-        enabled = "[green]yes[/]" if doc["enabled"] else f"[red]no[/] ({doc['disabled_reason']})"
-        table.add_row(doc["id"], doc["url"], ", ".join(doc["events"] or ["all"]), enabled,
+        enabled = ("[green]yes[/]" if doc["enabled"]
+                   else f"[red]no[/] ({escape(str(doc['disabled_reason']))})")
+        table.add_row(doc["id"], escape(doc["url"]), ", ".join(doc["events"] or ["all"]), enabled,
                       short_time(doc["created_at"]))
     console.print(table)
 
@@ -99,7 +101,7 @@ def deliveries(webhook_id: HookArg, site: SiteOpt,
         last = doc["last_error"] or (str(doc["last_status_code"])
                                      if doc["last_status_code"] else "—")
         table.add_row(doc["id"], doc["event"]["id"], doc["event"]["type"],
-                      f"[{colour}]{doc['status']}[/]", str(len(doc["log"])), last,
+                      f"[{colour}]{doc['status']}[/]", str(len(doc["log"])), escape(last),
                       short_time(doc["next_attempt_at"]) if doc["status"] == "pending" else "—")
     console.print(table)
 
