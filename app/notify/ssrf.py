@@ -43,6 +43,8 @@ Resolver = Callable[[str, int], list[str]]
 # 0.0.0.0/8 ("this network") reaches the host itself on Linux; ipaddress calls it private
 _THIS_NETWORK = ipaddress.ip_network("0.0.0.0/8")
 _LOCAL_CACHE_SECONDS = 30.0
+TOTAL_TIMEOUT_FACTOR = 2.0
+"""A request's whole time, in timeouts: what the dispatcher's lease allows for one send."""
 # cloud metadata services outside link-local: AWS's IPv6 one is unique-local (fd00::/8,
 # otherwise allowed for LANs), Alibaba Cloud's is in the shared 100.64.0.0/10
 _METADATA = frozenset({ipaddress.ip_address("fd00:ec2::254"),
@@ -225,9 +227,13 @@ class Guard:
              ssl_context: ssl.SSLContext | None = None) -> Answer:
         """POST ``body`` to the checked target; the answer's status and headers only."""
         url = target.url
+        # every read may wait ``timeout``, so a receiver trickling its answer a byte at a
+        # time would hold the one dispatcher for days: the whole request has a deadline
+        deadline = time.monotonic() + TOTAL_TIMEOUT_FACTOR * timeout
         pool = httpcore.ConnectionPool(
             ssl_context=ssl_context or default_ssl_context(),
-            network_backend=PinnedBackend(target.addresses), max_connections=1, retries=0,
+            network_backend=PinnedBackend(target.addresses, deadline), max_connections=1,
+            retries=0,
         )
         request_headers = [(k.encode("latin-1"), v.encode("latin-1")) for k, v in
                            headers.items()]
@@ -271,10 +277,12 @@ def parse_url(url: str) -> httpx.URL:
 
 
 class PinnedBackend(httpcore.NetworkBackend):
-    """Connects to the checked addresses, whatever host name the request names."""
+    """Connects to the checked addresses, whatever host name the request names; with a
+    ``deadline`` (``time.monotonic()``), no connect, read or write waits beyond it."""
 
-    def __init__(self, addresses: Iterable[str]) -> None:
+    def __init__(self, addresses: Iterable[str], deadline: float | None = None) -> None:
         self.addresses = tuple(addresses)
+        self.deadline = deadline
         self._backend = httpcore.SyncBackend()
 
     def connect_tcp(self, host: str, port: int, timeout: float | None = None,
@@ -283,11 +291,14 @@ class PinnedBackend(httpcore.NetworkBackend):
         last: Exception | None = None
         for address in self.addresses:
             try:
-                return self._backend.connect_tcp(address, port, timeout=timeout,
-                                                 local_address=local_address,
-                                                 socket_options=socket_options)
+                stream = self._backend.connect_tcp(
+                    address, port, timeout=_within(self.deadline, timeout,
+                                                   httpcore.ConnectTimeout),
+                    local_address=local_address, socket_options=socket_options)
             except (httpcore.ConnectError, httpcore.ConnectTimeout) as exc:
                 last = exc
+                continue
+            return stream if self.deadline is None else _DeadlineStream(stream, self.deadline)
         assert last is not None
         raise last
 
@@ -298,6 +309,45 @@ class PinnedBackend(httpcore.NetworkBackend):
 
     def sleep(self, seconds: float) -> None:
         time.sleep(seconds)
+
+
+def _within(deadline: float | None, timeout: float | None,
+            error: type[httpcore.TimeoutException]) -> float | None:
+    """``timeout`` cut to what is left before ``deadline``; ``error`` once it has passed."""
+    if deadline is None:
+        return timeout
+    left = deadline - time.monotonic()
+    if left <= 0:
+        raise error("the request's deadline passed")
+    return left if timeout is None else min(timeout, left)
+
+
+class _DeadlineStream(httpcore.NetworkStream):
+    """A stream whose every read and write ends by the request's deadline."""
+
+    def __init__(self, stream: httpcore.NetworkStream, deadline: float) -> None:
+        self._stream = stream
+        self.deadline = deadline
+
+    def read(self, max_bytes: int, timeout: float | None = None) -> bytes:
+        return self._stream.read(max_bytes, _within(self.deadline, timeout,
+                                                    httpcore.ReadTimeout))
+
+    def write(self, buffer: bytes, timeout: float | None = None) -> None:
+        self._stream.write(buffer, _within(self.deadline, timeout, httpcore.WriteTimeout))
+
+    def close(self) -> None:
+        self._stream.close()
+
+    def start_tls(self, ssl_context: ssl.SSLContext, server_hostname: str | None = None,
+                  timeout: float | None = None) -> httpcore.NetworkStream:
+        stream = self._stream.start_tls(ssl_context, server_hostname,
+                                        _within(self.deadline, timeout,
+                                                httpcore.ConnectTimeout))
+        return _DeadlineStream(stream, self.deadline)
+
+    def get_extra_info(self, info: str) -> Any:
+        return self._stream.get_extra_info(info)
 
 
 _ssl_context: ssl.SSLContext | None = None

@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import datetime as dt
 import ipaddress
+import socket
 import ssl
+import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -207,3 +210,34 @@ def test_receiver_is_reachable_on_loopback_only_when_allowed() -> None:
             "127.0.0.1",)
     finally:
         receiver.close()
+
+
+def test_a_trickling_receiver_cannot_hold_a_send_past_its_deadline() -> None:
+    """Each read may wait the timeout; a receiver answering a byte at a time within it
+    held the one dispatcher (every site's notifications) for as long as it liked."""
+    answer = b"HTTP/1.1 204 No Content\r\nContent-Length: 0\r\n\r\n"
+    server = socket.create_server(("127.0.0.1", 0))
+    stop = threading.Event()
+
+    def trickle() -> None:
+        conn, _ = server.accept()
+        with conn:
+            conn.recv(65536)
+            for byte in answer:
+                if stop.wait(0.05):
+                    return
+                conn.sendall(bytes([byte]))
+
+    thread = threading.Thread(target=trickle, daemon=True)
+    thread.start()
+    try:
+        g = guard("127.0.0.1")
+        target = g.check(f"http://127.0.0.1:{server.getsockname()[1]}/slow")
+        began = time.monotonic()
+        with pytest.raises(httpcore.TimeoutException):
+            g.post(target, b"{}", {"content-type": "application/json"}, 0.2)
+        assert time.monotonic() - began < 1.0
+    finally:
+        stop.set()
+        server.close()
+        thread.join(5.0)
