@@ -56,8 +56,13 @@ class Subscription:
 
 def signature_headers(event_id: str, body: bytes, secrets: tuple[str, ...],
                       at: datetime) -> dict[str, str]:
-    """The three Standard Webhooks headers; one signature per secret, space-separated."""
-    signatures = " ".join(Signer(s).sign(event_id, at, body) for s in secrets)
+    """The three Standard Webhooks headers; one signature per secret, space-separated.
+
+    The body goes to the library as text: its ``sign`` takes ``str`` (1.0 formats what it
+    is given into the signed string, so bytes would sign ``b'...'``); a JSON body is UTF-8,
+    so the signed bytes are the body's."""
+    text = body.decode("utf-8")
+    signatures = " ".join(Signer(s).sign(event_id, at, text) for s in secrets)
     return {
         "webhook-id": event_id,
         "webhook-timestamp": str(math.floor(at.timestamp())),

@@ -9,12 +9,13 @@ import itertools
 import logging
 import threading
 import time
-from datetime import timedelta
+from datetime import datetime, timedelta
 from email.utils import format_datetime
 
 import pytest
 from cryptography.fernet import Fernet
 from sqlalchemy import text
+from standardwebhooks import Webhook as Verifier
 from standardwebhooks.webhooks import WebhookVerificationError
 
 from app.db import outbox
@@ -22,6 +23,7 @@ from app.db import webhooks as webhook_repo
 from app.db.ids import utcnow
 from app.db.models import Webhook
 from app.notify import events
+from app.notify import webhooks as channel
 from app.notify.secrets import SecretBox, new_secret
 from app.notify.ssrf import Guard
 from app.notify.webhooks import outcome_of, retry_after
@@ -335,3 +337,17 @@ def test_an_undecryptable_secret_is_a_clear_retried_error(env: Env) -> None:
     assert env.receiver.requests == []
     # the right key again: delivered at the next attempt
     run_until(env.dispatcher(), lambda: env.delivery(event_id).status == outbox.DELIVERED)
+
+
+def test_signing_keeps_to_the_library_api_that_takes_text(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """standardwebhooks 1.0 (allowed by the pyproject) signs ``f"{id}.{ts}.{data}"``:
+    given bytes, it signed ``b'...'`` and no delivery verified."""
+    class TextOnly(Verifier):
+        def sign(self, msg_id: str, timestamp: datetime, data: str | bytes) -> str:
+            return super().sign(msg_id, timestamp, f"{data}")  # 1.0's formatting
+
+    monkeypatch.setattr(channel, "Signer", TextOnly)
+    secret, body, at = new_secret(), '{"type":"x","note":"caf\u00e9"}'.encode(), utcnow()
+    headers = channel.signature_headers("msg_1", body, (secret,), at)
+    assert Verifier(secret).verify(body, headers) == {"type": "x", "note": "caf\u00e9"}
