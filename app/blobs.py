@@ -62,6 +62,8 @@ class BlobStore:
             final = self.path(key)
             if final.is_file():
                 os.unlink(name)
+                # fresh again: the orphan clean-up spares it until the new row commits
+                os.utime(final)
                 return key
             final.parent.mkdir(parents=True, exist_ok=True)
             os.replace(name, final)

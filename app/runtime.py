@@ -17,6 +17,7 @@ from app.db.database import Database
 from app.notify.channels import channels_for
 from app.notify.dispatcher import Dispatcher, Periodic
 from app.services import alarms
+from app.services.storage import StorageUpkeep
 from app.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -28,6 +29,8 @@ def build_dispatcher(database: Database, settings: Settings) -> Dispatcher:
         # periodic tasks run before every pass over the outbox, each in its own
         # try/except
         partial(alarms.expire_unanswered, settings=settings),  # alarm.unanswered
+        # frame retention and orphan blobs, at most every OBJMAP_STORAGE_CLEANUP_SECONDS
+        StorageUpkeep(settings),
     )
     return Dispatcher(database, settings, channels_for(database, settings), periodic)
 

@@ -56,6 +56,15 @@ class Settings(BaseSettings):
     webhook_retry_schedule: str = "5s,5m,30m,2h,5h,10h,10h"
     secret_rotation_overlap_seconds: float = Field(24 * 3600.0, ge=0)
     alarm_answer_timeout_seconds: float = Field(3600.0, gt=0)
+    # frame storage (app.services.storage): the RGB and depth files of sessions that
+    # started more than this many days ago are deleted (None: kept for ever); the map,
+    # its diffs and the depth grids stay
+    frame_retention_days: float | None = Field(None, gt=0)
+    # blobs no row points at are removed once older than this (an upload in flight has
+    # written its blobs before its rows commit)
+    orphan_grace_seconds: float = Field(3600.0, ge=0)
+    # how often the retention and orphan clean-up run (a periodic task of the dispatcher)
+    storage_cleanup_seconds: float = Field(3600.0, gt=0)
 
     @field_validator("timezone")
     @classmethod

@@ -186,6 +186,32 @@ class SessionResult(Base):
     __table_args__ = (Index("ix_session_results_site_seq", "site_id", "seq"),)
 
 
+class ObjectEvidence(Base):
+    """An object's best observation in one session (derived, app.services.evidence): the
+    detection attributed to it with a 2D box in a frame with an RGB file first, then the
+    most confident. ``seq`` is the session's place in the applied order (as its result's),
+    so the best observation up to a session is one indexed query."""
+
+    __tablename__ = "object_evidence"
+    __table_args__ = (Index("ix_object_evidence_site_object", "site_id", "object_number",
+                            "seq"),)
+
+    session_id: Mapped[str] = mapped_column(
+        ForeignKey("sessions.id", ondelete="CASCADE"), primary_key=True
+    )
+    object_number: Mapped[int] = mapped_column(Integer, primary_key=True)
+    site_id: Mapped[str] = mapped_column(ForeignKey("sites.id", ondelete="CASCADE"))
+    seq: Mapped[int] = mapped_column(Integer)
+    frame_idx: Mapped[int] = mapped_column(Integer)
+    confidence: Mapped[float] = mapped_column(Float)
+    u_min: Mapped[float | None] = mapped_column(Float)
+    v_min: Mapped[float | None] = mapped_column(Float)
+    u_max: Mapped[float | None] = mapped_column(Float)
+    v_max: Mapped[float | None] = mapped_column(Float)
+    # the frame named an RGB file and the detection has a 2D box: a snapshot can be cut
+    rgb: Mapped[bool] = mapped_column(Boolean)
+
+
 class ObjectRecord(Base):
     """A persistent object of a site's map (derived)."""
 

@@ -15,6 +15,7 @@ from app.db import snapshots
 from app.db.ids import utcnow
 from app.db.models import (
     MovabilityRecord,
+    ObjectEvidence,
     ObjectRecord,
     ObjectStateRecord,
     SessionRecord,
@@ -139,7 +140,7 @@ def delete_from(db: Session, site_id: str, session_ids: list[str]) -> None:
     """Forget everything derived from these sessions (they are about to be replayed)."""
     if not session_ids:
         return
-    for table in (ObjectStateRecord, MovabilityRecord, SessionResult):
+    for table in (ObjectStateRecord, MovabilityRecord, ObjectEvidence, SessionResult):
         db.execute(delete(table).where(table.session_id.in_(session_ids)))
     db.execute(delete(ObjectRecord).where(
         ObjectRecord.site_id == site_id, ObjectRecord.first_session_id.in_(session_ids)

@@ -106,7 +106,8 @@ def rank_answer(doc: dict[str, Any], belief: Belief) -> dict[str, Any]:
     unchecked.sort(key=lambda c: -float(c.get("probability") or 0.0))
     doc["unobserved"] = [
         {"object_id": c["object_id"], "label": c["label"], "position": _place(c),
-         "probability": c["probability"], "near": c["near"]}
+         "probability": c["probability"], "near": c["near"],
+         "evidence": (c.get("evidence") or {}).get("before")}
         for c in unchecked[:MAX_UNCHECKED]
     ]
     doc["unobserved_total"] = len(unchecked)

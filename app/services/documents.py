@@ -104,7 +104,7 @@ def diff_doc(site_id: str, before: SessionRecord, after: SessionRecord, d: Diff)
         "site": site_id,
         "from": session_ref(before),
         "to": session_ref(after),
-        "changes": changes_doc(d.rows),
+        "changes": changes_doc(d.rows, site_id, before.id, after.id),
         "counts": dict(d.counts),
     }
 
@@ -146,17 +146,30 @@ def _link(docs: list[dict[str, Any]], key: str, numbers: NDArray[np.int64]) -> N
         docs[i][key] = object_id(int(numbers[i]))
 
 
-def changes_doc(r: ChangeRows) -> list[dict[str, Any]]:
+def _evidence_parts(site_id: str, from_id: str, to_id: str) -> tuple[str, str, str]:
+    """The pieces of the changes' snapshot links (``app.services.evidence``): relative API
+    paths, ``prefix + object id + suffix`` of the ``from`` or the ``to`` session."""
+    return (f"/api/v1/sites/{site_id}/objects/", f"/snapshot?session={from_id}",
+            f"/snapshot?session={to_id}")
+
+
+def changes_doc(r: ChangeRows, site_id: str, from_id: str, to_id: str) -> list[dict[str, Any]]:
     """``[change_doc(c) for c in Diff(r).changes]``, straight from the index arrays: the
-    per-change work is one dict (and its boxes) made from columns already converted."""
+    per-change work is one dict (and its boxes) made from columns already converted.
+
+    Each change also carries ``evidence``: links to the object's snapshot as of the
+    ``from`` session (when it has a ``before`` box) and as of the ``to`` session (when it
+    has an ``after`` box), else null. A link may answer 404: no RGB view of the object.
+    """
     b, a = r.before, r.after
+    pre, from_suffix, to_suffix = _evidence_parts(site_id, from_id, to_id)
 
     def ids(state: MapState, rows: NDArray[np.int64]) -> list[str]:
         return list(map(str, state.number[rows].tolist()))
 
     missing = [
         {"type": "missing", "object_id": o, "label": label, "before": box, "after": None,
-         "probability": p}
+         "probability": p, "evidence": {"before": pre + o + from_suffix, "after": None}}
         for o, label, box, p in zip(
             ids(b, r.missing), b.label[r.missing].tolist(), _box_docs(b, r.missing),
             round4(r.missing_probability), strict=True)
@@ -164,14 +177,15 @@ def changes_doc(r: ChangeRows) -> list[dict[str, Any]]:
     _link(missing, "replaced_by", r.missing_replaced_by)
     unobserved = [
         {"type": "unobserved", "object_id": o, "label": label, "before": box, "after": None,
-         "probability": p}
+         "probability": p, "evidence": {"before": pre + o + from_suffix, "after": None}}
         for o, label, box, p in zip(
             ids(b, r.unobserved), b.label[r.unobserved].tolist(), _box_docs(b, r.unobserved),
             round4(r.unobserved_probability), strict=True)
     ]
     moved = [
         {"type": "moved", "object_id": o, "label": label, "before": box, "after": to,
-         "probability": p, "distance": dist}
+         "probability": p, "distance": dist,
+         "evidence": {"before": pre + o + from_suffix, "after": pre + o + to_suffix}}
         for o, label, box, to, p, dist in zip(
             ids(b, r.moved), b.label[r.moved].tolist(), _box_docs(b, r.moved),
             _box_docs(a, r.moved_to), round4(r.moved_probability),
@@ -179,7 +193,7 @@ def changes_doc(r: ChangeRows) -> list[dict[str, Any]]:
     ]
     new = [
         {"type": "new", "object_id": o, "label": label, "before": None, "after": box,
-         "probability": p}
+         "probability": p, "evidence": {"before": None, "after": pre + o + to_suffix}}
         for o, label, box, p in zip(
             ids(a, r.new), a.label[r.new].tolist(), _box_docs(a, r.new),
             round4(r.new_probability), strict=True)
@@ -196,7 +210,7 @@ def diff_wire_doc(site_id: str, before: SessionRecord, after: SessionRecord,
         "site": site_id,
         "from": session_ref(before),
         "to": session_ref(after),
-        "changes": orjson.Fragment(changes_json(d.rows)),
+        "changes": orjson.Fragment(changes_json(d.rows, site_id, before.id, after.id)),
         "counts": dict(d.counts),
     }
 
@@ -205,11 +219,28 @@ def diff_wire_doc(site_id: str, before: SessionRecord, after: SessionRecord,
 _BEFORE = b'"before":{"position":[%s],"size":[%s],"yaw":%s}'
 _AFTER = b'"after":{"position":[%s],"size":[%s],"yaw":%s}'
 _HEAD = b'{"type":"%s","object_id":"%s","label":%s,'
-_MISSING = _HEAD % (b"missing", b"%s", b"%s") + _BEFORE + b',"after":null,"probability":%s%s'
-_UNOBSERVED = _HEAD % (b"unobserved", b"%s", b"%s") + _BEFORE + b',"after":null,"probability":%s}'
+# ``@B@`` and ``@A@`` stand for the evidence links of the from and to sessions
+# (``_templates``): each is the JSON string of one link with a ``%s`` for the object id
+_EVIDENCE = b',"evidence":{"before":%s,"after":%s}'
+_MISSING = (_HEAD % (b"missing", b"%s", b"%s") + _BEFORE + b',"after":null,"probability":%s'
+            + _EVIDENCE % (b"@B@", b"null") + b"%s")
+_UNOBSERVED = (_HEAD % (b"unobserved", b"%s", b"%s") + _BEFORE
+               + b',"after":null,"probability":%s' + _EVIDENCE % (b"@B@", b"null") + b"}")
 _MOVED = (_HEAD % (b"moved", b"%s", b"%s") + _BEFORE + b"," + _AFTER
-          + b',"probability":%s,"distance":%s}')
-_NEW = _HEAD % (b"new", b"%s", b"%s") + b'"before":null,' + _AFTER + b',"probability":%s%s'
+          + b',"probability":%s,"distance":%s' + _EVIDENCE % (b"@B@", b"@A@") + b"}")
+_NEW = (_HEAD % (b"new", b"%s", b"%s") + b'"before":null,' + _AFTER + b',"probability":%s'
+        + _EVIDENCE % (b"null", b"@A@") + b"%s")
+
+
+def _templates(site_id: str, from_id: str, to_id: str) -> tuple[bytes, bytes, bytes, bytes]:
+    """The four change templates with this diff's evidence links in place."""
+    pre, from_suffix, to_suffix = (
+        orjson.dumps(part)[1:-1].replace(b"%", b"%%")
+        for part in _evidence_parts(site_id, from_id, to_id))
+    before = b'"' + pre + b"%s" + from_suffix + b'"'
+    after = b'"' + pre + b"%s" + to_suffix + b'"'
+    return tuple(t.replace(b"@B@", before).replace(b"@A@", after)  # type: ignore[return-value]
+                 for t in (_MISSING, _UNOBSERVED, _MOVED, _NEW))
 
 
 def _json_items(values: NDArray[Any] | list[float]) -> list[bytes]:
@@ -250,8 +281,8 @@ def _json_tails(key: bytes, numbers: NDArray[np.int64]) -> list[bytes]:
     return tails
 
 
-def changes_json(r: ChangeRows) -> bytes:
-    """``orjson.dumps(changes_doc(r))``, byte for byte, without building the dicts.
+def changes_json(r: ChangeRows, site_id: str, from_id: str, to_id: str) -> bytes:
+    """``orjson.dumps(changes_doc(r, ...))``, byte for byte, without building the dicts.
 
     Every column is written by one ``orjson.dumps`` (numbers, boxes, probabilities) and
     split into its values; the change objects are then one bytes template per change type,
@@ -259,23 +290,28 @@ def changes_json(r: ChangeRows) -> bytes:
     more than its JSON and leaves nothing to the garbage collector.
     """
     b, a = r.before, r.after
+    missing_t, unobserved_t, moved_t, new_t = _templates(site_id, from_id, to_id)
     out: list[bytes] = []
-    out += map(_MISSING.__mod__, zip(
-        _json_items(b.number[r.missing]), _json_labels(b.label[r.missing]),
-        *_json_boxes(b, r.missing), _json_items(round4(r.missing_probability)),
+    ids = _json_items(b.number[r.missing])
+    out += map(missing_t.__mod__, zip(
+        ids, _json_labels(b.label[r.missing]),
+        *_json_boxes(b, r.missing), _json_items(round4(r.missing_probability)), ids,
         _json_tails(b"replaced_by", r.missing_replaced_by), strict=True))
-    out += map(_UNOBSERVED.__mod__, zip(
-        _json_items(b.number[r.unobserved]), _json_labels(b.label[r.unobserved]),
-        *_json_boxes(b, r.unobserved), _json_items(round4(r.unobserved_probability)),
+    ids = _json_items(b.number[r.unobserved])
+    out += map(unobserved_t.__mod__, zip(
+        ids, _json_labels(b.label[r.unobserved]),
+        *_json_boxes(b, r.unobserved), _json_items(round4(r.unobserved_probability)), ids,
         strict=True))
-    out += map(_MOVED.__mod__, zip(
-        _json_items(b.number[r.moved]), _json_labels(b.label[r.moved]),
+    ids = _json_items(b.number[r.moved])
+    out += map(moved_t.__mod__, zip(
+        ids, _json_labels(b.label[r.moved]),
         *_json_boxes(b, r.moved), *_json_boxes(a, r.moved_to),
         _json_items(round4(r.moved_probability)), _json_items(round4(r.moved_distance)),
-        strict=True))
-    out += map(_NEW.__mod__, zip(
-        _json_items(a.number[r.new]), _json_labels(a.label[r.new]),
-        *_json_boxes(a, r.new), _json_items(round4(r.new_probability)),
+        ids, ids, strict=True))
+    ids = _json_items(a.number[r.new])
+    out += map(new_t.__mod__, zip(
+        ids, _json_labels(a.label[r.new]),
+        *_json_boxes(a, r.new), _json_items(round4(r.new_probability)), ids,
         _json_tails(b"replaces", r.new_replaces), strict=True))
     return b"[" + b",".join(out) + b"]"
 

@@ -14,7 +14,7 @@ from app.db import outbox
 from app.db.models import Alarm, SessionRecord
 from app.notify import events
 from app.notify.events import EventSettings
-from app.services import answers
+from app.services import answers, evidence
 from app.services.documents import alarm_doc, session_ref
 
 CHANGE_TYPES = ("new", "missing", "moved")
@@ -36,8 +36,10 @@ def session_processed(db: Session, ctx: EventSettings, site_id: str, record: Ses
         # most surprising first, so that a payload cut to size keeps what matters
         changes = answers.ranked([c for c in diff["changes"] if c["type"] in CHANGE_TYPES],
                                  answers.belief(db, previous))
-        outbox.emit(db, site_id, events.CHANGES_DETECTED, {**base, "changes": changes},
-                    mqtt=ctx.mqtt)
+        snapshot = snapshot_link(db, ctx, site_id, changes)
+        links = {**links, "snapshot": snapshot} if snapshot else links
+        outbox.emit(db, site_id, events.CHANGES_DETECTED,
+                    {**base, "links": links, "changes": changes}, mqtt=ctx.mqtt)
 
 
 def patrol_requested(db: Session, ctx: EventSettings, alarm: Alarm,
@@ -51,10 +53,36 @@ def patrol_requested(db: Session, ctx: EventSettings, alarm: Alarm,
 
 def alarm_answered(db: Session, ctx: EventSettings, alarm: Alarm,
                    reference: SessionRecord | None, patrol: SessionRecord) -> None:
+    links = {"alarm": ctx.link(_alarm_path(alarm))}
+    changes = [c for c in (alarm.answer or {}).get("changes", []) if c["type"] in CHANGE_TYPES]
+    snapshot = snapshot_link(db, ctx, alarm.site_id, changes)
+    if snapshot:
+        links["snapshot"] = snapshot
     outbox.emit(db, alarm.site_id, events.ALARM_ANSWERED, {
-        "site": alarm.site_id, "alarm": alarm_doc(alarm, reference, patrol),
-        "links": {"alarm": ctx.link(_alarm_path(alarm))},
+        "site": alarm.site_id, "alarm": alarm_doc(alarm, reference, patrol), "links": links,
     }, mqtt=ctx.mqtt)
+
+
+MAX_TRIED = 5
+
+
+def snapshot_link(db: Session, ctx: EventSettings, site_id: str,
+                  changes: list[dict[str, Any]]) -> str | None:
+    """The absolute link of the best snapshot of these (ranked) changes: the first of the
+    first ``MAX_TRIED`` changes whose object has RGB evidence, ``after`` before
+    ``before`` (the new place of a moved object, the last sight of a missing one).
+    Checked against the stored evidence, so that an image entity never shows a 404."""
+    for change in changes[:MAX_TRIED]:
+        links = change.get("evidence") or {}
+        for key in ("after", "before"):
+            path = links.get(key)
+            if not isinstance(path, str) or "?session=" not in path:
+                continue
+            session_id = path.rsplit("?session=", 1)[1]
+            seq = evidence.session_seq(db, site_id, session_id)
+            if seq is not None and evidence.best(db, site_id, int(change["object_id"]), seq):
+                return ctx.link(path)
+    return None
 
 
 def alarm_unanswered(db: Session, ctx: EventSettings, alarm: Alarm,

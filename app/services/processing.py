@@ -25,7 +25,7 @@ from app.domain.map_state import MapState
 from app.domain.map_update import MapParams, apply_session
 from app.domain.movability import ClassMovability, movability
 from app.notify.events import EventSettings
-from app.services import alarms, events
+from app.services import alarms, events, evidence
 from app.services.documents import diff_doc
 from app.services.perceive import load_grids
 
@@ -60,6 +60,7 @@ class _Applied:
     after: MapState
     detection_objects: np.ndarray
     movability: list[ClassMovability]
+    evidence: evidence.SessionEvidence
 
 
 def process_site(
@@ -121,6 +122,7 @@ def process_site(
         pending.append(_Applied(
             seq, record, previous, state, update.state, attributed,
             movability(update.state.label, update.state.probability),
+            evidence.of_session(arrays, attributed),
         ))
         seq += 1
         state, previous = update.state, record
@@ -159,6 +161,7 @@ def _write(
                 previous=p.before, detection_objects=p.detection_objects,
                 movability=p.movability, diff_counts=d.counts,
             )
+            evidence.store(db, site_id, p.record.id, p.seq, p.evidence)
             if p.record.id in first_time:
                 doc = diff_doc(site_id, p.previous or p.record, p.record, d)
                 events.session_processed(db, notify, site_id, p.record, p.previous, doc)

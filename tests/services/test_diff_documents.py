@@ -176,7 +176,17 @@ def _box_doc(box: _Box | None) -> dict[str, Any] | None:
     return {"position": list(box.position), "size": list(box.size), "yaw": box.yaw}
 
 
-def _reference_change_doc(change: _Change) -> dict[str, Any]:
+def _reference_evidence(change: _Change, site: str, from_id: str,
+                        to_id: str) -> dict[str, str | None]:
+    """The snapshot links added with the evidence (app.services.evidence): of the ``from``
+    session when the change has a ``before`` box, of the ``to`` session with an ``after``."""
+    path = f"/api/v1/sites/{site}/objects/{int(change.number)}/snapshot?session="
+    return {"before": path + from_id if change.before is not None else None,
+            "after": path + to_id if change.after is not None else None}
+
+
+def _reference_change_doc(change: _Change, site: str = "home", from_id: str = "id-from",
+                          to_id: str = "id-to") -> dict[str, Any]:
     doc: dict[str, Any] = {
         "type": change.type,
         "object_id": str(int(change.number)),
@@ -187,6 +197,7 @@ def _reference_change_doc(change: _Change) -> dict[str, Any]:
     }
     if change.distance is not None:
         doc["distance"] = round(change.distance, 4)
+    doc["evidence"] = _reference_evidence(change, site, from_id, to_id)
     if change.replaces is not None:
         doc["replaces"] = str(int(change.replaces))
     if change.replaced_by is not None:
@@ -237,9 +248,9 @@ def assert_same_document(before: MapState, after: MapState, move_threshold: floa
     assert _plain(got) == _plain(expected)
     # same keys in the same order, same floats: the same bytes on the wire
     assert orjson.dumps(got) == orjson.dumps(expected)
-    assert _plain(changes_doc(d.rows)) == _plain(expected["changes"])
+    assert _plain(changes_doc(d.rows, "home", FROM.id, TO.id)) == _plain(expected["changes"])
     # the response's form: the changes written straight to JSON
-    assert changes_json(d.rows) == orjson.dumps(expected["changes"])
+    assert changes_json(d.rows, "home", FROM.id, TO.id) == orjson.dumps(expected["changes"])
     assert orjson.dumps(diff_wire_doc("home", FROM, TO, d)) == orjson.dumps(expected)
     return [c.type for c in ref_changes]
 

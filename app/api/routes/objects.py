@@ -5,12 +5,13 @@ from __future__ import annotations
 from fastapi import APIRouter, Query
 from starlette.responses import Response
 
-from app.api.deps import PrincipalDep, ReadDB, SiteSlug, visible_site
+from app.api.deps import PrincipalDep, ReadDB, SettingsDep, SiteSlug, visible_site
 from app.api.responses import JSON
 from app.api.schemas import PROBLEMS, GraphOut, MovabilityOut, ObjectDetail, ObjectOut
+from app.blobs import BlobNotFound, BlobStore
 from app.db import results
 from app.errors import not_found
-from app.services import maps
+from app.services import evidence, maps
 
 router = APIRouter(prefix="/api/v1", tags=["map"], responses=PROBLEMS)
 
@@ -37,6 +38,47 @@ def get_object(site: SiteSlug, object_id: str, db: ReadDB, who: PrincipalDep) ->
     if doc is None:
         raise not_found(f"object {object_id!r}")
     return JSON(doc)
+
+
+def _canonical(object_id: str) -> bool:
+    return object_id.isascii() and object_id.isdigit() and object_id == str(int(object_id))
+
+
+@router.get(
+    "/sites/{site}/objects/{object_id}/snapshot",
+    summary="A JPEG crop of the object's best observation in an RGB frame",
+    response_class=Response,
+    responses={200: {"content": {"image/jpeg": {"schema": {"type": "string",
+                                                           "format": "binary"}}},
+                     "description": "the crop: the 2D box and a margin, at most "
+                                    f"{evidence.MAX_SIDE} px on a side"}},
+)
+def get_snapshot(
+    site: SiteSlug, object_id: str, db: ReadDB, who: PrincipalDep, settings: SettingsDep,
+    session: str | None = Query(None, max_length=64,
+                                description="the best observation up to this session"),
+) -> Response:
+    visible_site(db, who, site)
+    number = int(object_id) if _canonical(object_id) and len(object_id) < 10 else None
+    if number is None or results.object_record(db, site, number) is None:
+        raise not_found(f"object {object_id!r}")
+    seq = None
+    if session is not None:
+        seq = evidence.session_seq(db, site, session)
+        if seq is None:
+            raise not_found(f"processed session {session!r}")
+    found = evidence.best(db, site, number, seq)
+    if found is None:
+        raise not_found(f"RGB evidence of object {object_id!r}")
+    try:
+        data = BlobStore(settings.blob_dir).read(found.sha256)
+    except BlobNotFound:
+        raise not_found(f"RGB evidence of object {object_id!r}") from None
+    return Response(evidence.crop_jpeg(data, found.bbox), media_type="image/jpeg", headers={
+        "Cache-Control": "private, max-age=300",
+        "X-Objmap-Evidence": f"session={found.session_id}; frame={found.frame_idx}; "
+                             f"confidence={found.confidence:.4f}",
+    })
 
 
 @router.get("/sites/{site}/movability", response_model=list[MovabilityOut],

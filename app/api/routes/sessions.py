@@ -12,9 +12,10 @@ from starlette.concurrency import run_in_threadpool
 from app.api.deps import DatabaseDep, PrincipalDep, ReadDB, SettingsDep, SiteSlug, visible_site
 from app.api.responses import JSON
 from app.api.schemas import PROBLEMS, JobOut, SessionOut, UploadOut
+from app.blobs import BlobStore
 from app.db import jobs, results, sessions
 from app.errors import FieldError, Problem, not_found
-from app.services import ingest
+from app.services import ingest, storage
 from app.services.documents import job_doc, session_doc
 
 router = APIRouter(prefix="/api/v1", tags=["sessions"], responses=PROBLEMS)
@@ -123,6 +124,32 @@ def get_session(site: SiteSlug, session_id: str, db: ReadDB, who: PrincipalDep) 
     job = jobs.for_session(db, record.id)
     doc["job"] = job_doc(job) if job else None
     return JSON(doc)
+
+
+@router.delete(
+    "/sites/{site}/sessions/{session_id}", status_code=202, response_model=JobOut,
+    summary="Delete a session and its files; the site's map is recomputed without it",
+    responses={409: {"description": "the session or its site is being processed"}},
+)
+def delete_session(site: SiteSlug, session_id: str, request: Request, who: PrincipalDep,
+                   database: DatabaseDep, settings: SettingsDep) -> JSON:
+    with database.reading() as db:
+        visible_site(db, who, site)
+        record = sessions.get(db, site, session_id)
+    if record is None:
+        raise not_found(f"session {session_id!r}")
+    try:
+        job = storage.delete_session(database, BlobStore(settings.blob_dir), record)
+    except KeyError:
+        raise not_found(f"session {session_id!r}") from None
+    except storage.SessionBusy:
+        raise Problem(409, "busy", "Session being processed",
+                      f"session {session_id!r}: its site is being processed; delete it once "
+                      "its jobs have finished") from None
+    worker = getattr(request.app.state, "worker", None)
+    if worker is not None:
+        worker.wake.set()
+    return JSON(job_doc(job), status_code=202, headers={"Location": f"/api/v1/jobs/{job.id}"})
 
 
 @router.get("/jobs/{job_id}", response_model=JobOut, tags=["jobs"],
