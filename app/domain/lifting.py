@@ -75,7 +75,37 @@ ORIENTED = 0  # the oriented box of the flood-filled points
 PAPER = 1  # seed 003's box (asked for, or too few points for the oriented box)
 LOW_CONFIDENCE = 2  # confidence at or below the threshold: not lifted
 NO_DEPTH = 3  # no valid depth reading inside the 2D box: not liftable
-STATUS_NAMES = ("oriented", "paper", "low_confidence", "no_depth")
+PRIOR = 4  # a partial view: the class's typical box behind the visible surface
+STATUS_NAMES = ("oriented", "paper", "low_confidence", "no_depth", "prior")
+
+
+# Typical sizes of common indoor COCO classes (metres: the longer and the shorter side of
+# the footprint, the height), from ordinary furniture and household dimensions. A lifted
+# box far from its class's size did not measure the object: the flood fill ran onto a
+# neighbour (a chair joined to the table it stands at), or it saw only a sliver of it
+# (the rest hidden or outside the image), or a surface behind it. Such a box is marked
+# ``partial`` (``LiftedBoxes``): its centre can be off by a metre.
+SIZE_PRIORS: dict[str, tuple[float, float, float]] = {
+    "chair": (0.5, 0.5, 0.9),
+    "couch": (2.0, 0.9, 0.85),
+    "bed": (2.0, 1.5, 0.5),
+    "dining table": (1.2, 0.8, 0.75),
+    "refrigerator": (0.75, 0.7, 1.8),
+    "tv": (1.2, 0.08, 0.7),
+    "potted plant": (0.4, 0.4, 0.9),
+    "toilet": (0.7, 0.4, 0.75),
+    "sink": (0.6, 0.45, 0.2),
+    "oven": (0.6, 0.6, 0.85),
+    "microwave": (0.5, 0.35, 0.3),
+    "laptop": (0.33, 0.23, 0.02),
+    "keyboard": (0.44, 0.14, 0.03),
+    "book": (0.22, 0.15, 0.03),
+    "remote": (0.18, 0.05, 0.02),
+    "cell phone": (0.15, 0.07, 0.01),
+    "backpack": (0.32, 0.2, 0.45),
+    "handbag": (0.3, 0.12, 0.25),
+    "suitcase": (0.65, 0.42, 0.25),
+}
 
 
 class LiftingError(ValueError):
@@ -114,6 +144,12 @@ class LiftParams:
     yaw_step: float = float(np.deg2rad(5.0))
     max_fit_points: int = 128
     max_extent_points: int = 1024
+    border_margin: float = 1.0
+    max_occluded: float = 0.5
+    footprint_ratio: float = 2.0
+    height_ratio: float = 2.5
+    size_floor: float = 0.1
+    prior_boxes: bool = True
 
 
 @dataclass(frozen=True)
@@ -126,6 +162,13 @@ class LiftedBoxes:
     ``paper_yaw`` hold seed 003's box for every lifted row. ``n_points`` (N,) counts the
     flood-filled (subsampled) pixels; ``depth_min`` and ``depth_max`` (N,) are the
     paper's minimum and maximum object depths along the optical axis, metres.
+
+    Quality of the extent, (N,): ``truncated``, the 2D box reaches the image border;
+    ``occluded``, the share of the box's valid pixels clearly nearer than the object
+    (something in front of it); ``partial``, the box is not a measurement of the whole
+    object (mostly occluded, or its size is implausible for its label, see
+    ``LiftParams``): the object was seen there, but its centre and size are not to be
+    trusted.
     """
 
     center: FloatArray
@@ -138,14 +181,24 @@ class LiftedBoxes:
     paper_center: FloatArray
     paper_size: FloatArray
     paper_yaw: FloatArray
+    truncated: BoolArray
+    occluded: FloatArray
+    partial: BoolArray
 
     def __len__(self) -> int:
         return int(self.status.shape[0])
 
     @property
     def lifted(self) -> BoolArray:
-        """Rows that carry a box (``ORIENTED`` or ``PAPER``), (N,)."""
-        out: BoolArray = self.status <= PAPER
+        """Rows that carry a box (``ORIENTED``, ``PAPER`` or ``PRIOR``), (N,)."""
+        out: BoolArray = (self.status <= PAPER) | (self.status == PRIOR)
+        return out
+
+    @property
+    def usable(self) -> BoolArray:
+        """Rows whose box may place an object, (N,): lifted, and not a partial view
+        without a prior box (cut by the image border, or a label without a prior)."""
+        out: BoolArray = self.lifted & (~self.partial | (self.status == PRIOR))
         return out
 
     @classmethod
@@ -157,6 +210,8 @@ class LiftedBoxes:
             status=np.full(n, NO_DEPTH, np.int8), n_points=np.zeros(n, np.int64),
             depth_min=np.full(n, np.nan), depth_max=np.full(n, np.nan),
             paper_center=nan3.copy(), paper_size=nan3.copy(), paper_yaw=np.full(n, np.nan),
+            truncated=np.zeros(n, bool), occluded=np.full(n, np.nan),
+            partial=np.zeros(n, bool),
         )
 
     @classmethod
@@ -314,6 +369,66 @@ def _object_region(
     depth = [_median(flat_z[crop_labels == label]) for label in big]
     out: BoolArray = crop_labels == big[int(np.argmin(depth))]
     return out
+
+
+def _touches_border(bbox: FloatArray, shape: tuple[int, ...], margin: float) -> bool:
+    """Whether the (clipped) 2D box reaches within ``margin`` pixels of the image edge:
+    the object may go on beyond it, so the box shows part of it."""
+    height, width = shape[0], shape[1]
+    return bool(bbox[0] <= margin or bbox[1] <= margin
+                or bbox[2] >= width - margin or bbox[3] >= height - margin)
+
+
+def _occluded_share(
+    crop: _Crop, pixels: IntArray, params: LiftParams
+) -> tuple[float, float]:
+    """The share of the 2D box's valid pixels that lie clearly nearer (by more than θ)
+    than the object's region (a surface in front of the object hides that part of it),
+    and the depth of the region's near surface (its 5th percentile), metres."""
+    valid = crop.valid.ravel()
+    flat_z = crop.z.ravel()
+    if pixels.size == 0 or not valid.any():
+        return 1.0, float("nan")
+    near = float(np.percentile(flat_z[pixels], 5.0))
+    return (float(np.count_nonzero(valid & (flat_z < near - params.theta)) / valid.sum()),
+            near)
+
+
+def prior_box(
+    bbox: FloatArray, near: float, prior: tuple[float, float, float], camera: Camera,
+    camera2map: FloatArray,
+) -> tuple[FloatArray, FloatArray, float]:
+    """The box of a class's typical size behind the visible surface: centred on the ray
+    through the 2D box centre, half the prior's mean footprint side beyond the object's
+    near surface at depth ``near``, with the camera's heading as yaw. The 2D box is the
+    detector's box of the whole object, so where it is not cut by the image border its
+    centre's ray holds however the depth region was wrong (joined to a neighbour, mostly
+    hidden)."""
+    z_c = near + 0.25 * (prior[0] + prior[1])
+    u_c, v_c = 0.5 * (bbox[0] + bbox[2]), 0.5 * (bbox[1] + bbox[3])
+    centroid = np.array([(u_c - camera.cx) * z_c / camera.fx,
+                         (v_c - camera.cy) * z_c / camera.fy, z_c])
+    rotation, translation = camera2map[:3, :3], camera2map[:3, 3]
+    yaw, size = _quarter_turn(_heading(rotation), np.array(prior, dtype=np.float64))
+    return rotation @ centroid + translation, size, yaw
+
+
+def size_plausible(
+    label: str, size: FloatArray, params: LiftParams = LiftParams()
+) -> bool:
+    """Whether a box of ``size`` (3,) (footprint sides in any order, height) is within
+    the factors of ``params`` of the typical size of ``label`` (True for a label
+    without a prior)."""
+    prior = SIZE_PRIORS.get(label)
+    if prior is None or not np.all(np.isfinite(size)):
+        return True
+    floor = params.size_floor
+    measured = np.maximum(np.array([max(size[0], size[1]), min(size[0], size[1])]), floor)
+    typical = np.maximum(np.array(prior[:2]), floor)
+    ratio = np.abs(np.log(measured / typical))
+    height = abs(np.log(max(float(size[2]), floor) / max(prior[2], floor)))
+    return bool(ratio.max() <= np.log(params.footprint_ratio)
+                and height <= np.log(params.height_ratio))
 
 
 def _heading(rotation: FloatArray) -> float:
@@ -498,6 +613,7 @@ def lift_frame(
     camera: Camera,
     camera2map: FloatArray,
     params: LiftParams = LiftParams(),
+    labels: Sequence[str] | None = None,
 ) -> LiftedBoxes:
     """Lift the 2D detections of one frame to 3D boxes in the map frame (seed 003 III).
 
@@ -519,6 +635,9 @@ def lift_frame(
         (4, 4) transform from the camera's optical frame to the map frame (z up).
     params
         Thresholds and the estimate returned as ``center``/``size``/``yaw``.
+    labels
+        (N,) normalised class names, for the size check of ``partial``; without them only
+        occlusion makes a box partial.
 
     Returns
     -------
@@ -543,6 +662,8 @@ def lift_frame(
     out.status[conf <= params.min_confidence] = LOW_CONFIDENCE
     rotation, translation = camera2map[:3, :3], camera2map[:3, 3]
     fits: list[tuple[int, FloatArray, float]] = []  # (row, object points, support height)
+    near = np.full(n, np.nan)  # depth of the object region's near surface
+    clipped = np.full((n, 4), np.nan)  # the 2D boxes clipped to the image
     for row in np.flatnonzero(conf > params.min_confidence).tolist():
         crop = _crop(image, metres, camera.depth_scale, boxes[row], camera, params)
         if crop is None:
@@ -563,6 +684,9 @@ def lift_frame(
             continue
         pixels = np.flatnonzero(_object_region(crop_labels, crop, region, params))
         out.n_points[row] = pixels.size
+        out.truncated[row] = _touches_border(crop.bbox, image.shape, params.border_margin)
+        out.occluded[row], near[row] = _occluded_share(crop, pixels, params)
+        clipped[row] = crop.bbox
         if pixels.size < params.min_points:
             continue
         i, j = np.divmod(pixels, crop.z.shape[1])
@@ -594,6 +718,23 @@ def lift_frame(
                                        params)
         out.center[rows], out.size[rows], out.yaw[rows] = center, size, yaw
         out.status[rows] = ORIENTED
+    if n:
+        lifted = out.lifted
+        partial = lifted & (out.occluded > params.max_occluded)
+        if labels is not None:
+            if len(labels) != n:
+                raise LiftingError(f"{n} boxes but {len(labels)} labels")
+            for row in np.flatnonzero(lifted).tolist():
+                if not size_plausible(str(labels[row]), out.size[row], params):
+                    partial[row] = True
+                prior = SIZE_PRIORS.get(str(labels[row]))
+                if (params.prior_boxes and partial[row] and not out.truncated[row]
+                        and prior is not None
+                        and np.isfinite(near[row])):
+                    out.center[row], out.size[row], out.yaw[row] = prior_box(
+                        clipped[row], float(near[row]), prior, camera, camera2map)
+                    out.status[row] = PRIOR
+        out.partial[:] = partial
     return out
 
 
