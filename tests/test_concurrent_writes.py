@@ -81,3 +81,56 @@ def test_same_alarm_at_once_is_recorded_once(database: Database) -> None:
     assert len(set(ids)) == 1
     with database.reading() as db:
         assert len(alarm_repo.for_site(db, "home")) == 1
+
+
+def test_alarm_recorded_while_its_patrol_is_being_written_is_answered(
+    settings: Settings, database: Database, tmp_path: Path,
+) -> None:
+    """An alarm whose transaction is still open while the worker writes the patrol that
+    answers it: the worker's result transaction waits for the alarm's, then answers it
+    (without the shared lock, neither transaction saw the other and the alarm waited)."""
+    from datetime import timedelta
+
+    from app.worker import Worker
+
+    settings = settings.model_copy(update={"in_process_worker": False})
+    with database.writing() as db:
+        site = sites.create(db, "home", "Home", 0.3)
+    morning = datetime(2026, 12, 1, 8, tzinfo=UTC)
+    for start, objects in ((morning, [("cup", [2.0, 0.0, 0.8]), ("tv", [2.5, 0.5, 1.0])]),
+                           (morning + timedelta(hours=10), [("tv", [2.5, 0.5, 1.0])])):
+        raw = orjson.dumps(manifest(objects=objects, start=start))
+        path = tmp_path / f"{start:%H}.json"
+        path.write_bytes(raw)
+        ingest.store(database, site, ingest.stage(path, "application/json", settings),
+                     sha256=hashlib.sha256(raw).hexdigest(), idempotency_key=None,
+                     settings=settings)
+        if start == morning:
+            while Worker(database, settings).run_once():
+                pass
+
+    recorded, release = threading.Event(), threading.Event()
+    alarm_ids: list[str] = []
+
+    def record_and_hold() -> None:
+        with database.writing() as db:
+            alarm, _ = alarms.record(db, site, fired_at=morning + timedelta(hours=4),
+                                     source="hall", kind=None, details=None,
+                                     idempotency_key=None)
+            alarm_ids.append(alarm.id)
+            recorded.set()
+            release.wait(10)
+
+    holder = threading.Thread(target=record_and_hold)
+    holder.start()
+    assert recorded.wait(10)
+    worker = threading.Thread(target=lambda: Worker(database, settings).run_once())
+    worker.start()
+    worker.join(1.5)  # the worker gets as far as its result transaction
+    release.set()
+    holder.join(10)
+    worker.join(60)
+    with database.reading() as db:
+        alarm = alarm_repo.get(db, "home", alarm_ids[0])
+        assert alarm is not None and alarm.status == "answered"
+        assert alarm.answer is not None and alarm.answer["counts"]["missing"] == 1

@@ -152,6 +152,9 @@ def _write(
     one transaction."""
     ids = {p.record.id for p in pending}
     with database.writing() as db:
+        # alarms are recorded under the same lock: one committed while this transaction
+        # was open would otherwise be seen neither here nor by its own answer_waiting
+        sites.serialise_writes(db, site_id)
         open_jobs = [j for j in jobs.open_for_site(db, site_id) if j.session_id in ids]
         first_time = {j.session_id for j in open_jobs}
         for p in pending:
