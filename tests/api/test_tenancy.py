@@ -203,9 +203,12 @@ CASES: dict[tuple[str, str], Case] = {
         202, 202, lambda ids: {"json": fresh_manifest()}),
     ("GET", "/api/v1/sites/{site}/sessions"): Case(200, 200),
     ("GET", "/api/v1/sites/{site}/sessions/{session_id}"): Case(200, 200),
+    ("DELETE", "/api/v1/sites/{site}/sessions/{session_id}"): Case(202, 202),
     ("GET", "/api/v1/jobs/{job_id}"): Case(200, 200),
     ("GET", "/api/v1/sites/{site}/objects"): Case(200, 200),
     ("GET", "/api/v1/sites/{site}/objects/{object_id}"): Case(200, 200),
+    # the tenants' sessions are JSON manifests: no RGB, so no snapshot (but no leak)
+    ("GET", "/api/v1/sites/{site}/objects/{object_id}/snapshot"): Case(404, 404),
     ("GET", "/api/v1/sites/{site}/movability"): Case(200, 200),
     ("GET", "/api/v1/sites/{site}/movability/history"): Case(200, 200),
     ("GET", "/api/v1/sites/{site}/graph"): Case(
@@ -295,6 +298,8 @@ def test_every_route_keeps_sites_apart(world: World, method: str, path: str) -> 
     a_ids = a.ids()
     if method == "DELETE" and "webhook_id" in path_params(path):
         a_ids["webhook_id"] = make_webhook(client, "a")
+    if method == "DELETE" and "session_id" in path_params(path):
+        a_ids["session_id"] = upload(client, "a", fresh_manifest())["session"]["id"]
     r = call(client, method, path, a_ids, bearer(a.token), case)
     assert r.status_code == case.own, r.text
     assert_no_leak(world, r)
@@ -305,6 +310,8 @@ def test_every_route_keeps_sites_apart(world: World, method: str, path: str) -> 
         b_ids["token_id"] = make_token(client, "b", "throwaway")["id"]
         b_ids["hook_id"] = make_hook(client, "b", "throwaway")["id"]
         b_ids["webhook_id"] = make_webhook(client, "b")
+        if "session_id" in path_params(path):
+            b_ids["session_id"] = upload(client, "b", fresh_manifest())["session"]["id"]
     r = call(client, method, path, b_ids, ADMIN_HEADERS, case)
     assert r.status_code == case.admin, r.text
 
