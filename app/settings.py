@@ -50,6 +50,7 @@ class Settings(BaseSettings):
     job_max_attempts: int = Field(3, gt=0)
     public_url: str = "http://127.0.0.1:8000"
     secret_key: str | None = None
+    snapshot_link_seconds: float = Field(7 * 24 * 3600.0, gt=0)
     notify_poll_seconds: float = Field(1.0, gt=0)
     delivery_lease_seconds: float = Field(60.0, gt=0)
     webhook_timeout_seconds: float = Field(10.0, gt=0)

@@ -11,6 +11,7 @@ import time
 import zipfile
 from datetime import UTC, datetime, timedelta
 from typing import Any
+from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 from fastapi.testclient import TestClient
@@ -115,7 +116,20 @@ def test_snapshot_and_diff_evidence(client: TestClient) -> None:
             Event.type == "changes.detected"))]
     assert payloads, "the second session's changes.detected event"
     links = payloads[-1].get("data", payloads[-1])["links"]
-    assert links["snapshot"].endswith(f"snapshot?session={second}"), links
+    snapshot = urlsplit(links["snapshot"])
+    assert snapshot.path.endswith(f"/objects/{laptop}/snapshot"), links
+    query = parse_qs(snapshot.query)
+    assert query["session"] == [second] and query["expires"] and query["sig"], links
+    # signed: Home Assistant's image entity and a phone open it without the token
+    opened = client.get(f"{snapshot.path}?{snapshot.query}")
+    assert opened.status_code == 200 and opened.headers["content-type"] == "image/jpeg"
+    forged = {"session": second, "expires": query["expires"][0], "sig": "0" * 64}
+    expired = {"session": second, "expires": "1000", "sig": query["sig"][0]}
+    other = {"session": second, "expires": query["expires"][0], "sig": query["sig"][0]}
+    for path, params in ((snapshot.path, forged), (snapshot.path, expired),
+                         (f"{API}/objects/{cup}/snapshot", other), (snapshot.path, {})):
+        refused = client.get(path, params=params)
+        assert refused.status_code == 401, (path, params, refused.text)
 
 
 def test_snapshot_404_without_rgb(client: TestClient) -> None:

@@ -77,7 +77,7 @@ class Principal:
         return self.admin or self.site_id == site_id
 
 
-def _unauthorized(detail: str) -> Problem:
+def unauthorized(detail: str) -> Problem:
     return Problem(401, "unauthorized", "Unauthorized", detail,
                    headers={"WWW-Authenticate": 'Bearer realm="objmap"'})
 
@@ -92,18 +92,30 @@ async def principal(request: Request, settings: SettingsDep, database: DatabaseD
     header = request.headers.get("authorization", "")
     scheme, _, token = header.partition(" ")
     if scheme.lower() != "bearer" or not token.strip():
-        raise _unauthorized("send Authorization: Bearer <token>")
+        raise unauthorized("send Authorization: Bearer <token>")
     token = token.strip()
     admin = settings.admin_token
     if admin and hmac.compare_digest(token.encode(), admin.encode()):
         return Principal(True, None)
     site_id = await run_in_threadpool(_site_of_token, database, token)
     if site_id is None:
-        raise _unauthorized("the token is not valid")
+        raise unauthorized("the token is not valid")
     return Principal(False, site_id)
 
 
 PrincipalDep = Annotated[Principal, Depends(principal)]
+
+
+async def optional_principal(request: Request, settings: SettingsDep,
+                             database: DatabaseDep) -> Principal | None:
+    """The caller, or None when the request carries no Authorization header at all (a
+    route that also accepts signed links decides then); a bad token is still a 401."""
+    if "authorization" not in request.headers:
+        return None
+    return await principal(request, settings, database)
+
+
+OptionalPrincipalDep = Annotated[Principal | None, Depends(optional_principal)]
 
 
 async def require_admin(who: PrincipalDep) -> Principal:

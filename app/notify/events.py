@@ -13,6 +13,7 @@ from zoneinfo import ZoneInfo
 
 import orjson
 
+from app.notify.link_signing import LinkSigner
 from app.settings import Settings
 
 SESSION_PROCESSED = "session.processed"
@@ -28,17 +29,19 @@ MAX_PAYLOAD_BYTES = 20_000
 
 @dataclass(frozen=True)
 class EventSettings:
-    """What event producers need: the public base URL for links, whether MQTT is on, and
-    the time zone of texts meant for people (alarm summaries)."""
+    """What event producers need: the public base URL for links, whether MQTT is on, the
+    time zone of texts meant for people (alarm summaries), and the signer of snapshot
+    links that receivers open without a token."""
 
     base_url: str = "http://127.0.0.1:8000"
     mqtt: bool = False
     timezone: str = "UTC"
+    signer: LinkSigner | None = None
 
     @classmethod
     def from_settings(cls, settings: Settings) -> EventSettings:
         return cls(base_url=settings.public_url, mqtt=bool(settings.mqtt_url),
-                   timezone=settings.timezone)
+                   timezone=settings.timezone, signer=LinkSigner.from_settings(settings))
 
     def link(self, path: str) -> str:
         return self.base_url.rstrip("/") + path

@@ -43,6 +43,7 @@ class SecretBox:
             raise SecretKeyError(f"no encryption key in {source}")
         try:
             self._fernet = MultiFernet([Fernet(k) for k in keys])
+            self.keys = tuple(keys)
         except (ValueError, TypeError):
             raise SecretKeyError(
                 f"{source} is not a Fernet key (32 url-safe base64-encoded bytes); "

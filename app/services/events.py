@@ -71,17 +71,21 @@ def snapshot_link(db: Session, ctx: EventSettings, site_id: str,
     """The absolute link of the best snapshot of these (ranked) changes: the first of the
     first ``MAX_TRIED`` changes whose object has RGB evidence, ``after`` before
     ``before`` (the new place of a moved object, the last sight of a missing one).
-    Checked against the stored evidence, so that an image entity never shows a 404."""
+    Checked against the stored evidence, so that an image entity never shows a 404, and
+    signed (``app.notify.link_signing``), so that it opens without the API's token."""
     for change in changes[:MAX_TRIED]:
         links = change.get("evidence") or {}
         for key in ("after", "before"):
             path = links.get(key)
             if not isinstance(path, str) or "?session=" not in path:
                 continue
-            session_id = path.rsplit("?session=", 1)[1]
+            base, session_id = path.rsplit("?session=", 1)
             seq = evidence.session_seq(db, site_id, session_id)
             if seq is not None and evidence.best(db, site_id, int(change["object_id"]), seq):
-                return ctx.link(path)
+                if ctx.signer is None:
+                    return ctx.link(path)
+                query = ctx.signer.query(site_id, change["object_id"], session_id)
+                return f"{ctx.link(base)}?{query}"
     return None
 
 

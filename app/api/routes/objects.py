@@ -5,12 +5,21 @@ from __future__ import annotations
 from fastapi import APIRouter, Query
 from starlette.responses import Response
 
-from app.api.deps import PrincipalDep, ReadDB, SettingsDep, SiteSlug, visible_site
+from app.api.deps import (
+    OptionalPrincipalDep,
+    PrincipalDep,
+    ReadDB,
+    SettingsDep,
+    SiteSlug,
+    unauthorized,
+    visible_site,
+)
 from app.api.responses import JSON
 from app.api.schemas import PROBLEMS, GraphOut, MovabilityOut, ObjectDetail, ObjectOut
 from app.blobs import BlobNotFound, BlobStore
-from app.db import results
+from app.db import results, sites
 from app.errors import not_found
+from app.notify.link_signing import LinkSigner
 from app.services import evidence, maps
 
 router = APIRouter(prefix="/api/v1", tags=["map"], responses=PROBLEMS)
@@ -54,11 +63,24 @@ def _canonical(object_id: str) -> bool:
                                     f"{evidence.MAX_SIDE} px on a side"}},
 )
 def get_snapshot(
-    site: SiteSlug, object_id: str, db: ReadDB, who: PrincipalDep, settings: SettingsDep,
+    site: SiteSlug, object_id: str, db: ReadDB, who: OptionalPrincipalDep,
+    settings: SettingsDep,
     session: str | None = Query(None, max_length=64,
                                 description="the best observation up to this session"),
+    expires: int | None = Query(None, ge=0, lt=2**62, description="of a signed link "
+                                "(events carry them): Unix seconds"),
+    sig: str | None = Query(None, max_length=128, description="of a signed link: opens "
+                            "the snapshot without a bearer token until `expires`"),
 ) -> Response:
-    visible_site(db, who, site)
+    if who is None:
+        if expires is None or sig is None or not LinkSigner.from_settings(settings).valid(
+                site, object_id, session, expires, sig):
+            raise unauthorized("send Authorization: Bearer <token>, or open a signed "
+                               "snapshot link that has not expired")
+        if sites.get(db, site) is None:
+            raise not_found(f"site {site!r}")
+    else:
+        visible_site(db, who, site)
     number = int(object_id) if _canonical(object_id) and len(object_id) < 10 else None
     if number is None or results.object_record(db, site, number) is None:
         raise not_found(f"object {object_id!r}")
