@@ -128,13 +128,17 @@ class ServiceSite:
 
 
 def _by_name(doc: Any, names: dict[str, str]) -> Any:
-    """The document with every session id replaced by the session's name."""
+    """The document with every session id replaced by the session's name, also inside
+    links (the evidence of a change names its session: ``…/snapshot?session=<id>``)."""
     if isinstance(doc, dict):
         return {k: _by_name(v, names) for k, v in doc.items()}
     if isinstance(doc, list):
         return [_by_name(v, names) for v in doc]
     if isinstance(doc, str):
-        return names.get(doc, doc)
+        if doc in names:
+            return names[doc]
+        head, found, tail = doc.rpartition("?session=")
+        return f"{head}?session={names.get(tail, tail)}" if found else doc
     return doc
 
 
