@@ -25,7 +25,18 @@ from rich.progress import (
 from rich.table import Table
 
 from app.cli_alarms import alarms_cli
-from app.cli_http import JsonOpt, SiteOpt, TokenOpt, UrlOpt, check, client_for, console, err
+from app.cli_http import (
+    JsonOpt,
+    SiteOpt,
+    TokenOpt,
+    UrlOpt,
+    call,
+    check,
+    client_for,
+    console,
+    err,
+    print_json,
+)
 from app.cli_webhooks import webhooks_cli
 from app.settings import Settings
 
@@ -285,9 +296,9 @@ def diff(
     as_json: JsonOpt = False,
 ) -> None:
     """What changed between two sessions."""
-    with client_for(url, token) as client:
-        doc = check(client.get(f"/api/v1/sites/{site}/diff", params={"from": from_, "to": to}))
-    print(json.dumps(doc, indent=2)) if as_json else _print_diff(doc)
+    doc = call(url, token, "GET", f"/api/v1/sites/{site}/diff",
+               params={"from": from_, "to": to})
+    print_json(doc) if as_json else _print_diff(doc)
 
 
 @cli.command()
@@ -300,9 +311,8 @@ def changes(
     as_json: JsonOpt = False,
 ) -> None:
     """What changed since a time."""
-    with client_for(url, token) as client:
-        doc = check(client.get(f"/api/v1/sites/{site}/changes", params={"since": since}))
-    print(json.dumps(doc, indent=2)) if as_json else _print_diff(doc)
+    doc = call(url, token, "GET", f"/api/v1/sites/{site}/changes", params={"since": since})
+    print_json(doc) if as_json else _print_diff(doc)
 
 
 def _database() -> Any:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from datetime import UTC, datetime
 from typing import Annotated, Any
 
@@ -16,9 +15,9 @@ from app.cli_http import (
     SiteOpt,
     TokenOpt,
     UrlOpt,
-    check,
-    client_for,
+    call,
     console,
+    print_json,
     short_time,
 )
 
@@ -36,10 +35,9 @@ def _coloured(word: str) -> str:
 def list_alarms(site: SiteOpt, url: UrlOpt = DEFAULT_URL, token: TokenOpt = None,
                 as_json: JsonOpt = False) -> None:
     """Every alarm of the site, with its status and what its answer found."""
-    with client_for(url, token) as client:
-        docs = check(client.get(f"/api/v1/sites/{site}/alarms"))
+    docs = call(url, token, "GET", f"/api/v1/sites/{site}/alarms")
     if as_json:
-        print(json.dumps(docs, indent=2))
+        print_json(docs)
         return
     table = Table(show_edge=False, header_style="bold", title=f"alarms of {site}")
     for column in ("id", "fired at", "source", "status", "missing", "new", "moved",
@@ -59,10 +57,9 @@ def show_alarm(alarm_id: Annotated[str, typer.Argument(help="alarm id")], site: 
                url: UrlOpt = DEFAULT_URL, token: TokenOpt = None,
                as_json: JsonOpt = False) -> None:
     """One alarm: its summary, then the answer's changes, most surprising first."""
-    with client_for(url, token) as client:
-        doc = check(client.get(f"/api/v1/sites/{site}/alarms/{alarm_id}"))
+    doc = call(url, token, "GET", f"/api/v1/sites/{site}/alarms/{alarm_id}")
     if as_json:
-        print(json.dumps(doc, indent=2))
+        print_json(doc)
         return
     _print_alarm(doc)
 
@@ -98,8 +95,7 @@ def raise_alarm(site: SiteOpt,
     """Record an alarm; the next patrol answers it."""
     when = fired_at or datetime.now(UTC).isoformat().replace("+00:00", "Z")
     body = {"fired_at": when, "source": source, **({"kind": kind} if kind else {})}
-    with client_for(url, token) as client:
-        doc = check(client.post(f"/api/v1/sites/{site}/alarms", json=body))["alarm"]
+    doc = call(url, token, "POST", f"/api/v1/sites/{site}/alarms", json=body)["alarm"]
     reference = (doc.get("reference_session") or {}).get("name", "none")
     console.print(f"alarm [bold]{doc['id']}[/] recorded ({doc['status']}); "
                   f"reference patrol: {escape(str(reference))}")

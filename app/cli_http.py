@@ -3,6 +3,7 @@ client, and problem documents printed as one readable line."""
 
 from __future__ import annotations
 
+import json
 from typing import Annotated, Any
 
 import httpx
@@ -38,6 +39,16 @@ def check(response: httpx.Response) -> Any:
     if response.status_code == 204 or not response.content:
         return None
     return response.json()
+
+
+def call(url: str, token: str | None, method: str, path: str, **kwargs: Any) -> Any:
+    """One request to the service: its JSON answer, or the problem printed and exit 1."""
+    with client_for(url, token) as client:
+        return check(client.request(method, path, **kwargs))
+
+
+def print_json(doc: Any) -> None:
+    print(json.dumps(doc, indent=2))
 
 
 def short_time(value: str | None) -> str:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from typing import Annotated
 
 import typer
@@ -15,9 +14,9 @@ from app.cli_http import (
     SiteOpt,
     TokenOpt,
     UrlOpt,
-    check,
-    client_for,
+    call,
     console,
+    print_json,
     short_time,
 )
 
@@ -35,8 +34,7 @@ def add(target: Annotated[str, typer.Argument(metavar="URL", help="receiver URL"
         url: UrlOpt = DEFAULT_URL, token: TokenOpt = None) -> None:
     """Subscribe a URL; prints the signing secret, which is shown only once."""
     body = {"url": target, **({"events": event} if event else {})}
-    with client_for(url, token) as client:
-        doc = check(client.post(f"/api/v1/sites/{site}/webhooks", json=body))
+    doc = call(url, token, "POST", f"/api/v1/sites/{site}/webhooks", json=body)
     console.print(f"subscription [bold]{doc['id']}[/] for {escape(doc['url'])} "
                   f"({', '.join(doc['events'] or ['all events'])})")
     console.print(f"signing secret (keep it, it is not shown again): [bold]{doc['secret']}[/]")
@@ -46,10 +44,9 @@ def add(target: Annotated[str, typer.Argument(metavar="URL", help="receiver URL"
 def list_hooks(site: SiteOpt, url: UrlOpt = DEFAULT_URL, token: TokenOpt = None,
                as_json: JsonOpt = False) -> None:
     """The site's subscriptions."""
-    with client_for(url, token) as client:
-        docs = check(client.get(f"/api/v1/sites/{site}/webhooks"))
+    docs = call(url, token, "GET", f"/api/v1/sites/{site}/webhooks")
     if as_json:
-        print(json.dumps(docs, indent=2))
+        print_json(docs)
         return
     table = Table(show_edge=False, header_style="bold", title=f"webhooks of {site}")
     for column in ("id", "url", "events", "enabled", "created"):
@@ -66,8 +63,7 @@ def list_hooks(site: SiteOpt, url: UrlOpt = DEFAULT_URL, token: TokenOpt = None,
 def rotate(webhook_id: HookArg, site: SiteOpt, url: UrlOpt = DEFAULT_URL,
            token: TokenOpt = None) -> None:
     """A new signing secret; the old one keeps signing too until the overlap ends."""
-    with client_for(url, token) as client:
-        doc = check(client.post(f"/api/v1/sites/{site}/webhooks/{webhook_id}/rotate"))
+    doc = call(url, token, "POST", f"/api/v1/sites/{site}/webhooks/{webhook_id}/rotate")
     console.print(f"new secret: [bold]{doc['secret']}[/] (the previous one also signs until "
                   f"{short_time(doc.get('previous_secret_until'))})")
 
@@ -76,8 +72,7 @@ def rotate(webhook_id: HookArg, site: SiteOpt, url: UrlOpt = DEFAULT_URL,
 def remove(webhook_id: HookArg, site: SiteOpt, url: UrlOpt = DEFAULT_URL,
            token: TokenOpt = None) -> None:
     """Delete a subscription and its pending deliveries."""
-    with client_for(url, token) as client:
-        check(client.delete(f"/api/v1/sites/{site}/webhooks/{webhook_id}"))
+    call(url, token, "DELETE", f"/api/v1/sites/{site}/webhooks/{webhook_id}")
     console.print(f"subscription {webhook_id} removed")
 
 
@@ -87,11 +82,10 @@ def deliveries(webhook_id: HookArg, site: SiteOpt,
                url: UrlOpt = DEFAULT_URL, token: TokenOpt = None,
                as_json: JsonOpt = False) -> None:
     """The delivery log: each event, its status and every attempt."""
-    with client_for(url, token) as client:
-        docs = check(client.get(f"/api/v1/sites/{site}/webhooks/{webhook_id}/deliveries",
-                                params={"limit": limit}))
+    docs = call(url, token, "GET", f"/api/v1/sites/{site}/webhooks/{webhook_id}/deliveries",
+                params={"limit": limit})
     if as_json:
-        print(json.dumps(docs, indent=2))
+        print_json(docs)
         return
     table = Table(show_edge=False, header_style="bold", title=f"deliveries of {webhook_id}")
     for column in ("delivery", "event", "type", "status", "attempts", "last", "next try"):
@@ -111,7 +105,6 @@ def replay(webhook_id: HookArg,
            delivery_id: Annotated[str, typer.Argument(help="delivery id")], site: SiteOpt,
            url: UrlOpt = DEFAULT_URL, token: TokenOpt = None) -> None:
     """Send a delivery again, with the same webhook-id."""
-    with client_for(url, token) as client:
-        doc = check(client.post(
-            f"/api/v1/sites/{site}/webhooks/{webhook_id}/deliveries/{delivery_id}/replay"))
+    doc = call(url, token, "POST",
+               f"/api/v1/sites/{site}/webhooks/{webhook_id}/deliveries/{delivery_id}/replay")
     console.print(f"delivery {doc['id']} queued again ({doc['event']['type']})")

@@ -3,8 +3,6 @@ markup: an IPv6 URL kept its address, and an alarm source with ``[/]`` crashed t
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Iterator
 from typing import Any
 
 import pytest
@@ -14,15 +12,8 @@ from app.cli_http import console
 
 
 def answering(monkeypatch: pytest.MonkeyPatch, module: Any, doc: Any) -> None:
-    @contextlib.contextmanager
-    def client(url: str, token: str | None) -> Iterator[Any]:
-        class Client:
-            def get(self, *args: Any, **kwargs: Any) -> Any:
-                return doc
-        yield Client()
-
-    monkeypatch.setattr(module, "client_for", client)
-    monkeypatch.setattr(module, "check", lambda answer: answer)
+    """The service's answer to the command's one request is ``doc``."""
+    monkeypatch.setattr(module, "call", lambda *args, **kwargs: doc)
 
 
 def printed(call: Any) -> str:

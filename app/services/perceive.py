@@ -42,16 +42,13 @@ from app.domain.geometry import rotations_from_quaternions
 from app.domain.labels import normalise_label
 from app.domain.lifting import LiftParams, lift_frame
 from app.perception.detector import Detection2D, Detector
+from app.perception.errors import ModelError
 from app.session_arrays import SessionArrays
 
 log = logging.getLogger(__name__)
 
 Progress = Callable[[float], None]
 DetectorSource = Callable[[], Detector | None]
-
-
-class PerceptionError(RuntimeError):
-    """A session cannot be perceived (no detector for frames that ask for one)."""
 
 
 @dataclass
@@ -127,7 +124,7 @@ def perceive_session(
     if asks.size:
         model = detector()
         if model is None:
-            raise PerceptionError(
+            raise ModelError(
                 f"{asks.size} frames ask for server-side detection, but no detector is "
                 "configured (OBJMAP_DETECTOR_MODEL)")
         sources: Iterator[bytes] = (blob(arrays.frame_rgb[i] or "") for i in asks.tolist())
