@@ -75,9 +75,11 @@ def job_doc(job: Job) -> dict[str, Any]:
 
 
 def _box(box: Box | None) -> dict[str, Any] | None:
+    """A box to 0.1 mm and 1e-4 rad, as ``objects_doc`` and the diff's other paths write it."""
     if box is None:
         return None
-    return {"position": list(box.position), "size": list(box.size), "yaw": box.yaw}
+    return {"position": [round(v, 4) for v in box.position],
+            "size": [round(v, 4) for v in box.size], "yaw": round(box.yaw, 4)}
 
 
 def change_doc(change: Change) -> dict[str, Any]:
@@ -113,8 +115,8 @@ _HALF_WAY = 1e-6  # |fraction - 0.5| of x * 1e4 below which numpy and round() ma
 _EXACT_BELOW = 1e9  # |x * 1e4| below which x * 1e4 is within _HALF_WAY / 16 of its exact value
 
 
-def round4(values: NDArray[np.float64]) -> list[float]:
-    """``[round(v, 4) for v in values]``, vectorised.
+def rounded4(values: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Each value as ``round(v, 4)`` gives it, vectorised, in an array of the same shape.
 
     ``round`` takes the decimal nearest to the exact value, numpy's ``rint(x * 1e4) / 1e4``
     the one nearest to the product rounded to a double; both then convert the decimal to
@@ -122,22 +124,29 @@ def round4(values: NDArray[np.float64]) -> list[float]:
     error of a half-way point (or is huge, or not finite): those few go through ``round``.
     """
     x = np.asarray(values, dtype=np.float64)
+    flat = x.ravel()
     with np.errstate(invalid="ignore", over="ignore"):
-        scaled = x * 1e4
-        out: list[float] = (np.rint(scaled) / 1e4).tolist()
+        scaled = flat * 1e4
+        out = np.rint(scaled) / 1e4
         sure = (np.abs(scaled) < _EXACT_BELOW) & (
             np.abs(scaled - np.floor(scaled) - 0.5) > _HALF_WAY)
     for i in np.flatnonzero(~sure).tolist():
-        out[i] = round(float(x[i]), 4)
-    return out
+        out[i] = round(float(flat[i]), 4)
+    return out.reshape(x.shape)
+
+
+def round4(values: NDArray[np.float64]) -> list[float]:
+    """``[round(v, 4) for v in values]``, vectorised (``rounded4``)."""
+    return rounded4(values).tolist()  # type: ignore[no-any-return]
 
 
 def _box_docs(state: MapState, rows: NDArray[np.int64]) -> list[dict[str, Any]]:
     """``_box`` of many rows: one ``tolist`` per column, then one dict per row."""
     return [
         {"position": p, "size": s, "yaw": y}
-        for p, s, y in zip(state.position[rows].tolist(), state.size[rows].tolist(),
-                           state.yaw[rows].tolist(), strict=True)
+        for p, s, y in zip(rounded4(state.position[rows]).tolist(),
+                           rounded4(state.size[rows]).tolist(),
+                           round4(state.yaw[rows]), strict=True)
     ]
 
 
@@ -269,8 +278,10 @@ def _json_labels(labels: NDArray[np.str_]) -> list[bytes]:
 
 
 def _json_boxes(state: MapState, rows: NDArray[np.int64]) -> tuple[list[bytes], ...]:
-    return (_json_rows(state.position[rows]), _json_rows(state.size[rows]),
-            _json_items(state.yaw[rows]))
+    """Position, size and yaw of each row to 0.1 mm / 1e-4 rad (``_box``): shorter
+    documents, and the precision the map has."""
+    return (_json_rows(rounded4(state.position[rows])), _json_rows(rounded4(state.size[rows])),
+            _json_items(rounded4(state.yaw[rows])))
 
 
 def _json_tails(key: bytes, numbers: NDArray[np.int64]) -> list[bytes]:

@@ -2,7 +2,8 @@
 
 ``_reference_diff`` and ``_reference_change_doc`` are the code of ``app.domain.diff.diff``
 and ``app.services.documents.change_doc`` before the diff went column-wise (one named
-tuple per change, then one dict per tuple), kept here verbatim as the specification. The
+tuple per change, then one dict per tuple), kept here as the specification (verbatim but
+for the boxes, rounded to 0.1 mm like the object list's since the documents grew). The
 new path must give the same document, byte for byte once serialised, on simulated
 histories (forward, backward, adjacent and far apart, with unobserved places) and on
 arbitrary map states (moves at the threshold, replacements, numbers that are not a common
@@ -171,9 +172,11 @@ def _link_replacements(changes: list[_Change], radius: float) -> list[_Change]:
 
 
 def _box_doc(box: _Box | None) -> dict[str, Any] | None:
+    """Boxes to 0.1 mm and 1e-4 rad (rounded since the documents grew evidence links)."""
     if box is None:
         return None
-    return {"position": list(box.position), "size": list(box.size), "yaw": box.yaw}
+    return {"position": [round(float(v), 4) for v in box.position],
+            "size": [round(float(v), 4) for v in box.size], "yaw": round(float(box.yaw), 4)}
 
 
 def _reference_evidence(change: _Change, site: str, from_id: str,
