@@ -312,6 +312,8 @@ def _integrate(o3d: Any, grid: Any, frame: DepthFrame, params: ReconstructionPar
 def _surface(o3d: Any, grid: Any, params: ReconstructionParams
              ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
     """The TSDF's zero-crossing points and unit normals, one per ``point_spacing``."""
+    if grid.hashmap().size() == 0:
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
     cloud = grid.extract_point_cloud(params.weight_threshold)
     if cloud.is_empty():
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
