@@ -35,6 +35,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from app.domain.geometric_objects import UNKNOWN_LABEL
 from app.domain.map_state import MapState, ObjectState
 
 FloatArray = NDArray[np.float64]
@@ -182,7 +183,8 @@ def diff_rows(
     missing = present_before & (state_after == ObjectState.INACTIVE)
     if observed_in_to is not None:
         missing |= present_before & ~in_after & np.asarray(observed_in_to, dtype=bool)
-    unobserved = present_before & ~active & ~missing
+    # latent geometry (``geometric_objects``) is not reported until it is gone or moves
+    unobserved = present_before & ~active & ~missing & ~_latent(before)
     new = (ac.state == ObjectState.ACTIVE) & ac.present & ~known_before
 
     rows_missing = np.flatnonzero(missing)
@@ -221,6 +223,14 @@ def diff_rows(
             "unchanged": int(np.count_nonzero(unchanged)),
         },
     )
+
+
+def _latent(state: MapState) -> BoolArray:
+    """``geometric_objects.is_latent``, testing labels only where no hit was counted."""
+    out: BoolArray = np.asarray(state.total_hits == 0, dtype=bool)
+    rows = np.flatnonzero(out)
+    out[rows] = state.label[rows] == UNKNOWN_LABEL
+    return out
 
 
 def _link_replacements(

@@ -16,7 +16,8 @@
    co-visibility, occlusion by boxes that arrived this session; where the frame has a
    depth image, ``depth_visibility``'s test of what stands in front) and that the detector,
    calibrated on the objects it did find this session, would most probably have seen
-   (``detection_rate``).
+   (``detection_rate``). Objects labelled ``unknown`` are left to the geometric step
+   (``geometric_objects``): the detector cannot see them.
 5. Re-identify moves (seed 001, cases 2 and 3): an unmatched accepted session object and
    an unmatched map object of the same label and similar box extents are one object that
    moved. Candidates are the objects whose place this session observed empty and the
@@ -37,6 +38,7 @@ from scipy.spatial import cKDTree
 
 from app.domain.depth_visibility import observe_with_depth
 from app.domain.detection_rate import DetectionRateParams, calibrate, miss_probability
+from app.domain.geometric_objects import UNKNOWN_LABEL
 from app.domain.geometry import ball_pairs, extents_similar, points_in_boxes
 from app.domain.map_state import MAX_OBSERVERS, MapState, ObjectState, merge_observers
 from app.domain.observations import SessionObservations
@@ -379,6 +381,9 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
     observed = (views >= params.min_expected_frames - 1e-9) & (
         miss <= params.max_miss_probability
     )
+    # class-agnostic objects are expected by geometry, not by the detector
+    # (``geometric_objects``): the labelled update leaves them unknown
+    observed &= state.label != UNKNOWN_LABEL
     return _SessionView(
         session, tracks, alignment, accepted, t_match, m_match, t_other, m_other,
         expected, observed,

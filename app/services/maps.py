@@ -13,6 +13,7 @@ from sqlalchemy.orm import Session
 
 from app.db import results, sessions
 from app.db.models import DetectionRecord, FrameRecord
+from app.domain.geometric_objects import is_latent
 from app.errors import not_found
 from app.services.documents import objects_doc, parse_object_id, session_ref
 
@@ -28,7 +29,8 @@ def _objects_after(db: Session, latest: str | None, present: bool | None,
     state = results.snapshot(db, latest) if latest else None
     if state is None:
         return []
-    mask = np.ones(len(state), bool)
+    # latent geometry is not an object yet (app.domain.geometric_objects)
+    mask = ~is_latent(state)
     if present is not None:
         mask &= state.present == present
     if label is not None:

@@ -21,6 +21,7 @@ from app.db import jobs, results, sessions, sites
 from app.db.database import Database
 from app.db.models import SessionRecord
 from app.domain.diff import diff
+from app.domain.geometric_objects import is_latent
 from app.domain.map_state import MapState
 from app.domain.map_update import MapParams, apply_session
 from app.domain.movability import ClassMovability, movability
@@ -121,7 +122,7 @@ def process_site(
         attributed[~np.isnan(arrays.det_center[:, 0])] = update.detection_object
         pending.append(_Applied(
             seq, record, previous, state, update.state, attributed,
-            movability(update.state.label, update.state.probability),
+            _movability(update.state),
             evidence.of_session(arrays, attributed),
         ))
         seq += 1
@@ -134,6 +135,12 @@ def process_site(
     if pending:
         _write(database, site_id, pending, move_threshold, notify)
     return Outcome(replayed=len(todo) - len(failed), failed=failed, from_seq=k)
+
+
+def _movability(state: MapState) -> list[ClassMovability]:
+    """Seed 003 eq. 6 over the map's objects (latent geometry is not an object yet)."""
+    real = ~is_latent(state)
+    return movability(state.label[real], state.probability[real])
 
 
 def fail_session(database: Database, site_id: str, session_id: str, error: str) -> None:

@@ -1,0 +1,149 @@
+"""Class-agnostic geometric objects in the map (app.domain.geometric_objects)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import pytest
+
+from app.domain.diff import diff
+from app.domain.geometric_objects import (
+    UNKNOWN_LABEL,
+    GeometricBoxes,
+    GeometricEvidence,
+    apply_geometry,
+    is_latent,
+    lies_on,
+    points_inside,
+)
+from app.domain.map_state import MAX_OBSERVERS, MapState, ObjectState
+
+
+@dataclass(frozen=True)
+class Surface:
+    points: np.ndarray
+
+
+def boxes(*rows: tuple[list[float], list[float]]) -> GeometricBoxes:
+    if not rows:
+        return GeometricBoxes.empty()
+    return GeometricBoxes(np.array([r[0] for r in rows], float),
+                          np.array([r[1] for r in rows], float), np.zeros(len(rows)))
+
+
+def cube_points(center: list[float], size: float, n: int = 400) -> np.ndarray:
+    rng = np.random.default_rng(0)
+    return (np.asarray(center) + rng.uniform(-size / 2, size / 2, (n, 3))).astype(np.float32)
+
+
+def evidence(new: GeometricBoxes | None = None, missing: GeometricBoxes | None = None,
+             segments: GeometricBoxes | None = None, moves: list[tuple[int, int]] = (),
+             points: np.ndarray | None = None) -> GeometricEvidence:
+    return GeometricEvidence(
+        new=new or GeometricBoxes.empty(), missing=missing or GeometricBoxes.empty(),
+        segments=segments or GeometricBoxes.empty(),
+        moves=np.array(moves, np.int64).reshape(-1, 2),
+        surface=Surface(points if points is not None else np.zeros((0, 3), np.float32)))
+
+
+def one_object(label: str, center: list[float], size: list[float], hits: int = 3,
+               state: ObjectState = ObjectState.ACTIVE, probability: float = 0.6) -> MapState:
+    return MapState(
+        number=np.array([1]), label=np.array([label]), position=np.array([center], float),
+        size=np.array([size], float), yaw=np.zeros(1), probability=np.array([probability]),
+        state=np.array([state], np.int8), present=np.array([True]),
+        observers=np.full((1, MAX_OBSERVERS, 3), np.nan), expected=np.zeros(1, np.int64),
+        hits=np.array([hits]), confidence=np.array([0.9]), moved=np.zeros(1, bool),
+        total_hits=np.array([hits]), departures=np.zeros(1, np.int64), next_number=2)
+
+
+def test_a_new_cluster_on_nothing_is_a_new_unknown_object() -> None:
+    before = MapState.empty()
+    out = apply_geometry(before, before, evidence(new=boxes(([1.0, 2.0, 0.8], [0.1, 0.1, 0.2]))))
+    state = out.state
+    assert state.label.tolist() == [UNKNOWN_LABEL]
+    assert state.state.tolist() == [ObjectState.ACTIVE]
+    assert state.probability[0] == pytest.approx(0.4)  # seed 003 eq. 1 with c = 0.8
+    d = diff(before, state)
+    assert d.counts["new"] == 1 and d.changes[0].label == UNKNOWN_LABEL
+
+
+def test_segments_are_latent_silent_until_a_missing_cluster_lies_on_them() -> None:
+    empty = MapState.empty()
+    seg = boxes(([1.0, 2.0, 0.8], [0.1, 0.1, 0.2]))
+    first = apply_geometry(empty, empty, evidence(segments=seg)).state
+    assert is_latent(first).tolist() == [True]
+    assert first.state.tolist() == [ObjectState.UNKNOWN]
+    assert sum(diff(empty, first).counts.values()) == 0
+
+    # the next session: still there (points inside): stays latent, nothing reported
+    still = apply_geometry(first, first, evidence(
+        segments=seg, points=cube_points([1.0, 2.0, 0.8], 0.08))).state
+    assert len(still) == 1 and still.state.tolist() == [ObjectState.UNKNOWN]
+    assert diff(first, still).counts == {"new": 0, "missing": 0, "moved": 0,
+                                          "unobserved": 0, "unchanged": 0}
+
+    # then gone: a verified missing cluster on it
+    gone = apply_geometry(still, still, evidence(
+        missing=boxes(([1.01, 2.0, 0.79], [0.09, 0.1, 0.18])))).state
+    d = diff(still, gone)
+    assert d.counts["missing"] == 1 and d.changes[0].label == UNKNOWN_LABEL
+    assert gone.state.tolist() == [ObjectState.INACTIVE] and not gone.present[0]
+
+
+def test_an_unknown_object_is_active_where_its_box_is_filled_and_unknown_otherwise() -> None:
+    obj = one_object(UNKNOWN_LABEL, [0.0, 0.0, 0.5], [0.2, 0.2, 0.2], hits=1, probability=0.4)
+    # what apply_session leaves: the detector cannot see it, so it is unknown
+    after = replace(obj, state=np.array([ObjectState.UNKNOWN], np.int8))
+    filled = apply_geometry(obj, after, evidence(points=cube_points([0.0, 0.0, 0.5], 0.18)))
+    assert filled.state.state.tolist() == [ObjectState.ACTIVE]
+    assert filled.state.probability[0] == pytest.approx((0.8 + 0.05 + 0.4) / 2)  # eq. 3
+    # nothing inside (not looked at, or no verified miss): unknown, p unchanged, never missing
+    empty = apply_geometry(obj, after, evidence())
+    assert empty.state.state.tolist() == [ObjectState.UNKNOWN]
+    assert empty.state.probability[0] == pytest.approx(0.4)
+    assert diff(obj, empty.state).counts["missing"] == 0
+
+
+def test_a_missing_and_a_new_cluster_of_one_shape_are_a_move() -> None:
+    obj = one_object(UNKNOWN_LABEL, [0.0, 0.0, 0.5], [0.2, 0.2, 0.2], hits=0, probability=0.4)
+    ev = evidence(missing=boxes(([0.0, 0.0, 0.5], [0.2, 0.2, 0.2])),
+                  new=boxes(([2.0, 1.0, 0.5], [0.2, 0.2, 0.2])), moves=[(0, 0)])
+    out = apply_geometry(obj, obj, ev)
+    assert len(out.state) == 1 and out.moved.tolist() == [1]
+    d = diff(obj, out.state)
+    assert d.counts["moved"] == 1 and d.counts["new"] == 0 and d.counts["missing"] == 0
+    assert out.state.position[0].tolist() == [2.0, 1.0, 0.5]
+
+
+def test_clusters_on_labelled_objects_confirm_them() -> None:
+    before = MapState.empty()
+    cup = replace(one_object("cup", [1.0, 1.0, 0.8], [0.08, 0.08, 0.1], probability=0.35),
+                  confidence=np.array([0.7]))
+    out = apply_geometry(before, cup, evidence(new=boxes(([1.01, 1.0, 0.8], [0.08, 0.08, 0.1]))))
+    assert len(out.state) == 1 and out.confirmed_new.tolist() == [1]
+    assert out.state.confidence[0] == pytest.approx(1 - 0.3 * 0.2)
+    assert out.state.probability[0] == pytest.approx(0.5 * (1 - 0.3 * 0.2))  # eq. 1, raised
+
+    missed = replace(cup, state=np.array([ObjectState.INACTIVE], np.int8),
+                     present=np.array([False]))
+    out = apply_geometry(cup, missed, evidence(missing=boxes(([1.0, 1.0, 0.8], [0.1] * 3))))
+    assert out.confirmed_missing.tolist() == [1] and out.unattributed_missing == 0
+
+
+def test_missing_geometry_that_lies_on_nothing_is_counted() -> None:
+    empty = MapState.empty()
+    out = apply_geometry(empty, empty, evidence(missing=boxes(([0.0, 0.0, 0.5], [0.1] * 3))))
+    assert out.unattributed_missing == 1 and len(out.state) == 0
+
+
+def test_lies_on_and_points_inside() -> None:
+    on = lies_on(np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]), np.full((2, 3), 0.1),
+                 np.array([[0.04, 0.0, 0.0]]), np.array([[0.05, 0.05, 0.05]]), np.zeros(1),
+                 0.05)
+    assert on.tolist() == [[True], [False]]
+    pts = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -0.095], [0.3, 0.0, 0.0]], np.float32)
+    # the bottom 2 cm of the box do not count (the table under the object)
+    assert points_inside(pts, np.zeros((1, 3)), np.full((1, 3), 0.2), np.zeros(1),
+                         0.02).tolist() == [1]
