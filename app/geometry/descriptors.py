@@ -67,7 +67,7 @@ def describe(
     pts = pts.reshape(-1, 3)
     if len(pts) < 4:
         raise ValueError(f"a descriptor needs at least 4 points, got {len(pts)}")
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts - pts.mean(axis=0)))
     cloud = cloud.voxel_down_sample(params.voxel)
     cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(params.normal_radius, 30))
     xyz = np.asarray(cloud.points)
