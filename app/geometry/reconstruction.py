@@ -197,9 +197,10 @@ def ray_cells(frame: DepthFrame, params: ReconstructionParams) -> tuple[KeyArray
     end = origin + z[:, None] * direction
     length = z * np.linalg.norm(direction, axis=1)     # metres from camera to the reading
     unit = direction / (length / z)[:, None]
-    # a dense box of cells over the frame's rays (they span at most 2 × depth_max per axis)
-    low = np.floor(np.minimum(origin, end.min(axis=0)) / cell).astype(np.int64)
-    shape = np.floor(np.maximum(origin, end.max(axis=0)) / cell).astype(np.int64) - low + 1
+    # a dense box of cells over the frame's rays (they span at most 2 × depth_max per
+    # axis), one cell wider on every side than their bounds so that rounding stays inside
+    low = np.floor(np.minimum(origin, end.min(axis=0)) / cell).astype(np.int64) - 1
+    shape = np.floor(np.maximum(origin, end.max(axis=0)) / cell).astype(np.int64) - low + 2
     # ray r samples k = 0 .. n_r - 1 cells along it, stopping a cell short of its reading
     count = np.maximum(np.ceil(length / cell).astype(np.int64) - 1, 0)
     ray = np.repeat(np.arange(z.size), count)
@@ -214,9 +215,8 @@ def ray_cells(frame: DepthFrame, params: ReconstructionParams) -> tuple[KeyArray
 def _mark(local: NDArray[np.int32], shape: NDArray[np.int64], low: NDArray[np.int64]
           ) -> KeyArray:
     """Sorted unique keys of cells given by indices (N, 3) local to a box of ``shape``
-    cells starting at cell ``low``: marked in a dense boolean box (no sort); row-major
-    order over (x, y, z) is the key order."""
-    np.clip(local, 0, (shape - 1).astype(np.int32), out=local)
+    cells starting at cell ``low`` (all inside it): marked in a dense boolean box (no
+    sort); row-major order over (x, y, z) is the key order."""
     sx, sy, sz = (int(n) for n in shape)
     mark = np.zeros(sx * sy * sz, bool)
     index = local[:, 0].astype(np.int64) * (sy * sz) + local[:, 1] * sz + local[:, 2]
@@ -226,29 +226,26 @@ def _mark(local: NDArray[np.int32], shape: NDArray[np.int64], low: NDArray[np.in
     cells = np.stack([flat // yz, (flat // shape[2]) % shape[1], flat % shape[2]], axis=1)
     shifted = cells + low + _OFFSET
     if shifted.size and (shifted.min() < 0 or shifted.max() > _MASK):
-        raise ValueError(f"cell index out of the ±2^20 key range (cell {shape} m)")
+        raise ValueError("cell index out of the ±2^20 key range")
     return (shifted[:, 0] << (2 * _BITS)) | (shifted[:, 1] << _BITS) | shifted[:, 2]
 
 
 class _KeySet:
-    """Sorted unique int64 keys accumulated in chunks, merged every ``every`` additions
-    (a bounded buffer instead of one np.union1d per frame)."""
+    """A growing set of int64 keys kept as one sorted unique array: each frame's sorted
+    unique keys are looked up (binary search) and only the new ones inserted, so a frame
+    costs a lookup and a copy, never a re-sort of the whole set."""
 
-    def __init__(self, every: int = 16) -> None:
-        self._merged = np.zeros(0, np.int64)
-        self._pending: list[KeyArray] = []
-        self._every = every
+    def __init__(self) -> None:
+        self.keys = np.zeros(0, np.int64)
 
-    def add(self, keys: KeyArray) -> None:
-        self._pending.append(keys)
-        if len(self._pending) >= self._every:
-            self.merged()
-
-    def merged(self) -> KeyArray:
-        if self._pending:
-            self._merged = np.unique(np.concatenate([self._merged, *self._pending]))
-            self._pending = []
-        return self._merged
+    def add(self, fresh: KeyArray) -> None:
+        """Add sorted unique ``fresh`` keys."""
+        at = np.searchsorted(self.keys, fresh)
+        known = np.zeros(fresh.size, bool)
+        if self.keys.size:
+            known = self.keys[np.minimum(at, self.keys.size - 1)] == fresh
+        if not known.all():
+            self.keys = np.insert(self.keys, at[~known], fresh[~known])
 
 
 def reconstruct(
@@ -282,12 +279,12 @@ def reconstruct(
             progress(min(1.0, (index + 1) / total))
     points, normals = _surface(o3d, grid, params) if integrated else (
         np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32))
-    occupied_keys = occupied.merged()
+    occupied_keys = occupied.keys
     if progress is not None:
         progress(1.0)
     return Reconstruction(
         points=points, normals=normals, observed_cell=params.observed_cell,
-        observed=np.union1d(free.merged(), occupied_keys), occupied=occupied_keys,
+        observed=np.union1d(free.keys, occupied_keys), occupied=occupied_keys,
         frames=integrated,
     )
 
@@ -314,7 +311,13 @@ def _surface(o3d: Any, grid: Any, params: ReconstructionParams
     """The TSDF's zero-crossing points and unit normals, one per ``point_spacing``."""
     if grid.hashmap().size() == 0:
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
-    cloud = grid.extract_point_cloud(params.weight_threshold)
+    try:
+        cloud = grid.extract_point_cloud(params.weight_threshold)
+    except RuntimeError as error:
+        # open3d 0.20 fails instead of returning an empty cloud when no voxel passes
+        if "shape {0}" not in str(error):
+            raise
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
     if cloud.is_empty():
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
     cloud = cloud.voxel_down_sample(params.point_spacing or params.voxel_size)

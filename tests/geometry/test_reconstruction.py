@@ -200,3 +200,10 @@ def test_an_empty_session_is_an_empty_reconstruction() -> None:
     rec = reconstruct(iter(()), PARAMS)
     assert rec.frames == 0 and len(rec) == 0 and rec.observed.size == 0
     assert Reconstruction.from_bytes(rec.to_bytes()).frames == 0
+
+
+def test_surfaces_seen_too_few_times_give_no_points(scene: Scene) -> None:
+    """One frame gives each voxel a weight of 1, under the threshold of 2: no points (and
+    no error from open3d), but the observed space is there."""
+    rec = reconstruct(frames(scene, poses(1)), PARAMS)
+    assert rec.frames == 1 and len(rec) == 0 and rec.observed.size > 0
