@@ -207,3 +207,28 @@ def test_surfaces_seen_too_few_times_give_no_points(scene: Scene) -> None:
     no error from open3d), but the observed space is there."""
     rec = reconstruct(frames(scene, poses(1)), PARAMS)
     assert rec.frames == 1 and len(rec) == 0 and rec.observed.size > 0
+
+
+@pytest.mark.parametrize(("error", "names"), [
+    (ImportError("No module named 'open3d'"), ("open3d-cpu", "libusb-1.0-0")),
+    (OSError("libusb-1.0.so.0: cannot open shared object file"), ("libusb-1.0-0",)),
+])
+def test_a_missing_open3d_says_what_to_install(
+    monkeypatch: pytest.MonkeyPatch, error: Exception, names: tuple[str, ...],
+) -> None:
+    import builtins
+
+    from app.geometry.open3d_import import GeometryUnavailable, open3d
+
+    real_import = builtins.__import__
+
+    def failing(name: str, *args: object, **kwargs: object) -> object:
+        if name == "open3d":
+            raise error
+        return real_import(name, *args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(builtins, "__import__", failing)
+    with pytest.raises(GeometryUnavailable) as raised:
+        open3d.__wrapped__()
+    assert all(name in str(raised.value) for name in names)
+    assert isinstance(raised.value, RuntimeError)
