@@ -10,7 +10,11 @@ that ``register`` against a second patrol (started elsewhere on the loop) must u
 Accuracy is the distance of the corrected session's points to the true surfaces.
 
 ``python -m app.bench_geometry`` prints the 300-frame figure and the voxel-size /
-frame-stride sweep.
+frame-stride sweep. Measured on the shared 2-core machine (load ≈ 4): 300 frames at 2 cm
+reconstruct in 11.2 s (27 frames/s) and register in 0.2 s, mean error 3.2 mm (95 %:
+7 mm); at 3 cm 9.1 s, 4.1 mm (10 mm). Sweep over 100 frames: 1 cm 13.0 s but no more
+accurate (2.9 mm, 95 %: 10 mm; its 4 cm truncation is within the far readings' noise),
+stride 2 and 3 at 2 cm 4.5 s and 3.4 s against 5.4 s, 2.9 and 3.1 mm against 2.8 mm.
 """
 
 from __future__ import annotations
@@ -71,7 +75,7 @@ def _timed_reconstruct(patrol: _Patrol, params: ReconstructionParams) -> tuple[A
     return rec, time.perf_counter() - start - patrol.seconds
 
 
-def bench_geometry(frames: int = GOAL_FRAMES, voxel_size: float = 0.03,
+def bench_geometry(frames: int = GOAL_FRAMES, voxel_size: float = 0.02,
                    frame_stride: int = 1) -> dict[str, float | int | bool]:
     """Reconstruct a ``frames``-frame patrol of the room and register it to a second
     patrol: seconds (rendering excluded), points, frames per second, the registration's

@@ -54,9 +54,11 @@ class DepthFrame:
 class ReconstructionParams:
     """TSDF and observed-space settings.
 
-    ``voxel_size`` 3 cm and ``frame_stride`` 1 keep a 300-frame patrol of a 5 m room
-    within 30 s on 2 cores (``app.bench_geometry``; 2 cm costs about twice as much for a
-    few millimetres of accuracy). The truncation is ``trunc_voxel_multiplier`` voxels.
+    ``voxel_size`` 2 cm and ``frame_stride`` 1 reconstruct a 300-frame 640 × 480 patrol of
+    a 5 m room in about 11 s on 2 cores (``app.bench_geometry``, goal 30 s; 3 cm: 9 s and
+    a quarter less accurate). The truncation is ``trunc_voxel_multiplier`` voxels (4: 8 cm
+    at 2 cm; open3d's default of 8 blurred thin geometry and corners, doubling the 95th
+    percentile error in the benchmark room).
     Surface points are those voxels' zero crossings seen with at least
     ``weight_threshold`` frames of weight, then voxel-downsampled to one point per
     ``point_spacing`` (default: the voxel size, which is the TSDF's resolution anyway).
@@ -64,7 +66,7 @@ class ReconstructionParams:
     ``observed_pixel_stride``-th pixel (in both image directions).
     """
 
-    voxel_size: float = 0.03
+    voxel_size: float = 0.02
     block_resolution: int = 8
     block_count: int = 20_000
     trunc_voxel_multiplier: float = 4.0
