@@ -153,7 +153,7 @@ def back_project(depth: NDArray[Any], camera: Pinhole, camera2map: FloatArray,
     return local @ pose[:3, :3].T + pose[:3, 3]
 
 
-def support_height(points: NDArray[np.floating[Any]], xy: Sequence[float],
+def support_height(points: NDArray[np.floating[Any]], xy: Sequence[float] | FloatArray,
                    radius: float = 0.08, bin_size: float = 0.01, min_points: int = 30
                    ) -> float:
     """The height (map z) of the horizontal surface under map position ``xy``: the
@@ -171,7 +171,7 @@ def support_height(points: NDArray[np.floating[Any]], xy: Sequence[float],
     return float(np.median(z[np.abs(slices - densest) <= 1]))
 
 
-def upright_pose(mesh: Any, xy: Sequence[float], height: float, yaw: float = 0.0
+def upright_pose(mesh: Any, xy: Sequence[float] | FloatArray, height: float, yaw: float = 0.0
                  ) -> FloatArray:
     """object2map (4, 4) standing ``mesh`` (its +z up, as YCB's reoriented meshes) on the
     plane z = ``height``: turned by ``yaw`` about z, the centre of its footprint's
@@ -188,8 +188,8 @@ def upright_pose(mesh: Any, xy: Sequence[float], height: float, yaw: float = 0.0
 
 
 def place_on_support(mesh: Any, depth: NDArray[Any], camera: Pinhole, camera2map: FloatArray,
-                     xy: Sequence[float], yaw: float = 0.0, depth_scale: float = 1000.0,
-                     radius: float = 0.08) -> FloatArray:
+                     xy: Sequence[float] | FloatArray, yaw: float = 0.0,
+                     depth_scale: float = 1000.0, radius: float = 0.08) -> FloatArray:
     """object2map (4, 4) standing ``mesh`` upright at map ``xy`` on the horizontal surface
     that ``depth`` (seen from ``camera2map``) shows there (``support_height``)."""
     points = back_project(depth, camera, camera2map, depth_scale)
