@@ -32,6 +32,11 @@ class Settings(BaseSettings):
     # the map update's occlusion test from the depth grids of RGB-D sessions; off by
     # default: on sim-public's L2 bundle it gave one false `missing` (see the README)
     depth_visibility: bool = False
+    # the geometric step of RGB-D sessions (issue 4: open3d TSDF, ICP, seed 004 change
+    # detection): class-agnostic `unknown` changes; skipped with a warning without open3d
+    geometry: bool = True
+    geometry_voxel_size: float = Field(0.015, gt=0.004, le=0.2)
+    geometry_frame_stride: int = Field(1, ge=1)
     mqtt_url: str | None = None
     mqtt_topic_prefix: str = "objmap"
     mqtt_discovery_prefix: str = "homeassistant"

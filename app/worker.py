@@ -30,7 +30,8 @@ from app.domain.lifting import LiftParams
 from app.domain.map_update import MapParams
 from app.notify.events import EventSettings
 from app.perception.detector import Detector, shared_detector
-from app.services import perceive
+from app.services import geometry, perceive
+from app.services.geometry import GeometryRunner
 from app.services.processing import fail_session, process_site
 from app.settings import Settings
 
@@ -151,9 +152,13 @@ class Worker:
 
         try:
             perceived = self._perceive(site_id, progress)
+            shaped = self._reconstruct(site_id, progress)
+            runner = (GeometryRunner(self.database, self.blobs, self._geometry_settings())
+                      if self.settings.geometry else None)
             outcome = process_site(self.database, site_id, self.params, progress,
                                    EventSettings.from_settings(self.settings),
-                                   blobs=self.blobs if self.settings.depth_visibility else None)
+                                   blobs=self.blobs if self.settings.depth_visibility else None,
+                                   geometry=runner)
         except Exception as exc:
             log.exception("processing site %s failed (job %s)", site_id, job_id)
             with self.database.writing() as db:
@@ -165,9 +170,14 @@ class Worker:
                                   "from_seq": outcome.from_seq}
         if perceived:
             result["perception"] = perceived
-            warnings = [w for p in perceived.values() for w in p["warnings"]]
-            if warnings:
-                result["warnings"] = warnings
+        if shaped:
+            result["reconstruction"] = shaped
+        if outcome.geometry:
+            result["geometry"] = outcome.geometry
+        warnings = [w for part in (perceived, shaped, outcome.geometry)
+                    for p in part.values() for w in p.get("warnings", [])]
+        if warnings:
+            result["warnings"] = warnings
         with self.database.writing() as db:
             # jobs whose sessions were already stored by an earlier run end here
             jobs.finish(db, jobs.running_for(db, site_id, self.name), jobs.SUCCEEDED,
@@ -197,6 +207,20 @@ class Worker:
                 fail_session(self.database, site_id, record.id,
                              f"{type(exc).__name__}: {exc}")
         return out
+
+    def _geometry_settings(self) -> geometry.GeometrySettings:
+        return geometry.GeometrySettings(voxel_size=self.settings.geometry_voxel_size,
+                                         frame_stride=self.settings.geometry_frame_stride)
+
+    def _reconstruct(self, site_id: str, progress: Callable[[float], None]
+                     ) -> dict[str, dict[str, Any]]:
+        """Reconstruct the site's new RGB-D sessions (once each), with per-frame progress."""
+        if not self.settings.geometry:
+            return {}
+        step = self._geometry_settings()
+        return {record.id: geometry.reconstruct_session(self.database, self.blobs, record,
+                                                        step, progress)
+                for record in geometry.pending(self.database, site_id)}
 
     def run_forever(self) -> None:
         self.recover()

@@ -7,12 +7,14 @@ from __future__ import annotations
 import io
 import json
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from PIL import Image
 from scipy.spatial.transform import Rotation
 
 from tests.conftest import ADMIN_HEADERS, migrated_database, serve, shared_data, wait_for_job
@@ -22,9 +24,21 @@ CAMERA = {"width": 640, "height": 480, "fx": 585.0, "fy": 585.0, "cx": 320.0, "c
           "depth_scale": 1000.0, "min_range": 0.3, "max_range": 4.0}
 
 
-def kitchen_bundle(root: Path, parity: int, hour: int, detect: bool) -> bytes:
+DepthEdit = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+def png16(depth: np.ndarray) -> bytes:
+    """A 16-bit single-channel PNG of ``depth`` (uint16)."""
+    buffer = io.BytesIO()
+    Image.fromarray(np.asarray(depth, np.uint16)).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def kitchen_bundle(root: Path, parity: int, hour: int, detect: bool,
+                   edit_depth: DepthEdit | None = None) -> bytes:
     """A bundle of the frames of ``parity`` (0 even, 1 odd); with ``detect``, frames send
-    rgb and ask the server to detect, else they carry the given 2D boxes."""
+    rgb and ask the server to detect, else they carry the given 2D boxes. ``edit_depth``
+    (depth uint16 mm, camera2map) -> depth changes each depth image (an inserted object)."""
     given = json.loads((root / "detections_yolox_nano.json").read_text())["frames"]
     to_map = world2map(np.loadtxt(root / "gravity-direction.txt"))
     names = sorted(given)[parity::2]
@@ -41,7 +55,11 @@ def kitchen_bundle(root: Path, parity: int, hour: int, detect: bool) -> bytes:
                          "orientation": Rotation.from_matrix(u @ vt).as_quat().tolist()},
                 "depth": f"depth/{name}.png",
             }
-            archive.write(root / f"{name}.depth.png", frame["depth"])
+            if edit_depth is None:
+                archive.write(root / f"{name}.depth.png", frame["depth"])
+            else:
+                depth = np.asarray(Image.open(root / f"{name}.depth.png"))
+                archive.writestr(frame["depth"], png16(edit_depth(depth, camera2map)))
             if detect:
                 frame["rgb"] = f"rgb/{name}.jpg"
                 archive.write(root / f"{name}.color.jpg", frame["rgb"])

@@ -11,6 +11,7 @@ from typing import Any
 from sqlalchemy import insert, select
 from sqlalchemy.orm import Session
 
+from app.db import geometry
 from app.db.models import SessionFile, SessionPerception
 
 KINDS = ("rgb", "depth", "cloud", "other")
@@ -45,7 +46,7 @@ def referenced_digests(db: Session) -> set[str]:
     files = set(db.scalars(select(SessionFile.sha256).distinct()))
     grids = db.scalars(select(SessionPerception.depth_grids_sha256)
                        .where(SessionPerception.depth_grids_sha256.is_not(None)))
-    return files | {g for g in grids if g is not None}
+    return files | {g for g in grids if g is not None} | geometry.referenced_digests(db)
 
 
 def perception(db: Session, session_id: str) -> SessionPerception | None:

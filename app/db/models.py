@@ -165,6 +165,26 @@ class SessionPerception(Base):
     summary: Mapped[dict[str, Any]]
 
 
+class SessionGeometry(Base):
+    """The worker's geometric step of a session (derived, issue 4): its reconstruction
+    (an ``.npz`` blob, done once; None when it has no usable depth or open3d is missing)
+    and, once processed, its changes against ``reference_id`` / ``previous_id`` (another
+    blob, recomputed only when a late upload changes those sessions)."""
+
+    __tablename__ = "session_geometry"
+
+    session_id: Mapped[str] = mapped_column(
+        ForeignKey("sessions.id", ondelete="CASCADE"), primary_key=True
+    )
+    reconstructed_at: Mapped[datetime]
+    reconstruction_sha256: Mapped[str | None] = mapped_column(String(64))
+    summary: Mapped[dict[str, Any]]
+    reference_id: Mapped[str | None] = mapped_column(String(32))
+    previous_id: Mapped[str | None] = mapped_column(String(32))
+    changes_sha256: Mapped[str | None] = mapped_column(String(64))
+    changes: Mapped[dict[str, Any] | None]
+
+
 class SessionResult(Base):
     """The map after a session (derived): a columnar snapshot, so a diff is a lookup."""
 

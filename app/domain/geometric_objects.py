@@ -216,9 +216,18 @@ def apply_geometry(
     on_unknown = lies_on(ev.missing.center, ev.missing.size, s.position[unknown],
                          s.size[unknown], s.yaw[unknown], params.margin)
     gone_rows: list[int] = []
+    silent_rows: list[int] = []
     attributed: BoolArray = np.asarray(on_unknown.any(axis=1), dtype=bool)
     for k in np.flatnonzero(attributed).tolist():
-        gone_rows.extend(unknown[on_unknown[k]].tolist())
+        # one missing thing: the nearest object it lies on is reported gone; latent
+        # fragments of the same thing go silently, reported objects are gone too
+        rows = unknown[on_unknown[k]]
+        nearest = int(rows[np.argmin(np.linalg.norm(
+            s.position[rows] - ev.missing.center[k], axis=1))])
+        gone_rows.append(nearest)
+        for row in rows.tolist():
+            if row != nearest:
+                (silent_rows if s.total_hits[row] == 0 else gone_rows).append(row)
     gone_set = sorted(set(gone_rows))
     new_used = np.zeros(len(ev.new), bool)
     moved_rows: list[int] = []
@@ -245,9 +254,11 @@ def apply_geometry(
     probability[gone] = not_seen(probability[gone], params.xi)
     obj_state[gone] = ObjectState.INACTIVE
     present[gone] = False
+    silent = np.array(sorted(set(silent_rows) - set(gone_set) - set(moved_rows)), np.int64)
+    present[silent] = False
 
     # the other unknown objects: still there when the session's surface fills their box
-    rest = np.setdiff1d(unknown, np.concatenate([gone, np.array(moved_rows, np.int64)]))
+    rest = np.setdiff1d(unknown, np.concatenate([gone, silent, np.array(moved_rows, np.int64)]))
     inside = points_inside(ev.surface.points, s.position[rest], s.size[rest], s.yaw[rest],
                            params.clearance)
     there = rest[inside >= params.min_points]
@@ -274,9 +285,11 @@ def apply_geometry(
     confirmed_missing = np.unique(missed_l[on_missed.any(axis=0)])
     unattributed = int(np.count_nonzero(~attributed & ~on_missed.any(axis=1)))
 
-    # new clusters on nothing the session saw: new unknown objects
-    on_present = lies_on(ev.new.center, ev.new.size, position[present], size[present],
-                         yaw[present], params.margin).any(axis=1)
+    # new clusters on no object: new unknown objects (latent geometry is no object: the
+    # cluster is verified new geometry, whatever stood near it before)
+    shown_now = present & ~((s.label == UNKNOWN_LABEL) & (total_hits == 0))
+    on_present = lies_on(ev.new.center, ev.new.size, position[shown_now], size[shown_now],
+                         yaw[shown_now], params.margin).any(axis=1)
     new_rows = np.flatnonzero(~new_used & ~on_present & ~on_seen.any(axis=1))
     updated = replace(
         s, probability=probability, state=obj_state, present=present, position=position,

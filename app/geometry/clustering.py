@@ -136,6 +136,7 @@ class PlaneParams:
     max_height: float = 0.5
     cell: float = 0.05
     closing_cells: int = 2
+    seed: int = 0
 
 
 def gravity_aligned_box(points: NDArray[np.floating]) -> tuple[FloatArray, FloatArray, float]:
@@ -234,6 +235,9 @@ def supporting_planes(
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(pts) < params.min_inliers:
         return []
+    # RANSAC draws from open3d's global generator: seeded, the same cloud always gives
+    # the same planes, so the map stays a function of the session log
+    o3d.utility.random.seed(params.seed)
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     grid = np.asarray(cloud.voxel_down_sample(params.voxel).points)
     cos_max = np.cos(np.radians(params.angle_threshold_deg))

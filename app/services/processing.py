@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -21,13 +22,14 @@ from app.db import jobs, results, sessions, sites
 from app.db.database import Database
 from app.db.models import SessionRecord
 from app.domain.diff import diff
-from app.domain.geometric_objects import is_latent
+from app.domain.geometric_objects import apply_geometry, is_latent
 from app.domain.map_state import MapState
 from app.domain.map_update import MapParams, apply_session
 from app.domain.movability import ClassMovability, movability
 from app.notify.events import EventSettings
 from app.services import alarms, events, evidence
 from app.services.documents import diff_doc
+from app.services.geometry import GeometryRunner
 from app.services.perceive import load_grids
 
 log = logging.getLogger(__name__)
@@ -43,6 +45,7 @@ class Outcome:
     replayed: int
     failed: list[str]
     from_seq: int
+    geometry: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
 def _first_stale(order: list[SessionRecord], done: dict[str, int]) -> int:
@@ -71,13 +74,15 @@ def process_site(
     progress: Progress | None = None,
     notify: EventSettings | None = None,
     blobs: BlobStore | None = None,
+    geometry: GeometryRunner | None = None,
 ) -> Outcome:
     """Recompute the site's map from the first stale session on. Caller holds the site lock.
 
     Sessions whose job finishes here emit ``session.processed`` (and ``changes.detected``);
     sessions only recomputed after a late upload do not emit again. With ``blobs``, the
     depth grids that the perceive step stored (app.services.perceive) make the update's
-    visibility occlusion-aware.
+    visibility occlusion-aware. With ``geometry``, reconstructed sessions get the
+    geometric step (app.services.geometry): class-agnostic changes, labelled ``unknown``.
     """
     params = params or MapParams()
     notify = notify or EventSettings()
@@ -102,6 +107,8 @@ def process_site(
         sessions.set_status(db, [s.id for s in order[k:] if s.id in done], "queued")
 
     todo = order[k:]
+    if geometry is not None:
+        geometry.load(order)
     failed: list[str] = []
     pending: list[_Applied] = []
     seq = k
@@ -112,6 +119,7 @@ def process_site(
         try:
             grids = load_grids(database, blobs, record.id) if blobs is not None else None
             update = apply_session(state, arrays.observations(grids), params)
+            after = _with_geometry(geometry, order, k + n, state, update.state)
         except Exception as exc:  # a bad session must not block its site forever
             log.exception("session %s failed", record.id)
             fail_session(database, site_id, record.id, f"{type(exc).__name__}: {exc}")
@@ -121,12 +129,11 @@ def process_site(
         attributed = np.zeros(arrays.n_detections, np.int64)
         attributed[~np.isnan(arrays.det_center[:, 0])] = update.detection_object
         pending.append(_Applied(
-            seq, record, previous, state, update.state, attributed,
-            _movability(update.state),
+            seq, record, previous, state, after, attributed, _movability(after),
             evidence.of_session(arrays, attributed),
         ))
         seq += 1
-        state, previous = update.state, record
+        state, previous = after, record
         if len(pending) >= CHUNK_SESSIONS:
             _write(database, site_id, pending, move_threshold, notify)
             pending = []
@@ -134,7 +141,25 @@ def process_site(
             progress((n + 1) / len(todo))
     if pending:
         _write(database, site_id, pending, move_threshold, notify)
-    return Outcome(replayed=len(todo) - len(failed), failed=failed, from_seq=k)
+    return Outcome(replayed=len(todo) - len(failed), failed=failed, from_seq=k,
+                   geometry=geometry.summaries if geometry is not None else {})
+
+
+def _with_geometry(geometry: GeometryRunner | None, order: list[SessionRecord], i: int,
+                   before: MapState, after: MapState) -> MapState:
+    """``after`` with the geometric evidence of ``order[i]``, when it has some. A failure
+    of the geometric step is a warning of the session, not a failure of it."""
+    if geometry is None:
+        return after
+    try:
+        found = geometry.evidence(order, i)
+    except Exception as exc:
+        log.exception("geometric step of session %s failed", order[i].id)
+        geometry.summaries[order[i].id] = {
+            "warnings": [f"geometric step failed ({type(exc).__name__}: {exc}); "
+                         "no geometric changes"]}
+        return after
+    return after if found is None else apply_geometry(before, after, found).state
 
 
 def _movability(state: MapState) -> list[ClassMovability]:

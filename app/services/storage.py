@@ -28,7 +28,7 @@ from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 
 from app.blobs import BlobStore
-from app.db import files, jobs
+from app.db import files, geometry, jobs
 from app.db.database import Database
 from app.db.ids import utcnow
 from app.db.models import Job, SessionFile, SessionPerception, SessionRecord
@@ -97,13 +97,18 @@ class SessionBusy(RuntimeError):
 
 def _digests(db: Session, record: SessionRecord) -> dict[str, float]:
     """The session's blobs, each with when this session last wrote it (its upload; the
-    perceive step for the depth grids)."""
+    perceive step for the depth grids, the geometric step for its blobs)."""
     uploaded = record.uploaded_at.timestamp()
     out = {d: uploaded for d in db.scalars(
         select(SessionFile.sha256).where(SessionFile.session_id == record.id))}
     perception = db.get(SessionPerception, record.id)
     if perception is not None and perception.depth_grids_sha256:
         out[perception.depth_grids_sha256] = perception.perceived_at.timestamp()
+    shape = geometry.get(db, record.id)
+    if shape is not None and shape.reconstruction_sha256:
+        out[shape.reconstruction_sha256] = shape.reconstructed_at.timestamp()
+    if shape is not None and shape.changes_sha256:
+        out[shape.changes_sha256] = time.time()  # only this record points at it
     return out
 
 

@@ -147,3 +147,15 @@ def test_lies_on_and_points_inside() -> None:
     # the bottom 2 cm of the box do not count (the table under the object)
     assert points_inside(pts, np.zeros((1, 3)), np.full((1, 3), 0.2), np.zeros(1),
                          0.02).tolist() == [1]
+
+
+def test_a_new_cluster_next_to_latent_geometry_is_still_new() -> None:
+    # the table's clutter was latent geometry; a bottle put among it is a new object
+    clutter = one_object(UNKNOWN_LABEL, [0.0, 0.0, 0.8], [0.5, 0.4, 0.1], hits=0,
+                         state=ObjectState.UNKNOWN, probability=0.4)
+    out = apply_geometry(clutter, clutter, evidence(
+        new=boxes(([0.1, 0.05, 0.85], [0.08, 0.08, 0.18])),
+        points=cube_points([0.0, 0.0, 0.8], 0.09)))
+    assert out.new_unknown.tolist() == [2]
+    d = diff(clutter, out.state)
+    assert d.counts["new"] == 1 and d.counts["missing"] == 0

@@ -1,0 +1,209 @@
+"""The worker's geometric step (issue 4, DESIGN.md step 9).
+
+1. **Reconstruct** (once per session, before the map update, like the perceive step):
+   the session's depth frames, streamed one at a time from the blob store, fused with
+   their poses into a surface cloud and a record of the space observed
+   (``app.geometry.reconstruction``), stored as one blob with its ``session_geometry``
+   row. Without open3d, or without depth, the row says so and the session has no
+   geometric step.
+2. **Compare** (in the map update, in time order): ``GeometryRunner`` registers each
+   reconstructed session to the site's reference (its first reconstructed session) and
+   compares it with the previous reconstructed session (``app.geometry.session_changes``).
+   The result depends only on those three sessions; it is stored, and a replay reuses it
+   unless a late upload changed the reference or the previous session. The map update
+   then applies it (``app.domain.geometric_objects.apply_geometry``).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import OrderedDict
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from app.blobs import BlobStore
+from app.db import files, geometry, sessions
+from app.db.database import Database
+from app.db.ids import utcnow
+from app.db.models import SessionRecord
+from app.domain.geometric_objects import GeometricEvidence
+from app.domain.geometry import rotations_from_quaternions
+from app.domain.lifting import depth_in_metres
+from app.geometry.open3d_import import GeometryUnavailable
+from app.services.perceive import needs_perception, read_depth
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[float], None]
+
+
+@dataclass(frozen=True)
+class GeometrySettings:
+    """The step's settings (``OBJMAP_GEOMETRY*``): on or off, TSDF voxel and frame stride."""
+
+    enabled: bool = True
+    voxel_size: float = 0.015
+    frame_stride: int = 1
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def pending(database: Database, site_id: str) -> list[SessionRecord]:
+    """The site's queued bundle sessions with depth and no reconstruction yet."""
+    with database.reading() as db:
+        todo = [r for r in sessions.in_time_order(db, site_id, statuses=("queued",))
+                if needs_perception(r)]
+        done = geometry.of_sessions(db, [r.id for r in todo])
+        return [r for r in todo if r.id not in done]
+
+
+def reconstruct_session(database: Database, blobs: BlobStore, record: SessionRecord,
+                        settings: GeometrySettings, progress: Progress | None = None
+                        ) -> dict[str, Any]:
+    """Fuse the session's depth frames (bounded memory: one image at a time); store the
+    reconstruction and return the summary recorded with it."""
+    from app.geometry.reconstruction import DepthFrame, ReconstructionParams, reconstruct
+
+    with database.reading() as db:
+        arrays = sessions.load_arrays(db, record)
+        stored = files.of_session(db, record.id)
+    with_depth = [i for i, p in enumerate(arrays.frame_depth) if p is not None]
+    summary: dict[str, Any] = {"frames_with_depth": len(with_depth), "warnings": []}
+    digest = None
+    if with_depth:
+        rotations = rotations_from_quaternions(arrays.frame_orientation[with_depth])
+
+        def frames() -> Iterator[DepthFrame]:
+            for k, i in enumerate(with_depth):
+                camera = arrays.cameras[int(arrays.frame_camera[i])]
+                pose = np.eye(4)
+                pose[:3, :3] = rotations[k]
+                pose[:3, 3] = arrays.frame_position[i]
+                raw = read_depth(blobs.path(stored[arrays.frame_depth[i] or ""].sha256)
+                                 .read_bytes())
+                yield DepthFrame(depth_in_metres(raw, camera.depth_scale), camera.fx,
+                                 camera.fy, camera.cx, camera.cy, pose)
+
+        started = time.perf_counter()
+        try:
+            rec = reconstruct(frames(), ReconstructionParams(
+                voxel_size=settings.voxel_size, frame_stride=settings.frame_stride),
+                progress, total=len(with_depth))
+        except GeometryUnavailable as error:
+            summary["warnings"].append(f"no geometric step: {error}")
+        except Exception as error:  # the labelled map goes on without it
+            log.exception("reconstructing session %s failed", record.id)
+            summary["warnings"].append(
+                f"reconstruction failed ({type(error).__name__}: {error}): no geometric step")
+        else:
+            digest = blobs.put_bytes(rec.to_bytes())
+            summary.update(points=len(rec), frames_integrated=rec.frames,
+                           seconds=round(time.perf_counter() - started, 3))
+    else:
+        summary["note"] = "no depth frames: no geometric step"
+    with database.writing() as db:
+        geometry.add_reconstruction(db, record.id, utcnow(), digest, summary)
+    log.info("reconstructed session %s: %s", record.id, summary)
+    return summary
+
+
+@dataclass
+class _Row:
+    """What the runner needs of a ``SessionGeometry`` row (kept current as it writes)."""
+
+    reconstruction_sha256: str
+    reference_id: str | None
+    previous_id: str | None
+    changes_sha256: str | None
+
+
+class GeometryRunner:
+    """The compare step for ``process_site``: the evidence of each session in time order.
+
+    ``evidence(order, i)`` is called for the sessions in order; it loads or computes the
+    session's changes (see the module docstring) and keeps the few reconstructions it
+    needs next in memory.
+    """
+
+    def __init__(self, database: Database, blobs: BlobStore,
+                 settings: GeometrySettings | None = None) -> None:
+        self.database, self.blobs = database, blobs
+        self.settings = settings or GeometrySettings()
+        self._rows: dict[str, Any] = {}
+        self._recs: OrderedDict[str, Any] = OrderedDict()
+        self._changes: dict[str, Any] = {}
+        self.summaries: dict[str, dict[str, Any]] = {}
+
+    def load(self, order: list[SessionRecord]) -> None:
+        """Read the records of the sessions about to be applied (once per run)."""
+        with self.database.reading() as db:
+            self._rows = {
+                sid: _Row(row.reconstruction_sha256, row.reference_id, row.previous_id,
+                          row.changes_sha256)
+                for sid, row in geometry.of_sessions(db, [r.id for r in order]).items()
+                if row.reconstruction_sha256}
+
+    def _reconstruction(self, session_id: str) -> Any:
+        from app.geometry.reconstruction import Reconstruction
+
+        if session_id not in self._recs:
+            digest = self._rows[session_id].reconstruction_sha256
+            self._recs[session_id] = Reconstruction.from_bytes(
+                self.blobs.path(digest).read_bytes())
+            while len(self._recs) > 3:
+                self._recs.popitem(last=False)
+        return self._recs[session_id]
+
+    def _stored_changes(self, session_id: str) -> Any:
+        from app.geometry.session_changes import SessionChanges
+
+        if session_id not in self._changes:
+            row = self._rows[session_id]
+            self._changes[session_id] = SessionChanges.from_bytes(
+                self.blobs.path(row.changes_sha256).read_bytes())
+        return self._changes[session_id]
+
+    def evidence(self, order: list[SessionRecord], i: int) -> GeometricEvidence | None:
+        """The geometric evidence of ``order[i]``, or None (no reconstruction, or no
+        usable registration: its warnings are in ``summaries``)."""
+        from app.geometry.session_changes import StepParams, session_changes
+
+        record = order[i]
+        if record.id not in self._rows:
+            return None
+        earlier = [r.id for r in order[:i] if r.id in self._rows]
+        reference_id = earlier[0] if earlier else None
+        previous_id = None
+        for sid in reversed(earlier):
+            if self._registered(sid):
+                previous_id = sid
+                break
+        row = self._rows[record.id]
+        if (row.changes_sha256 is not None and row.reference_id == reference_id
+                and row.previous_id == previous_id):
+            changes = self._stored_changes(record.id)
+        else:
+            reference = self._reconstruction(reference_id) if reference_id else None
+            previous = self._reconstruction(previous_id) if previous_id else None
+            transform = self._stored_changes(previous_id).transform if previous_id else None
+            changes = session_changes(self._reconstruction(record.id), reference, previous,
+                                      transform, StepParams(voxel=self.settings.voxel_size))
+            digest = self.blobs.put_bytes(changes.to_bytes())
+            with self.database.writing() as db:
+                geometry.set_changes(db, record.id, reference_id, previous_id, digest,
+                                     changes.summary())
+            row.reference_id, row.previous_id = reference_id, previous_id
+            row.changes_sha256 = digest
+            self._changes[record.id] = changes
+        self.summaries[record.id] = changes.summary()
+        return changes.evidence(self._reconstruction(record.id))  # type: ignore[no-any-return]
+
+    def _registered(self, session_id: str) -> bool:
+        """Whether an earlier session's changes were computed with a usable registration."""
+        row = self._rows[session_id]
+        if row.changes_sha256 is None:
+            return False
+        return bool(self._stored_changes(session_id).registered)
