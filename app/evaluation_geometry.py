@@ -28,17 +28,16 @@ is counted as ``unseen``, not as a target. A detected point within ``TOLERANCE``
 ground-truth point of the same direction (new / missing) is correct, and a ground-truth
 point within ``TOLERANCE`` of a detected point is recalled.
 
-Parameters: the change thresholds of ``ChangeParams`` are seed 004's values at its 1 cm
-reconstruction; at another voxel size the distances (d, the clustering distance, the
-verification overlap distance) are scaled to ``DISTANCE_VOXELS`` voxels and the minimum
-cluster size to the same surface area (``change_params``).
+Parameters: the service's (``session_changes.scaled_changes``: seed 004's Table II values
+at its 1 cm reconstruction, the clustering distance and the smallest cluster scaled to the
+voxel size), and the service's free-space test (``session_changes.SeenThrough``).
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -68,6 +67,7 @@ from app.geometry.reconstruction import (
 from app.geometry.registration import register, transformed
 from app.geometry.room import CAMERA as ROOM_CAMERA
 from app.geometry.room import Room, patrol_poses
+from app.geometry.session_changes import SeenThrough, scaled_changes
 from app.simulator.depth import kinect_noise
 
 FloatArray = NDArray[np.float64]
@@ -79,7 +79,6 @@ TOLERANCE = 0.02
 MIN_VIEWS = 2
 VIEW_TOLERANCE = 0.02
 SAMPLE_SPACING = 0.004
-DISTANCE_VOXELS = 1.5
 KITCHEN_CAMERA = Pinhole(640, 480, 585.0, 585.0, 320.0, 240.0)
 # the shipped semi-synthetic frame's mustard bottle (tests/geometry/test_insertion.py),
 # and a spot on the kitchen floor that six odd frames see
@@ -121,20 +120,8 @@ class Detections:
 
 
 def change_params(voxel: float) -> ChangeParams:
-    """``ChangeParams`` with its distances at ``DISTANCE_VOXELS`` voxels (seed 004's
-    d = 0.014 m is 1.4 of its 1 cm voxels) and its minimum cluster size scaled to the same
-    area at ``voxel`` spacing."""
-    base = ChangeParams()
-    if abs(voxel - 0.01) < 1e-9:
-        return base
-    d = DISTANCE_VOXELS * voxel
-    area = (0.01 / voxel) ** 2
-    return replace(
-        base, d=d,
-        clusters=replace(base.clusters, eps=d,
-                         min_points=max(10, round(base.clusters.min_points * area))),
-        verification=replace(base.verification, overlap_distance=d),
-    )
+    """The service's parameters at ``voxel`` (``session_changes.scaled_changes``)."""
+    return scaled_changes(voxel)
 
 
 def surface_samples(mesh: Any, object2map: FloatArray, rng: np.random.Generator,
@@ -368,9 +355,9 @@ def _ycb(shared: Path, name: str) -> Path:
 
 def run_pipeline(reference: Reconstruction, session: Reconstruction, params: ChangeParams
                  ) -> Detections:
-    """The project's step: ``find_changes`` of the registered session against the
-    reference (new and missing)."""
-    changes = find_changes(session, reference, params)
+    """The project's step as the service runs it: ``find_changes`` of the registered
+    session against the reference where the other saw through (``SeenThrough``)."""
+    changes = find_changes(SeenThrough(session), SeenThrough(reference), params)
     return Detections([c.points for c in changes.new], [c.points for c in changes.missing])
 
 
@@ -471,7 +458,7 @@ def evaluate_pair(pair: Pair, params: ChangeParams) -> list[Row]:
 
 
 def evaluate_geometry(shared: Path, seeds: Sequence[int] = (0, 1, 2), quick: bool = False,
-                      voxel: float = 0.02, frames: int = 60) -> list[Row]:
+                      voxel: float = 0.015, frames: int = 60) -> list[Row]:
     """Rows (one per scene and method) for the rendered rooms of ``seeds`` (``frames``
     per patrol) and the kitchen pairs. ``quick``: the first seed only, half the frames,
     and the kitchen without the floor object."""
