@@ -23,9 +23,11 @@ from __future__ import annotations
 
 import io
 import logging
+import tempfile
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -134,7 +136,7 @@ def perceive_session(
     detect_s = time.perf_counter() - started
 
     # lift frame by frame, one depth image in memory at a time
-    grids: list[DepthGrid | None] = [None] * n
+    grids = _GridStack(n)
     lifted_rows: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
     new_rows: list[dict[str, Any]] = []
     next_idx = arrays.n_detections
@@ -148,7 +150,7 @@ def perceive_session(
         camera = arrays.cameras[int(arrays.frame_camera[i])]
         if has_depth[i]:
             depth = read_depth(blob(arrays.frame_depth[i] or ""))
-            grids[i] = DepthGrid.from_image(depth, camera.depth_scale)
+            grids.put(i, DepthGrid.from_image(depth, camera.depth_scale))
             boxes = [arrays.det_bbox[k] for k in frame.rows] + [d.bbox for d in frame.new]
             conf = ([float(arrays.det_confidence[k]) for k in frame.rows]
                     + [d.confidence for d in frame.new])
@@ -185,12 +187,7 @@ def perceive_session(
             progress((step + 1) / max(n, 1))
             last_report = time.monotonic()
 
-    digest = None
-    if depth_frames:
-        stack = DepthGrids.stack(grids)
-        buffer = io.BytesIO()
-        np.savez_compressed(buffer, depth=stack.depth, cell=np.array(stack.cell))
-        digest = blobs.put_bytes(buffer.getvalue())
+    digest = grids.store(blobs) if depth_frames else None
     summary = {
         "frames": n,
         "frames_with_depth": len(depth_frames),
@@ -221,6 +218,39 @@ def perceive_session(
         files.add_perception(db, record.id, utcnow(), digest, summary)
     log.info("perceived session %s: %s", record.id, summary)
     return summary
+
+
+class _GridStack:
+    """The session's depth grids, written into one (F, GH, GW) array as frames come (no
+    list of grids and no stacked copy: a bundle of thousands of frames holds one array),
+    stored as an ``.npz`` blob through a temporary file (not a second copy in memory)."""
+
+    def __init__(self, frames: int) -> None:
+        self.frames = frames
+        self.depth: np.ndarray | None = None
+        self.cell: int | None = None
+
+    def put(self, i: int, grid: DepthGrid) -> None:
+        h, w = grid.depth.shape
+        if self.depth is None:
+            self.depth = np.full((self.frames, h, w), np.nan, np.float16)
+            self.cell = grid.cell
+        elif grid.cell != self.cell:
+            raise ValueError(f"depth grids of different cells: {self.cell}, {grid.cell}")
+        if h > self.depth.shape[1] or w > self.depth.shape[2]:  # a larger camera
+            grown = np.full((self.frames, max(h, self.depth.shape[1]),
+                             max(w, self.depth.shape[2])), np.nan, np.float16)
+            grown[:, :self.depth.shape[1], :self.depth.shape[2]] = self.depth
+            self.depth = grown
+        self.depth[i, :h, :w] = grid.depth
+
+    def store(self, blobs: BlobStore) -> str:
+        assert self.depth is not None and self.cell is not None
+        blobs.temp.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=blobs.temp) as folder:
+            path = Path(folder) / "grids.npz"
+            np.savez_compressed(path, depth=self.depth, cell=np.array(self.cell))
+            return blobs.put_file(path)
 
 
 def _num(value: Any) -> float | None:
