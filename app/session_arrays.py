@@ -19,7 +19,12 @@ IntArray = NDArray[np.int64]
 
 @dataclass(frozen=True)
 class SessionArrays:
-    """Columns of one session: frames (F rows) and detections (N rows)."""
+    """Columns of one session: frames (F rows) and detections (N rows).
+
+    ``det_partial`` (N,) marks lifted boxes that are not a measurement of the whole
+    object (set by the worker's perceive step, ``Detections.partial``); None when no box
+    is partial (uploaded ``box3d``).
+    """
 
     camera_names: tuple[str, ...]
     cameras: tuple[Camera, ...]
@@ -38,6 +43,7 @@ class SessionArrays:
     det_center: FloatArray
     det_size: FloatArray
     det_yaw: FloatArray
+    det_partial: NDArray[np.bool_] | None = None
 
     @property
     def n_frames(self) -> int:
@@ -63,6 +69,7 @@ class SessionArrays:
             camera2map[:, :3, 3] = self.frame_position[kept]
         has_box = ~np.isnan(self.det_center[:, 0]) if self.n_detections else np.zeros(0, bool)
         labels = np.asarray(self.det_label, dtype=str) if self.n_detections else np.zeros(0, "U1")
+        partial = None if self.det_partial is None else self.det_partial[has_box]
         detections = Detections(
             frame=renumber[self.det_frame[has_box]],
             label=labels[has_box],
@@ -70,6 +77,7 @@ class SessionArrays:
             center=self.det_center[has_box],
             size=self.det_size[has_box],
             yaw=self.det_yaw[has_box],
+            partial=partial,
         )
         return SessionObservations(
             cameras=self.cameras,

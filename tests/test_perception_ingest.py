@@ -16,7 +16,7 @@ from app.db.models import DetectionRecord, SessionPerception
 from app.evaluation_run import evaluate_scenario
 from tests.conftest import ADMIN_HEADERS, shared_data, wait_for_job
 
-L2_GAP = 0.22  # measured: box3d 0.951, L2 0.765; issue 3 asks for 0.05 (see the README)
+L2_GAP = 0.01  # measured: box3d 0.951, L2 0.951 (0.765 before partial detections); issue 3: 0.05
 
 
 def test_l2_bundle_is_lifted_once_and_processed(client: TestClient) -> None:
@@ -34,10 +34,18 @@ def test_l2_bundle_is_lifted_once_and_processed(client: TestClient) -> None:
         stored = files.of_session(db, session_id)
         lifted = db.scalar(select(func.count()).select_from(DetectionRecord).where(
             DetectionRecord.session_id == session_id, DetectionRecord.lifted))
+        partial = db.scalar(select(func.count()).select_from(DetectionRecord).where(
+            DetectionRecord.session_id == session_id, DetectionRecord.partial))
+        unlifted_flags = db.scalar(select(func.count()).select_from(DetectionRecord).where(
+            DetectionRecord.session_id == session_id, ~DetectionRecord.lifted,
+            DetectionRecord.partial.is_not(None)))
         perception = db.get(SessionPerception, session_id)
     assert sum(f.kind == "depth" for f in stored.values()) == 169
     assert perception is not None and perception.depth_grids_sha256 is not None
     assert perception.summary["lifted"] == lifted and lifted > 50
+    # boxes cut by the image border or implausible for their label are stored partial
+    assert perception.summary["partial"] == partial and 0 < partial < lifted // 2
+    assert unlifted_flags == 0
     objects = client.get("/api/v1/sites/home/objects", headers=ADMIN_HEADERS).json()
     assert len(objects) > 10
     assert client.get(f"/api/v1/jobs/{job['id']}", headers=ADMIN_HEADERS).json()[

@@ -131,9 +131,12 @@ class DetectionRecord(Base):
     yaw: Mapped[float | None] = mapped_column(Float)
     # derived by the worker's perceive step (app.services.perceive), never by an upload:
     # ``source`` "upload" or "detector" (server-side detection); ``lifted`` when the box
-    # columns were lifted from the 2D box and the depth image
+    # columns were lifted from the 2D box and the depth image; ``partial`` (lifted rows,
+    # else NULL) when that box is not a measurement of the whole object (cut by the image
+    # border, mostly hidden, of an implausible size): it confirms an object, never places one
     source: Mapped[str] = mapped_column(String(16), server_default="upload")
     lifted: Mapped[bool] = mapped_column(Boolean, server_default=sa_false())
+    partial: Mapped[bool | None] = mapped_column(Boolean)
 
 
 class SessionFile(Base):

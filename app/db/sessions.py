@@ -176,13 +176,15 @@ def load_arrays(db: Session, record: SessionRecord) -> SessionArrays:
             DetectionRecord.v_max,
             DetectionRecord.cx, DetectionRecord.cy, DetectionRecord.cz,
             DetectionRecord.sx, DetectionRecord.sy, DetectionRecord.sz, DetectionRecord.yaw,
+            DetectionRecord.partial,
         )
         .where(DetectionRecord.session_id == record.id)
         .order_by(DetectionRecord.idx)
     ).all()
     f = np.array([(r[0], r[2], r[3], r[4], r[5], r[6], r[7], r[8]) for r in frames],
                  dtype=np.float64).reshape(-1, 8)
-    d = np.array([r[3:] for r in dets], dtype=np.float64).reshape(-1, 12)
+    d = np.array([r[3:15] for r in dets], dtype=np.float64).reshape(-1, 12)
+    partial = np.array([bool(r[15]) for r in dets], dtype=np.bool_)
     return SessionArrays(
         camera_names=names,
         cameras=cameras,
@@ -201,4 +203,5 @@ def load_arrays(db: Session, record: SessionRecord) -> SessionArrays:
         det_center=d[:, 5:8].copy(),
         det_size=d[:, 8:11].copy(),
         det_yaw=d[:, 11].copy(),
+        det_partial=partial if partial.any() else None,
     )

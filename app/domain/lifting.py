@@ -196,9 +196,16 @@ class LiftedBoxes:
 
     @property
     def usable(self) -> BoolArray:
-        """Rows whose box may place an object, (N,): lifted, and not a partial view
-        without a prior box (cut by the image border, or a label without a prior)."""
-        out: BoolArray = self.lifted & (~self.partial | (self.status == PRIOR))
+        """Rows whose box may place an object, (N,): lifted, not cut by the image border,
+        and not a partial view without a prior box (a label without a prior).
+
+        A box cut by the border measures the visible part: its centre is off towards
+        the image (on sim-public public-a's L2 bundle, a refrigerator cut at the top
+        lifted 0.3 m low and aside, a table seen from its corner 0.6 m off). Such a row
+        may confirm an object seen whole before, not place one (the worker stores it as
+        ``partial``, ``tracking`` and ``map_update``)."""
+        out: BoolArray = self.lifted & ~self.truncated & (
+            ~self.partial | (self.status == PRIOR))
         return out
 
     @classmethod

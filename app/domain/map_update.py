@@ -11,6 +11,11 @@
    object inside its merge gate. An object missed in an earlier session that is found
    again at its place comes back. A box of similar extents and another label at the
    place of an unclaimed map object is that object under another name (label confusion).
+   A session object made of partial detections only (``Tracks.partial``: boxes lifted
+   from a view cut by the image border, mostly hidden, or of an implausible size) is
+   treated like an unaccepted one, and when it matches it takes the map object's box:
+   it confirms the object, its box does not say where the object is (so it is never
+   a new object nor a move either).
 4. Find the expected map objects (seed 003 section V-A): those whose place the session
    observed in at least ``min_expected_frames`` views (``visibility``: frustum, range,
    co-visibility, occlusion by boxes that arrived this session; where the frame has a
@@ -292,11 +297,15 @@ class _SessionView:
 def _view(state: MapState, session: SessionObservations, params: MapParams) -> _SessionView:
     """Track, register, accept, match at the same place and find the expected objects."""
     tracks = track(session.detections, params.alpha)
+    partial = session.detections.partial
+    # partial tracks' boxes are no evidence of where the session's frame is
     alignment = estimate_alignment(
-        tracks, state.position, state.label, state.present.astype(np.float64),
-        params.registration,
+        replace(tracks, hits=np.where(tracks.partial, 0, tracks.hits)), state.position,
+        state.label, state.present.astype(np.float64), params.registration,
     )
     session, tracks = align_session(session, tracks, alignment)
+    if partial is not None:
+        session = replace(session, detections=replace(session.detections, partial=partial))
     frames, det = session.frames, session.detections
     n_map, n_trk = len(state), len(tracks)
     track_owner = -np.arange(1, n_trk + 1, dtype=np.int64)
@@ -338,19 +347,35 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
     inside = points_in_boxes(tracks.center[ti], state.position[mi], state.size[mi], state.yaw[mi])
     tight = inside | (dist <= influence_radius(state.size[mi], params.alpha))
     # an accepted track matches within the place gate; an unaccepted one (weak evidence)
-    # only confirms a present object within its merge gate
+    # only confirms a present object within its merge gate; a partial one, a piece of
+    # the object whose centre is off, confirms a present object that its box meets
+    placing = accepted & ~tracks.partial
+    footprint = tracks.size[ti, :2].max(axis=1)
+    meets = points_in_boxes(
+        tracks.center[ti], state.position[mi],
+        state.size[mi] + np.stack([footprint, footprint, tracks.size[ti, 2]], axis=1),
+        state.yaw[mi],
+    )
     gate = np.where(
-        accepted[ti], tight | (dist <= place_reach[mi]), tight & state.present[mi]
+        placing[ti], tight | (dist <= place_reach[mi]),
+        (tight | (tracks.partial[ti] & meets)) & state.present[mi],
     )
     ti, mi, dist = ti[gate], mi[gate], dist[gate]
     # a present object at its place beats a remembered absent one
     cost = dist + np.where(state.present[mi], 0.0, 0.05)
     t_same, m_same = assign_sparse(ti, mi, cost, n_trk, n_map)
     t_other, m_other = _match_other_label(
-        tracks, state, accepted, place_reach, t_same, m_same, params
+        tracks, state, placing, place_reach, t_same, m_same, params
     )
     t_match = np.concatenate([t_same, t_other])
     m_match = np.concatenate([m_same, m_other])
+    # a partial track confirms the object it matched: it takes the object's box
+    confirm = tracks.partial[t_match]
+    if confirm.any():
+        center, size, yaw = tracks.center.copy(), tracks.size.copy(), tracks.yaw.copy()
+        ct, cm = t_match[confirm], m_match[confirm]
+        center[ct], size[ct], yaw[ct] = state.position[cm], state.size[cm], state.yaw[cm]
+        tracks = replace(tracks, center=center, size=size, yaw=yaw)
     stayed = np.zeros(n_trk, bool)
     stayed[t_match] = state.present[m_match]
 
@@ -430,7 +455,8 @@ def apply_session(
     single = np.isin(state.label, labels_present[label_counts == 1])
     unseen_single = map_free & state.present & ~observed & single
     tier = np.select([gone, unseen_single], [0.0, 1.0], default=-1.0)
-    cand_t = np.flatnonzero(track_free & accepted)
+    placing = accepted & ~tracks.partial
+    cand_t = np.flatnonzero(track_free & placing)
     cand_m = np.flatnonzero(tier >= 0)
 
     spread = size_spread(det, tracks)
@@ -504,7 +530,7 @@ def apply_session(
     observers[relocated] = np.nan
 
     # new objects: accepted session objects that matched nothing (seed 003 eq. 1)
-    t_new = np.setdiff1d(np.flatnonzero(track_free & accepted), t_move)
+    t_new = np.setdiff1d(np.flatnonzero(track_free & placing), t_move)
     numbers_new = state.next_number + np.arange(t_new.size, dtype=np.int64)
 
     track_object = np.zeros(n_trk, np.int64)

@@ -57,6 +57,12 @@ class Detections:
 
     ``frame`` (N,) indexes ``Frames``; ``label`` (N,) are normalised names; ``center`` and
     ``size`` (N, 3) metres; ``yaw`` (N,) radians about map z; ``confidence`` (N,) in [0, 1].
+
+    ``partial`` (N,) marks boxes that are not a measurement of the whole object (a box
+    lifted from a 2D box cut by the image border, mostly hidden, or of a size implausible
+    for its label: ``lifting.LiftedBoxes.usable``). Such a detection says that the object
+    was seen, not where its centre is: it may confirm a mapped object but never place
+    one (``tracking``, ``map_update``). None means every box is whole.
     """
 
     frame: IntArray
@@ -65,9 +71,17 @@ class Detections:
     center: FloatArray
     size: FloatArray
     yaw: FloatArray
+    partial: NDArray[np.bool_] | None = None
 
     def __len__(self) -> int:
         return int(self.frame.shape[0])
+
+    @property
+    def is_partial(self) -> NDArray[np.bool_]:
+        """``partial`` as an (N,) array (all False when None)."""
+        if self.partial is None:
+            return np.zeros(len(self), bool)
+        return np.asarray(self.partial, dtype=bool)
 
     @classmethod
     def empty(cls) -> Detections:

@@ -24,6 +24,13 @@ A detection of a weaker track (fewer hits) moves to a stronger track when it pas
 merge gate of that track, their boxes have similar extents, and the stronger track has no
 detection in that frame. The last condition is what keeps two cups side by side apart:
 both are seen in the same images.
+
+Partial detections (``Detections.partial``: a lifted box cut by the image border, mostly
+hidden, or of an implausible size; seed 003 III lifts a cuboid from whatever depth the
+2D box holds) are tracked like the others, so they count as sightings, but their boxes
+weigh ``PARTIAL_WEIGHT`` times less: a track's box is that of its whole detections, and
+only a track with none (``Tracks.partial``) has the box of its partial ones, which the
+map update uses to confirm an object, never to place one.
 """
 
 from __future__ import annotations
@@ -49,11 +56,16 @@ ALPHA = 0.9
 MAX_INFLUENCE = 0.3
 UNASSIGNABLE = 1e9
 FRAGMENT_SIZE_RATIO = 1.6
+PARTIAL_WEIGHT = 1e-3
 
 
 @dataclass(frozen=True)
 class Tracks:
-    """Session objects, one row per track, plus the track of every detection."""
+    """Session objects, one row per track, plus the track of every detection.
+
+    ``partial`` (T,) marks the tracks made of partial detections only: their box is not
+    a measurement of the object (see the module docstring).
+    """
 
     label: NDArray[np.str_]
     center: FloatArray
@@ -62,6 +74,7 @@ class Tracks:
     confidence: FloatArray
     hits: IntArray
     detection_track: IntArray
+    partial: BoolArray
 
     def __len__(self) -> int:
         return int(self.label.shape[0])
@@ -109,6 +122,13 @@ def merge_gate(
     ).reshape(n_det, n_trk)
     gate = inside | (dist <= influence_radius(track_size, alpha)[None, :])
     return gate, dist
+
+
+def box_weights(confidence: FloatArray, partial: BoolArray) -> FloatArray:
+    """Weights (N,) of detections in a track's mean box: the confidence (at least 1e-3),
+    times ``PARTIAL_WEIGHT`` for a partial detection."""
+    w: FloatArray = np.maximum(confidence, 1e-3) * np.where(partial, PARTIAL_WEIGHT, 1.0)
+    return w
 
 
 def assign(gate: NDArray[np.bool_], cost: FloatArray) -> tuple[IntArray, IntArray]:
@@ -212,19 +232,19 @@ class _TrackBuffer:
 
     def add(
         self, label: IntArray, center: FloatArray, size: FloatArray, yaw: FloatArray,
-        c: FloatArray, alpha: float,
+        w: FloatArray, alpha: float,
     ) -> IntArray:
         rows = np.arange(self.n, self.n + label.size, dtype=np.int64)
         self.n += int(label.size)
         self.label[rows] = label
-        self.update(rows, center, size, yaw, c, alpha)
+        self.update(rows, center, size, yaw, w, alpha)
         return rows
 
     def update(
         self, rows: IntArray, center: FloatArray, size: FloatArray, yaw: FloatArray,
-        c: FloatArray, alpha: float,
+        w: FloatArray, alpha: float,
     ) -> None:
-        w = np.maximum(c, 1e-3)
+        """Add detections of weights ``w`` (``box_weights``) to the tracks ``rows``."""
         self.weight[rows] += w
         self.sum_center[rows] += w[:, None] * center
         self.sum_size[rows] += w[:, None] * size
@@ -279,7 +299,8 @@ def _summarise(
     alive, inverse = np.unique(detection_track[has], return_inverse=True)
     n = alive.size
     c = detections.confidence[has]
-    w = np.maximum(c, 1e-3)
+    partial = detections.is_partial[has]
+    w = box_weights(c, partial)
     weight = np.bincount(inverse, weights=w, minlength=n)
 
     def mean(values: FloatArray) -> FloatArray:
@@ -304,6 +325,7 @@ def _summarise(
         confidence=np.bincount(inverse, weights=c, minlength=n) / np.maximum(hits, 1),
         hits=hits,
         detection_track=out,
+        partial=np.bincount(inverse[~partial], minlength=n) == 0,
     )
 
 
@@ -382,12 +404,13 @@ def size_spread(
 ) -> float:
     """Spread of one detection's box extents about its track's, in log units (≈ relative).
 
-    Pooled over the tracks with at least three detections; ``default`` when the session
+    Pooled over the tracks with at least three detections (whole ones: a partial box's
+    extents measure a part of the object); ``default`` when the session
     has too few of them, and never below ``floor`` (boxes are never known better than
     that, even when a detector reports the same box every time). This is the noise of a
     single box, so the extents of a track of h detections are known to about spread / √h.
     """
-    has = tracks.detection_track >= 0
+    has = (tracks.detection_track >= 0) & ~detections.is_partial
     rows = tracks.detection_track[has]
     if rows.size == 0:
         return default
@@ -421,6 +444,7 @@ def track(detections: Detections, alpha: float = ALPHA) -> Tracks:
     detection_track = np.full(n, -1, dtype=np.int64)
     names, codes = np.unique(np.asarray(detections.label, dtype=str), return_inverse=True)
     codes = codes.astype(np.int64)
+    weights = box_weights(detections.confidence, detections.is_partial)
     order = np.argsort(detections.frame, kind="stable")
     boundaries = np.flatnonzero(np.diff(detections.frame[order])) + 1
     index = _TrackIndex()
@@ -451,7 +475,7 @@ def track(detections: Detections, alpha: float = ALPHA) -> Tracks:
                 detections.center[matched],
                 detections.size[matched],
                 detections.yaw[matched],
-                detections.confidence[matched],
+                weights[matched],
                 alpha,
             )
             detection_track[matched] = cols
@@ -464,7 +488,7 @@ def track(detections: Detections, alpha: float = ALPHA) -> Tracks:
                 detections.center[d],
                 detections.size[d],
                 detections.yaw[d],
-                detections.confidence[d],
+                weights[d],
                 alpha,
             )
     labels = names[buffer.label[: buffer.n]] if buffer.n else np.zeros(0, dtype="U1")

@@ -6,10 +6,14 @@ Before a session's map update, once per session (DESIGN.md pipeline steps 2 and 
    server's detector (``OBJMAP_DETECTOR_MODEL``, batched, streamed from the blob store);
    its detections become 2D rows of the session with ``source = "detector"``.
 2. **Lift**: every 2D-only detection of a frame with depth (uploaded or detected) is
-   lifted to a map-frame box (``app.domain.lifting``); its box columns are filled and
-   ``lifted`` set. A detected frame without depth gives no 3D detection (counted in the
-   summary as a warning) and stays out of the map update's observations, so its objects
-   are ``unknown``, never ``missing``.
+   lifted to a map-frame box (``app.domain.lifting``, with its label for the size check);
+   its box columns are filled, ``lifted`` set, and ``partial`` set when the box is not a
+   measurement of the whole object (``LiftedBoxes.usable``: cut by the image border,
+   mostly hidden, or of a size implausible for its label without a prior box): the map
+   update lets such a detection confirm an object, never place one. A detected frame
+   without depth gives no 3D detection (counted in the summary as a warning) and stays
+   out of the map update's observations, so its objects are ``unknown``, never
+   ``missing``.
 3. **Depth grids**: each depth image's low-resolution summary (``DepthGrid``) for the
    occlusion-aware visibility of the map update, stored as one ``.npz`` blob.
 
@@ -137,7 +141,7 @@ def perceive_session(
 
     # lift frame by frame, one depth image in memory at a time
     grids = _GridStack(n)
-    lifted_rows: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
+    lifted_rows: dict[int, tuple[np.ndarray, np.ndarray, float, bool]] = {}
     new_rows: list[dict[str, Any]] = []
     next_idx = arrays.n_detections
     newly_observed: list[int] = []
@@ -154,9 +158,11 @@ def perceive_session(
             boxes = [arrays.det_bbox[k] for k in frame.rows] + [d.bbox for d in frame.new]
             conf = ([float(arrays.det_confidence[k]) for k in frame.rows]
                     + [d.confidence for d in frame.new])
+            names = ([arrays.det_label[k] for k in frame.rows]
+                     + [normalise_label(d.label) for d in frame.new])
             out = lift_frame(np.array(boxes, dtype=np.float64).reshape(-1, 4),
                              np.array(conf, dtype=np.float64), depth, camera,
-                             _camera2map(arrays, i), params) if boxes else None
+                             _camera2map(arrays, i), params, labels=names) if boxes else None
             del depth
         else:
             out = None
@@ -166,7 +172,8 @@ def perceive_session(
             newly_observed.append(i)
         for j, k in enumerate(frame.rows):
             if out is not None and out.lifted[j]:
-                lifted_rows[k] = (out.center[j], out.size[j], float(out.yaw[j]))
+                lifted_rows[k] = (out.center[j], out.size[j], float(out.yaw[j]),
+                                  not bool(out.usable[j]))
         for j, d in enumerate(frame.new):
             r = len(frame.rows) + j
             box = out is not None and bool(out.lifted[r])
@@ -181,6 +188,7 @@ def perceive_session(
                 "sx": _num(s[0]), "sy": _num(s[1]), "sz": _num(s[2]),
                 "yaw": float(out.yaw[r]) if out is not None and box else None,
                 "source": "detector", "lifted": box,
+                "partial": (not bool(out.usable[r])) if out is not None and box else None,
             })
             next_idx += 1
         if progress is not None and time.monotonic() - last_report > 0.5:
@@ -195,18 +203,20 @@ def perceive_session(
         "detector_detections": detected,
         "detect_s": round(detect_s, 3),
         "lifted": len(lifted_rows) + sum(1 for r in new_rows if r["lifted"]),
+        "partial": sum(1 for v in lifted_rows.values() if v[3])
+        + sum(1 for r in new_rows if r["partial"]),
         "not_lifted": int(flat.size) - len(lifted_rows)
         + sum(1 for r in new_rows if not r["lifted"]),
         "warnings": ([f"{no_depth_frames} frames asked for detection without a depth image: "
                       "their detections give no 3D boxes"] if no_depth_frames else []),
     }
     with database.writing() as db:
-        for k, (center, size, yaw) in lifted_rows.items():
+        for k, (center, size, yaw, partial) in lifted_rows.items():
             db.execute(update(DetectionRecord).where(
                 DetectionRecord.session_id == record.id, DetectionRecord.idx == k,
             ).values(cx=float(center[0]), cy=float(center[1]), cz=float(center[2]),
                      sx=float(size[0]), sy=float(size[1]), sz=float(size[2]), yaw=yaw,
-                     lifted=True))
+                     lifted=True, partial=partial))
         if new_rows:
             db.execute(insert(DetectionRecord), new_rows)
         if newly_observed:

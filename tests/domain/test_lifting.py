@@ -153,6 +153,22 @@ def test_rows_not_lifted_and_their_reasons() -> None:
     assert at.status[0] == LOW_CONFIDENCE
 
 
+def test_a_box_cut_by_the_image_border_confirms_but_does_not_place() -> None:
+    """Two equal boxes, one whole in view and one cut by the image's left edge: both are
+    lifted, only the whole one is ``usable`` (may place an object); the cut one is
+    ``truncated`` (the worker stores it as a partial detection)."""
+    camera2map = _level_camera((0.0, 0.0, 1.0), (1.0, 0.0, 0.5))
+    rendered = render_boxes(CAMERA, camera2map, np.array([[2.0, 0.0, 0.25], [2.0, 1.0, 0.25]]),
+                            np.full((2, 3), 0.5), np.zeros(2))
+    boxes, ids = rendered.bboxes(2)
+    assert ids.tolist() == [0, 1] and boxes[1, 0] == 0.0  # the second reaches the border
+    lifted = lift_frame(boxes, np.full(2, 0.9), rendered.depth_u16(), CAMERA, camera2map,
+                        labels=["suitcase", "suitcase"])
+    assert lifted.lifted.tolist() == [True, True]
+    assert lifted.truncated.tolist() == [False, True]
+    assert lifted.usable.tolist() == [True, False]
+
+
 def test_integer_and_float_depth_agree() -> None:
     camera2map = _level_camera((0.0, 0.0, 1.2), (2.0, 0.0, 0.4))
     rendered = render_boxes(CAMERA, camera2map, np.array([[2.0, 0.2, 0.2]]),

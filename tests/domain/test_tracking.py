@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -100,3 +101,27 @@ def test_every_detection_gets_a_track() -> None:
     tracks = track(_dets(rows))
     assert np.all(tracks.detection_track >= 0)
     assert len(tracks) == 2
+
+
+def test_partial_detections_count_but_do_not_shape_the_box() -> None:
+    """A chair seen whole in two frames and cut by the image border in three (its lifted
+    box 0.4 m off): one track of five hits whose box is the whole views'; a track of
+    partial detections only is marked ``partial``."""
+    rows: list[Row] = [(0, "chair", (2.0, 1.0, 0.45), CHAIR), (1, "chair", (2.0, 1.0, 0.45), CHAIR)]
+    rows += [(f, "chair", (2.0, 1.2, 0.45), (0.45, 0.3, 0.9)) for f in (2, 3, 4)]
+    rows += [(f, "cup", (5.0, 1.0, 0.8), CUP) for f in (0, 1)]
+    dets = _dets(rows)
+    partial = np.array([False, False, True, True, True, True, True])
+    tracks = track(replace(dets, partial=partial))
+    assert len(tracks) == 2
+    chair = int(np.flatnonzero(tracks.label == "chair")[0])
+    cup = 1 - chair
+    assert tracks.hits[chair] == 5
+    np.testing.assert_allclose(tracks.center[chair], [2.0, 1.0, 0.45], atol=1e-3)
+    np.testing.assert_allclose(tracks.size[chair], CHAIR, atol=1e-3)
+    assert not tracks.partial[chair] and tracks.partial[cup]
+    np.testing.assert_allclose(tracks.center[cup], [5.0, 1.0, 0.8])
+    # without the flags the off boxes pull the chair's centre
+    plain = track(dets)
+    assert not plain.partial.any()
+    assert plain.center[int(np.flatnonzero(plain.label == "chair")[0]), 1] > 1.1
