@@ -17,6 +17,15 @@ in this process:
    worker would take far longer than the benchmark.
 4. **Objects**: ``GET /api/v1/sites/{site}/objects`` on a map of 5 000 objects.
 5. **Processing**: the worker on the simulator's demo home (sessions/s, detections/s).
+6. **Lifting** and **detection**: 2D boxes lifted with depth, and the detector on real
+   kitchen JPEGs (``app.bench_lifting``, ``app.perception.bench``).
+7. **Geometry**: a rendered 300-frame patrol of a 5 m room reconstructed, registered and
+   compared at the service's voxel size (``app.bench_geometry``), and in the full run the
+   effect of voxel size and frame stride.
+8. **Memory**: the peak RSS of a real ``objmap serve`` subprocess ingesting and
+   processing an RGB-D bundle (``app.bench_memory``): 2 GiB in the full run, only with
+   ``objmap bench --memory`` (about 5 min and 6 GB of temporary disk), 20 MB in the quick
+   one.
 
 Three clocks are reported for HTTP calls: the client round trip (``httpx``, keep-alive,
 body read, not parsed), the server time (an ASGI wrapper around the app: from the call
@@ -33,6 +42,7 @@ import gc
 import math
 import os
 import platform
+import shutil
 import sqlite3
 import statistics
 import sys
@@ -80,6 +90,10 @@ class Sizes:
     lift_repeats: int = 5
     detect_frames: int = 100
     detect_repeats: int = 5
+    geometry_frames: int = 300
+    geometry_sweep_frames: int = 100  # 0: no voxel-size / frame-stride sweep
+    memory_bytes: int = 2 * 1024**3
+    memory_on_request: bool = True  # the memory step runs only when asked (``--memory``)
     seed: int = 20261102
 
 
@@ -90,6 +104,8 @@ QUICK = Sizes(
     diff_objects=1_000, diff_sessions=30, diff_gaps=(1, 29), diff_requests=15,
     list_objects=5_000, list_requests=20, sim_days=3,
     lift_frames=5, lift_repeats=2, detect_frames=20, detect_repeats=3,
+    geometry_frames=20, geometry_sweep_frames=0, memory_bytes=20 * 1024**2,
+    memory_on_request=False,
 )
 
 GOALS = {
@@ -1209,6 +1225,110 @@ def bench_detection_step(console: Console, sizes: Sizes) -> dict[str, Any]:
                            repeats=sizes.detect_repeats)
 
 
+# --------------------------------------------------------------------------------------
+# 7. geometry, 8. memory
+
+
+def bench_geometry_step(console: Console, sizes: Sizes) -> dict[str, Any]:
+    """The room patrol at the service's voxel size and frame stride, and in the full run
+    the voxel-size / frame-stride sweep (skipped with a note without open3d)."""
+    from app.geometry.open3d_import import GeometryUnavailable, open3d
+    from app.settings import Settings
+
+    try:
+        open3d()
+    except GeometryUnavailable as error:
+        _note(console, f"geometry: skipped, {error}")
+        return {"skipped": str(error)}
+    from app.bench_geometry import (
+        bench_geometry,
+        bench_geometry_sweep,
+        print_geometry,
+        print_sweep,
+    )
+
+    settings = Settings()
+    began = time.perf_counter()
+    out: dict[str, Any] = bench_geometry(sizes.geometry_frames, settings.geometry_voxel_size,
+                                         settings.geometry_frame_stride)
+    print_geometry(console, out)
+    out["sweep"] = []
+    if sizes.geometry_sweep_frames:
+        out["sweep"] = bench_geometry_sweep(sizes.geometry_sweep_frames,
+                                            stride_voxel=settings.geometry_voxel_size)
+        print_sweep(console, out["sweep"])
+    out["step_s"] = round(time.perf_counter() - began, 1)
+    return out
+
+
+def bench_memory_step(console: Console, sizes: Sizes, work: Path, asked: bool) -> dict[str, Any]:
+    """The server's peak memory on a bundle of ``memory_bytes``; skipped with a note when
+    the preset runs it only on request and it was not asked for."""
+    from app.bench_memory import bench_bundle_memory, print_figures
+
+    target_mb = sizes.memory_bytes / 1024**2
+    if sizes.memory_on_request and not asked:
+        _note(console, f"memory: skipped, the {target_mb:,.0f} MiB bundle takes about 5 min "
+                       "(run `objmap bench --memory`)")
+        return {"skipped": "not asked for (objmap bench --memory)",
+                "target_mb": round(target_mb, 1)}
+    _note(console, f"memory: writing a {target_mb:,.0f} MiB RGB-D bundle and ingesting it "
+                   "into an `objmap serve` subprocess")
+    try:
+        out = bench_bundle_memory(work, sizes.memory_bytes)
+    finally:
+        (work / "bundle.zip").unlink(missing_ok=True)
+        shutil.rmtree(work / "server" / "data", ignore_errors=True)
+    print_figures(console, out)
+    return out
+
+
+def _geometry_rows(g: dict[str, Any]) -> list[str]:
+    """README rows of the geometry step."""
+    full = g["frames"] >= 300
+    c = g["compare"]
+    parts = ", ".join(f"{name} {seconds:.1f} s"
+                      for name, seconds in g["compare_breakdown_s"].items() if seconds >= 0.05)
+    rows = [
+        f"| Geometry, 5 m room, {g['frames']} rendered 640×480 frames at "
+        f"{g['voxel_size_m'] * 100:g} cm, stride {g['frame_stride']}: processed "
+        f"(reconstruction + compare) | {g['processed_s']:.1f} s (reconstruction "
+        f"{g['reconstruction_s']:.1f} s, {g['frames_per_s']:.1f} frames/s; compare "
+        f"{g['compare_s']:.2f} s: {parts}; registration alone {g['registration_s']:.2f} s) "
+        "| "
+        f"≤ {g['goal_s']:.0f} s for 300 frames | {_yes(g['meets_goal']) if full else ''} |",
+        f"| Geometry accuracy, same patrol ({g['points']:,} points) | mean "
+        f"{g['mean_distance_m'] * 1000:.1f} mm, 95 % {g['p95_distance_m'] * 1000:.1f} mm; "
+        f"registration error {g['registration_error_m'] * 1000:.1f} mm / "
+        f"{g['registration_error_deg']:.2f}°; compare: {c['new']} new, {c['missing']} "
+        f"missing (unchanged room) | | |",
+    ]
+    for r in g.get("sweep") or ():
+        rows.append(
+            f"| Geometry sweep, {r['frames']} frames at {r['voxel_size_m'] * 100:g} cm, stride "
+            f"{r['frame_stride']} | {r['reconstruction_s']:.1f} s ({r['frames_per_s']:.1f} "
+            f"frames/s), {r['points']:,} points, mean / 95 % error "
+            f"{r['mean_distance_m'] * 1000:.1f} / {r['p95_distance_m'] * 1000:.1f} mm | | |")
+    return rows
+
+
+def _memory_rows(mem: dict[str, Any]) -> list[str]:
+    """README rows of the memory step."""
+    if "skipped" in mem:
+        return [f"| Server peak memory, {mem['target_mb']:,.0f} MiB RGB-D bundle | not run "
+                "(`objmap bench --memory`) | ≤ 300 MB | |"]
+    p = mem["peak_rss_mb"]
+    return [
+        f"| Server peak memory (VmHWM), {mem['bundle_mb']:,.0f} MiB RGB-D bundle "
+        f"({mem['frames']:,} frames, {mem['detections']:,} 2D boxes), upload + processing | "
+        f"{p['overall']:.0f} MB (idle {mem['idle_rss_mb']:.0f}, upload body "
+        f"{p['upload_body']:.0f}, upload checks {p['upload_checks']:.0f}, processing "
+        f"{p['processing']:.0f} MB; upload {mem['upload_s']:.0f} s, processing "
+        f"{mem['processing_s']:.0f} s, job {mem['job_status']}) | ≤ {mem['goal_mb']:.0f} MB | "
+        f"{_yes(mem['met'])} |",
+    ]
+
+
 def markdown(figures: dict[str, Any]) -> str:
     """The README table of a run."""
     m = figures["machine"]
@@ -1292,6 +1412,12 @@ def markdown(figures: dict[str, Any]) -> str:
         from app.perception.bench import markdown_rows
 
         lines += markdown_rows(det)
+    geo = figures.get("geometry")
+    if geo and "skipped" not in geo:
+        lines += _geometry_rows(geo)
+    mem = figures.get("memory")
+    if mem:
+        lines += _memory_rows(mem)
     lines += [
         "",
         "HTTP: uvicorn (h11) on 127.0.0.1 in a thread of the benchmark process, httpx "
@@ -1303,12 +1429,14 @@ def markdown(figures: dict[str, Any]) -> str:
 
 def run_benchmarks(console: Console, quick: bool = False,
                    sizes: Sizes | None = None,
-                   only: tuple[str, ...] | None = None) -> dict[str, Any]:
+                   only: tuple[str, ...] | None = None,
+                   memory: bool = False) -> dict[str, Any]:
     """Run the benchmarks, print rich tables and a markdown table; return every figure.
 
     ``sizes`` overrides the preset (``QUICK`` or ``FULL``); ``only`` restricts the run to
     some of ``ingest``, ``map_update``, ``diff``, ``objects``, ``processing``, ``lifting``,
-    ``detection``.
+    ``detection``, ``geometry``, ``memory``. ``memory`` runs the memory step where the
+    preset keeps it for when it is asked (the full run's 2 GiB bundle).
     """
     import logging
 
@@ -1328,6 +1456,8 @@ def run_benchmarks(console: Console, quick: bool = False,
         "processing": lambda w: bench_processing(console, sizes, w),
         "lifting": lambda w: bench_lifting_step(console, sizes),
         "detection": lambda w: bench_detection_step(console, sizes),
+        "geometry": lambda w: bench_geometry_step(console, sizes),
+        "memory": lambda w: bench_memory_step(console, sizes, w, memory),
     }
     quiet = logging.getLogger("app")
     level = quiet.level
@@ -1352,4 +1482,4 @@ def run_benchmarks(console: Console, quick: bool = False,
 
 
 if __name__ == "__main__":  # pragma: no cover
-    run_benchmarks(Console(), quick="--quick" in sys.argv)
+    run_benchmarks(Console(), quick="--quick" in sys.argv, memory="--memory" in sys.argv)

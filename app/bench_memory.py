@@ -15,7 +15,11 @@ for a 2 GB bundle).
    idle, upload body (the bytes arriving), upload checks (from the last byte sent to the
    202: bundle index, manifest, extraction, image checks, blob store, rows) and
    processing (202 to the job's end); ``VmHWM``, the kernel's own peak, is read at the
-   end of each phase, so the phase peaks are exact, not only sampled.
+   end of each phase, so the phase peaks are exact, not only sampled. The in-process
+   worker claims the job as soon as it is committed, before the 202 reaches the client:
+   the samples from the job's ``started_at`` on count as processing (its first frame
+   allocates the session's depth grids at once), so the upload checks' peak is then the
+   sampled one (``worker_head_start_s`` says by how much the worker was early).
 
 ``python -m app.bench_memory --size-mb 2048 --work /tmp/x`` runs it and prints a table.
 """
@@ -150,6 +154,7 @@ class RssSampler:
         self.peak_kb: dict[str, int] = {}
         self.hwm_kb: dict[str, int] = {}
         self.samples = 0
+        self.timeline: list[tuple[float, int]] = []  # (time.time(), VmRSS kB)
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, name="rss-sampler", daemon=True)
@@ -158,6 +163,7 @@ class RssSampler:
         rss = _status_kb(self.pid, "VmRSS")
         with self._lock:
             self.samples += 1
+            self.timeline.append((time.time(), rss))
             self.peak_kb[self.current] = max(self.peak_kb.get(self.current, 0), rss)
 
     def _run(self) -> None:
@@ -170,6 +176,11 @@ class RssSampler:
         with self._lock:
             self.hwm_kb[self.current] = _status_kb(self.pid, "VmHWM")
             self.current = name
+
+    def peak_between(self, start: float, end: float) -> int:
+        """The highest sampled ``VmRSS`` (kB) with ``start`` ≤ time.time() < ``end``."""
+        with self._lock:
+            return max((kb for t, kb in self.timeline if start <= t < end), default=0)
 
     def __enter__(self) -> RssSampler:
         self._thread.start()
@@ -288,7 +299,8 @@ def bench_bundle_memory(
     ``processing_s`` (202 to the job's end), ``job_status``, ``job_error``, ``lifted``,
     ``idle_rss_mb``, ``peak_rss_mb`` (``upload``, ``upload_body``, ``upload_checks``,
     ``processing``, ``overall``: the final ``VmHWM``), ``end_rss_mb``, ``rss_samples``,
-    ``goal_mb`` and ``met`` (overall peak ≤ goal).
+    ``worker_head_start_s`` (how long before the 202 the worker started the job, or
+    None), ``goal_mb`` and ``met`` (overall peak ≤ goal).
     """
     work.mkdir(parents=True, exist_ok=True)
     bundle = work / "bundle.zip"
@@ -309,10 +321,13 @@ def bench_bundle_memory(
         rss.phase("upload_body")
         body_s = float("nan")
 
+        checks_wall = float("nan")
+
         def body() -> Iterator[bytes]:
-            nonlocal body_s
+            nonlocal body_s, checks_wall
             yield from _chunks(bundle)
             body_s = time.perf_counter() - started
+            checks_wall = time.time()
             rss.phase("upload_checks")
 
         started = time.perf_counter()
@@ -322,6 +337,7 @@ def bench_bundle_memory(
                      "Content-Length": str(written["bytes"])},
         )
         upload_s = time.perf_counter() - started
+        response_wall = time.time()
         if response.status_code != 202:
             raise RuntimeError(f"upload: {response.status_code} {response.text[:500]}\n"
                                f"{server.log_tail()}")
@@ -339,6 +355,14 @@ def bench_bundle_memory(
         rss.phase("done")
         end_rss = _status_kb(server.pid, "VmRSS")
     peaks = {p: max(rss.peak_kb.get(p, 0), _phase_hwm(rss, p)) for p in PHASES}
+    worker_wall = _started_wall(job)
+    head_start = None
+    if worker_wall is not None and checks_wall < worker_wall < response_wall:
+        head_start = round(response_wall - worker_wall, 2)
+        peaks["processing"] = max(peaks["processing"],
+                                  rss.peak_between(worker_wall, response_wall))
+        peaks["upload_checks"] = rss.peak_between(checks_wall, worker_wall) or peaks[
+            "upload_checks"]
     overall = max([rss.hwm_kb.get("processing", 0), *peaks.values()])
     peak_mb = {
         "upload_body": _mb(peaks["upload_body"]),
@@ -357,8 +381,20 @@ def bench_bundle_memory(
         "lifted": _lifted(result),
         "idle_rss_mb": _mb(peaks["idle"]), "peak_rss_mb": peak_mb,
         "end_rss_mb": _mb(end_rss), "rss_samples": rss.samples,
+        "worker_head_start_s": head_start,
         "goal_mb": goal_mb, "met": peak_mb["overall"] <= goal_mb,
     }
+
+
+def _started_wall(job: dict[str, Any]) -> float | None:
+    """The job's ``started_at`` as a ``time.time()`` value (naive times are UTC)."""
+    text = job.get("started_at")
+    if not text:
+        return None
+    moment = datetime.fromisoformat(str(text).replace("Z", "+00:00"))
+    if moment.tzinfo is None:
+        moment = moment.replace(tzinfo=UTC)
+    return moment.timestamp()
 
 
 def _phase_hwm(rss: RssSampler, phase: str) -> int:
@@ -399,6 +435,8 @@ def print_figures(console: Console, figures: dict[str, Any]) -> None:
         ("RSS idle", f"{figures['idle_rss_mb']:.1f} MB"),
         ("peak RSS upload: body", f"{peak['upload_body']:.1f} MB"),
         ("peak RSS upload: checks and store", f"{peak['upload_checks']:.1f} MB"),
+        ("worker started before the 202", "no" if figures["worker_head_start_s"] is None
+         else f"{figures['worker_head_start_s']:.2f} s (its samples count as processing)"),
         ("peak RSS processing", f"{peak['processing']:.1f} MB"),
         ("peak RSS overall (VmHWM)", f"{peak['overall']:.1f} MB"),
         ("RSS after the job", f"{figures['end_rss_mb']:.1f} MB"),

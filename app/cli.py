@@ -385,11 +385,15 @@ def token_admin() -> None:
 def bench(
     quick: Annotated[bool, typer.Option(help="smaller sizes, for a smoke run")] = False,
     output: Annotated[Path | None, typer.Option(help="write the figures as JSON")] = None,
+    memory: Annotated[bool, typer.Option(
+        help="also the server's peak memory on a 2 GiB RGB-D bundle (about 5 min, ~6 GB "
+             "of temporary disk); --quick always runs it on 20 MB")] = False,
 ) -> None:
-    """Measure ingest, map update, diff and object-listing speed (see README)."""
+    """Measure ingest, map update, diff, object listing, perception, geometry and memory
+    (see README)."""
     from app.bench import run_benchmarks
 
-    figures = run_benchmarks(console, quick=quick)
+    figures = run_benchmarks(console, quick=quick, memory=memory)
     if output is not None:
         output.write_text(json.dumps(figures, indent=2))
 
