@@ -16,12 +16,12 @@ patrols, so every new or missing cluster the compare step reports is a false one
 
 ``python -m app.bench_geometry`` prints the 300-frame figure and the voxel-size /
 frame-stride sweep at the service's defaults (``Settings().geometry_voxel_size``,
-1.5 cm, stride 1). Measured on the shared 2-core machine with another test run holding
-about a core (load 2.6 → 5.2): 300 frames at 1.5 cm reconstruct in 17.7 s (17 frames/s)
-and compare in 17.2 s, processed 34.9 s (goal missed); registration alone 0.4 s, mean
-error 2.8 mm (95 %: 6.2 mm), no false new or missing cluster. Sweep over 100 frames:
-1 cm 19.1 s, 1.5 cm 6.1 s, 2 cm 6.5 s, 3 cm 3.2 s; stride 2 and 3 at 1.5 cm 3.6 s and
-6.1 s (the load moved these by seconds), mean error 2.8–4.4 mm.
+1.5 cm, stride 1). Measured on the shared 2-core machine with other tests running (load
+2.0 → 3.4): 300 frames at 1.5 cm reconstruct in 14.8 s (20 frames/s) and compare in
+16.4 s (``find_changes`` 10.5 s, ``segments`` 5.1 s, registration 0.3 s), processed
+31.2 s (goal missed; 34.9 s in a run at load 5); mean error 2.8 mm (95 %: 6.2 mm), no
+false new or missing cluster. Sweep over 100 frames: 1 cm 11.4 s, 1.5 cm 5.7 s, 2 cm
+4.5 s, 3 cm 3.3 s; stride 2 and 3 at 1.5 cm 3.7 s and 2.8 s; mean error 2.8–4.4 mm.
 """
 
 from __future__ import annotations
