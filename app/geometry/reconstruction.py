@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import io
 from collections.abc import Callable, Iterable, Sized
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -33,7 +33,7 @@ KeyArray = NDArray[np.int64]
 _BITS = 21
 _OFFSET = 1 << (_BITS - 1)
 _MASK = (1 << _BITS) - 1
-_FORMAT = 1
+_FORMAT = 2
 
 
 @dataclass(frozen=True)
@@ -68,7 +68,7 @@ class ReconstructionParams:
 
     voxel_size: float = 0.02
     block_resolution: int = 8
-    block_count: int = 20_000
+    block_count: int = 4_000
     trunc_voxel_multiplier: float = 4.0
     depth_min: float = 0.3
     depth_max: float = 4.0
@@ -118,7 +118,10 @@ class Reconstruction:
     """A session's surface points and normals (N, 3) float32 in the map frame, and its
     observed space on a grid of ``observed_cell`` metres: ``observed`` the sorted unique
     keys (``cell_keys``) of cells a ray passed through or ended in, ``occupied`` those a
-    ray ended in; ``frames`` the number of frames integrated."""
+    ray ended in; ``frames`` the number of frames integrated. ``cameras`` (F, 4, 4) are
+    those frames' T_map_camera, ``intrinsics`` (F, 6) their fx, fy, cx, cy, width and
+    height, and ``depth_range`` the readings used: what ``line_of_sight`` needs to tell
+    whether the session could see a place."""
 
     points: NDArray[np.float32]
     normals: NDArray[np.float32]
@@ -126,6 +129,9 @@ class Reconstruction:
     observed: KeyArray
     occupied: KeyArray
     frames: int
+    cameras: FloatArray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    intrinsics: FloatArray = field(default_factory=lambda: np.zeros((0, 6)))
+    depth_range: tuple[float, float] = (0.3, 4.0)
 
     def __len__(self) -> int:
         return len(self.points)
@@ -144,7 +150,8 @@ class Reconstruction:
         np.savez_compressed(
             buffer, format=np.int64(_FORMAT), points=self.points, normals=self.normals,
             observed_cell=np.float64(self.observed_cell), observed=self.observed,
-            occupied=self.occupied, frames=np.int64(self.frames),
+            occupied=self.occupied, frames=np.int64(self.frames), cameras=self.cameras,
+            intrinsics=self.intrinsics, depth_range=np.array(self.depth_range),
         )
         return buffer.getvalue()
 
@@ -162,6 +169,9 @@ class Reconstruction:
                     observed=np.asarray(npz["observed"], np.int64),
                     occupied=np.asarray(npz["occupied"], np.int64),
                     frames=int(npz["frames"]),
+                    cameras=np.asarray(npz["cameras"], np.float64).reshape(-1, 4, 4),
+                    intrinsics=np.asarray(npz["intrinsics"], np.float64).reshape(-1, 6),
+                    depth_range=(float(npz["depth_range"][0]), float(npz["depth_range"][1])),
                 )
         except (OSError, KeyError, EOFError) as error:
             raise ValueError(f"not a reconstruction: {error}") from error
@@ -270,9 +280,14 @@ def reconstruct(
     )
     free, occupied = _KeySet(), _KeySet()
     integrated = 0
+    cameras: list[FloatArray] = []
+    intrinsics: list[list[float]] = []
     for index, frame in enumerate(frames):
         if index % params.frame_stride == 0:
             _integrate(o3d, grid, frame, params)
+            cameras.append(np.asarray(frame.camera2map, np.float64))
+            intrinsics.append([frame.fx, frame.fy, frame.cx, frame.cy,
+                               float(frame.depth.shape[1]), float(frame.depth.shape[0])])
             cells_free, cells_occupied = ray_cells(frame, params)
             free.add(cells_free)
             occupied.add(cells_occupied)
@@ -287,7 +302,9 @@ def reconstruct(
     return Reconstruction(
         points=points, normals=normals, observed_cell=params.observed_cell,
         observed=np.union1d(free.keys, occupied_keys), occupied=occupied_keys,
-        frames=integrated,
+        frames=integrated, cameras=np.array(cameras).reshape(-1, 4, 4),
+        intrinsics=np.array(intrinsics, np.float64).reshape(-1, 6),
+        depth_range=(params.depth_min, params.depth_max),
     )
 
 

@@ -145,4 +145,4 @@ def transformed(rec: Reconstruction, transform: FloatArray) -> Reconstruction:
         return np.unique(cell_keys(centres, rec.observed_cell))
 
     return replace(rec, points=points, normals=normals, observed=moved(rec.observed),
-                   occupied=moved(rec.occupied))
+                   occupied=moved(rec.occupied), cameras=t @ np.asarray(rec.cameras))

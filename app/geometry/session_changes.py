@@ -8,7 +8,8 @@ site's reference, then new, missing and moved geometry against the previous sess
 2. Compare it with the previous session with depth (both corrected into the reference's
    frame) where both observed (``candidates.find_changes``: seed 004 eq. 1, clustering,
    local verification; seed 001 shape matching for moves), where the other session saw
-   through the place (``SeenThrough``). Too little overlap gives a warning and no change.
+   through the place (``SeenThrough``) and had it in a clear line of sight
+   (``line_of_sight``). Too little overlap gives a warning and no change.
 3. Find the session's segments (``segments``) for the latent geometry of the map.
 
 The result is plain arrays (``SessionChanges``), stored once per session and reference
@@ -27,7 +28,8 @@ from numpy.typing import NDArray
 
 from app.domain.geometric_objects import GeometricBoxes, GeometricEvidence
 from app.geometry.candidates import ChangeParams, find_changes
-from app.geometry.clustering import Cluster, ClusterParams, PlaneParams
+from app.geometry.clustering import Cluster, ClusterParams, PlaneParams, supporting_planes
+from app.geometry.line_of_sight import SightParams, clear_share
 from app.geometry.reconstruction import Reconstruction
 from app.geometry.registration import RegistrationParams, register, transformed
 from app.geometry.segments import SegmentParams, segments
@@ -41,7 +43,9 @@ _BOX_SETS = ("new", "missing", "segments")
 class StepParams:
     """``min_points``: a session with fewer surface points has too little depth to
     compare; ``min_overlap``: the share of its points that must lie in space the previous
-    session observed for a comparison to mean anything. ``changes`` and ``segments``
+    session observed for a comparison to mean anything; ``min_clear``: the share of a
+    cluster's points the other session must have seen clearly (``line_of_sight``) for it
+    to be a change. ``changes`` and ``segments``
     default to ``scaled_changes(voxel)`` / its clusters, for reconstructions of that
     voxel size."""
 
@@ -51,6 +55,8 @@ class StepParams:
     segments: SegmentParams | None = None
     min_points: int = 500
     min_overlap: float = 0.2
+    sight: SightParams = field(default_factory=SightParams)
+    min_clear: float = 0.5
 
     def change_params(self) -> ChangeParams:
         return self.changes or scaled_changes(self.voxel)
@@ -215,7 +221,9 @@ def session_changes(
     else:
         before = previous if previous_transform is None else transformed(
             previous, previous_transform)
-    found = segments(moved.points, params.segment_params())
+    # one plane search for both (the segments' planes differ only in the height band)
+    planes = supporting_planes(moved.points, params.change_params().planes)
+    found = segments(moved.points, params.segment_params(), planes)
     overlap = float(np.mean(before.is_observed(moved.points))) if len(moved) else 0.0
     if overlap < params.min_overlap:
         out = _nothing(f"too little overlap with the previous session ({overlap:.0%} of the "
@@ -223,10 +231,22 @@ def session_changes(
                        "no geometric changes", True, reg.fitness, reg.rmse)
         return SessionChanges(reg.transform, reg.fitness, reg.rmse, True, False, out.new,
                               out.missing, _boxes(found), out.moves, out.warnings)
-    changes = find_changes(SeenThrough(moved), SeenThrough(before), params.change_params())
-    moves = np.array([(i, j) for i, j, _ in changes.moves], np.int64).reshape(-1, 2)
+    changes = find_changes(SeenThrough(moved), SeenThrough(before), params.change_params(),
+                           planes)
+    # a change is one only where the other session could see the place: new geometry
+    # in the reference's view, gone geometry in the session's (``line_of_sight``)
+    new = [i for i, c in enumerate(changes.new)
+           if clear_share(c.points, before, params.sight) >= params.min_clear]
+    gone = [i for i, c in enumerate(changes.missing)
+            if clear_share(c.points, moved, params.sight) >= params.min_clear]
+    new_at = {old: k for k, old in enumerate(new)}
+    gone_at = {old: k for k, old in enumerate(gone)}
+    moves = np.array([(gone_at[i], new_at[j]) for i, j, _ in changes.moves
+                      if i in gone_at and j in new_at], np.int64).reshape(-1, 2)
     rejected = {"small": changes.rejected.small, "planar": changes.rejected.planar,
-                "static": changes.rejected.static}
+                "static": changes.rejected.static,
+                "hidden": len(changes.new) + len(changes.missing) - len(new) - len(gone)}
     return SessionChanges(reg.transform, reg.fitness, reg.rmse, True, True,
-                          _boxes(changes.new), _boxes(changes.missing), _boxes(found), moves,
+                          _boxes([changes.new[i] for i in new]),
+                          _boxes([changes.missing[i] for i in gone]), _boxes(found), moves,
                           (), rejected)

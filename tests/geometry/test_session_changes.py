@@ -1,0 +1,141 @@
+"""The geometric step of one session (app.geometry.session_changes) on rendered rooms: a
+box put on a table is one new cluster, taking it away one missing cluster, and poor input
+(no depth, no registration, no overlap) is a warning with no change, never an invented one."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from app.geometry.line_of_sight import clear_share
+from app.geometry.reconstruction import (
+    DepthFrame,
+    Reconstruction,
+    ReconstructionParams,
+    reconstruct,
+)
+from app.geometry.registration import transformed
+from app.geometry.room import Room, default_room, patrol_poses, render_depth
+from app.geometry.session_changes import SessionChanges, StepParams, session_changes
+from tests.geometry.test_registration import CAMERA, drift
+
+VOXEL = 0.02
+PARAMS = StepParams(voxel=VOXEL)
+BOX = ((0.85, 1.5, 0.87), (0.16, 0.12, 0.24))  # on the default room's first table
+
+
+def patrol(room: Room, n: int, phase: float) -> Iterator[DepthFrame]:
+    scene = room.scene()
+    for pose in patrol_poses(n, room, phase=phase):
+        yield DepthFrame(render_depth(scene, CAMERA, pose), CAMERA.fx, CAMERA.fy, CAMERA.cx,
+                         CAMERA.cy, pose)
+
+
+def room_with_box(box: bool) -> Room:
+    room = default_room()
+    if box:
+        room.add_box(*BOX)
+    return room
+
+
+@pytest.fixture(scope="module")
+def sessions() -> dict[str, Reconstruction]:
+    """The room without the box (two patrols) and with it."""
+    params = ReconstructionParams(voxel_size=VOXEL)
+    return {
+        "empty": reconstruct(patrol(room_with_box(False), 40, 0.0), params),
+        "empty again": reconstruct(patrol(room_with_box(False), 40, 0.3), params),
+        "box": reconstruct(patrol(room_with_box(True), 40, 0.3), params),
+    }
+
+
+def near_box(center: np.ndarray) -> bool:
+    return bool(np.linalg.norm(np.asarray(center) - np.asarray(BOX[0])) < 0.08)
+
+
+def test_the_reference_session_gives_segments_and_no_change(
+        sessions: dict[str, Reconstruction]) -> None:
+    out = session_changes(sessions["box"], None, params=PARAMS)
+    assert out.registered and not out.compared
+    assert (len(out.new), len(out.missing)) == (0, 0)
+    assert any(near_box(c) for c in out.segments.center), out.segments.center
+    assert "reference" in out.warnings[0]
+
+
+def test_nothing_changed_gives_no_change(sessions: dict[str, Reconstruction]) -> None:
+    out = session_changes(sessions["empty again"], sessions["empty"], params=PARAMS)
+    assert out.registered and out.compared and not out.warnings
+    assert (len(out.new), len(out.missing)) == (0, 0), out.summary()
+
+
+def test_a_box_put_on_the_table_is_one_new_cluster(sessions: dict[str, Reconstruction]) -> None:
+    out = session_changes(sessions["box"], sessions["empty"], params=PARAMS)
+    assert (len(out.new), len(out.missing)) == (1, 0), (out.summary(), out.new.center)
+    assert near_box(out.new.center[0]), out.new.center
+    assert np.allclose(np.sort(out.new.size[0]), np.sort(BOX[1]), atol=0.04), out.new.size
+
+
+def test_the_box_taken_away_is_one_missing_cluster(sessions: dict[str, Reconstruction]) -> None:
+    out = session_changes(sessions["empty again"], sessions["box"], params=PARAMS)
+    assert (len(out.new), len(out.missing)) == (0, 1), (out.summary(), out.missing.center)
+    assert near_box(out.missing.center[0])
+
+
+def test_a_drifted_session_is_registered_first(sessions: dict[str, Reconstruction]) -> None:
+    moved = transformed(sessions["box"], drift(0.04, -0.03, 1.5))
+    out = session_changes(moved, sessions["empty"], params=PARAMS)
+    assert out.registered and (len(out.new), len(out.missing)) == (1, 0), out.summary()
+    assert near_box(out.new.center[0])
+
+
+def test_no_depth_is_a_warning_and_no_change(sessions: dict[str, Reconstruction]) -> None:
+    blank = reconstruct([DepthFrame(np.zeros((240, 320), np.float32), CAMERA.fx, CAMERA.fy,
+                                    CAMERA.cx, CAMERA.cy, np.eye(4))] * 3)
+    out = session_changes(blank, sessions["empty"], params=PARAMS)
+    assert not out.registered and out.evidence(blank) is None
+    assert "too little depth" in out.warnings[0]
+
+
+def test_a_failed_registration_is_a_warning_and_no_change(
+        sessions: dict[str, Reconstruction]) -> None:
+    far = transformed(sessions["box"], drift(20.0, 0.0, 0.0))
+    out = session_changes(far, sessions["empty"], params=PARAMS)
+    assert not out.registered and out.evidence(far) is None
+    assert "registration to the site's reference failed" in out.warnings[0]
+    assert (len(out.new), len(out.missing)) == (0, 0)
+
+
+def test_too_little_overlap_is_a_warning_and_no_change(
+        sessions: dict[str, Reconstruction]) -> None:
+    # the previous session looked somewhere else: nothing to compare with
+    elsewhere = transformed(sessions["empty"], drift(30.0, 0.0, 0.0))
+    out = session_changes(sessions["box"], sessions["empty"], elsewhere, np.eye(4), PARAMS)
+    assert out.registered and not out.compared
+    assert "too little overlap" in out.warnings[0]
+    assert (len(out.new), len(out.missing)) == (0, 0)
+
+
+def test_changes_round_trip(sessions: dict[str, Reconstruction]) -> None:
+    out = session_changes(sessions["box"], sessions["empty"], params=PARAMS)
+    back = SessionChanges.from_bytes(out.to_bytes())
+    assert back.summary() == out.summary()
+    assert np.array_equal(back.new.center, out.new.center)
+    assert np.array_equal(back.transform, out.transform)
+
+
+def test_the_step_is_deterministic(sessions: dict[str, Reconstruction]) -> None:
+    runs = [session_changes(sessions["box"], sessions["empty"], params=PARAMS)
+            for _ in range(2)]
+    assert np.array_equal(runs[0].segments.center, runs[1].segments.center)
+    assert np.array_equal(runs[0].new.center, runs[1].new.center)
+
+
+def test_a_place_behind_a_wall_is_not_in_clear_sight(sessions: dict[str, Reconstruction]
+                                                     ) -> None:
+    rec = sessions["empty"]
+    inside = np.array([[1.0, 0.9, 0.9], [1.05, 0.85, 0.95]])
+    behind_wall = inside + np.array([0.0, 10.0, 0.0])  # outside the room, behind a wall
+    assert clear_share(inside, rec) == 1.0
+    assert clear_share(behind_wall, rec) == 0.0
