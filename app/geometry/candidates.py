@@ -9,8 +9,9 @@ already in the same frame:
    session observed (:mod:`app.geometry.differencing`);
 2. candidates per direction: protrusions on the horizontal supporting planes of the cloud
    (seed 004 III-A) made mostly (≥ ``protrusion_share``) of changed points are taken
-   whole, with their base, which eq. 1 cuts off where it touches the support; the other
-   changed points are clustered (Euclidean, seed 004 Table II 0.02 m). Protrusions with
+   whole, with their base, which eq. 1 cuts off where it touches the support, and
+   clustered together with the other changed points (Euclidean, seed 004 Table II
+   0.02 m: a face of the object over the support's edge joins it). Protrusions with
    few changed points are permanent objects: eq. 1 already matched them, so local
    verification, whose overlap uses the same d, would only confirm it;
 3. small and planar clusters are dropped (:mod:`app.geometry.clustering`);
@@ -107,22 +108,26 @@ def candidate_clusters(
 ) -> list[Cluster]:
     """Clusters of the changed points of ``points``, whole protrusions where mostly changed."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    remaining = np.asarray(changed, dtype=bool).copy()
+    changed = np.asarray(changed, dtype=bool)
     clusters: list[Cluster] = []
-    if not remaining.any():
+    if not changed.any():
         return clusters
-    for idx, height in protrusions(pts, planes, params.clusters.eps, params.planes):
-        if remaining[idx].mean() >= params.protrusion_share:
-            clusters.append(Cluster.from_points(pts[idx], support_height=height))
-            remaining[idx] = False
-    changed_idx = np.flatnonzero(remaining)
-    for group in euclidean_clusters(pts[changed_idx], params.clusters.eps):
-        members = pts[changed_idx[group]]
-        if len(members) < params.clusters.min_points:
-            clusters.append(Cluster.from_points(members))
+    support = np.full(len(pts), np.nan)
+    for idx, level in protrusions(pts, planes, params.clusters.eps, params.planes):
+        if changed[idx].mean() >= params.protrusion_share:
+            support[idx] = level
+    # whole protrusions and the other changed points, clustered together: the changed
+    # points beside a protrusion (a face over the support's edge) belong to it
+    members = np.flatnonzero(changed | ~np.isnan(support))
+    for group in euclidean_clusters(pts[members], params.clusters.eps):
+        rows = members[group]
+        if len(rows) < params.clusters.min_points:
+            clusters.append(Cluster.from_points(pts[rows]))
             continue
-        height = support_height_of(members, planes, params.planes)
-        clusters.append(Cluster.from_points(members, support_height=height))
+        heights = support[rows][~np.isnan(support[rows])]
+        height = (float(np.median(heights)) if heights.size
+                  else support_height_of(pts[rows], planes, params.planes))
+        clusters.append(Cluster.from_points(pts[rows], support_height=height))
     return clusters
 
 
@@ -149,16 +154,19 @@ def find_changes(
     session: ObservedCloud,
     reference: ObservedCloud,
     params: ChangeParams = ChangeParams(),
+    session_planes: list[SupportPlane] | None = None,
 ) -> ChangeCandidates:
     """New, missing and moved geometry of ``session`` relative to ``reference``.
 
     Both clouds must already be registered to one frame (map, z up, metres).
+    ``session_planes``: the session's supporting planes, when the caller has them.
     """
     session_pts = np.asarray(session.points, dtype=np.float64).reshape(-1, 3)
     reference_pts = np.asarray(reference.points, dtype=np.float64).reshape(-1, 3)
     new_mask = difference(session, reference, params.d)
     missing_mask = difference(reference, session, params.d)
-    session_planes = supporting_planes(session_pts, params.planes) if new_mask.any() else []
+    if session_planes is None:
+        session_planes = supporting_planes(session_pts, params.planes) if new_mask.any() else []
     reference_planes = supporting_planes(reference_pts, params.planes) if missing_mask.any() else []
     new_candidates = candidate_clusters(session_pts, new_mask, session_planes, params)
     missing_candidates = candidate_clusters(reference_pts, missing_mask, reference_planes, params)

@@ -31,8 +31,6 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
-from app.geometry.open3d_import import open3d
-
 FloatArray = NDArray[np.float64]
 IndexArray = NDArray[np.intp]
 
@@ -130,7 +128,7 @@ class PlaneParams:
     angle_threshold_deg: float = 5.0
     voxel: float = 0.02
     min_inliers: int = 100
-    max_planes: int = 8
+    max_planes: int = 16
     ransac_iterations: int = 500
     min_height: float = 0.01
     max_height: float = 0.5
@@ -231,30 +229,78 @@ def supporting_planes(
     Each RANSAC plane is removed before the next is searched; planes whose normal is more
     than ``angle_threshold_deg`` from z (walls, box faces) are removed and not kept.
     """
-    o3d = open3d()
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(pts) < params.min_inliers:
         return []
-    # RANSAC draws from open3d's global generator: seeded, the same cloud always gives
-    # the same planes, so the map stays a function of the session log
-    o3d.utility.random.seed(params.seed)
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-    grid = np.asarray(cloud.voxel_down_sample(params.voxel).points)
+    grid = voxel_centres(pts, params.voxel)
     cos_max = np.cos(np.radians(params.angle_threshold_deg))
+    rng = np.random.default_rng(params.seed)  # the same cloud always gives the same planes
     planes: list[SupportPlane] = []
     for _ in range(params.max_planes):
         if len(grid) < params.min_inliers:
             break
-        sub = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(grid))
-        model, inliers = sub.segment_plane(params.distance_threshold, 3, params.ransac_iterations)
+        normal, inliers = ransac_plane(grid, params.distance_threshold,
+                                       params.ransac_iterations, rng)
         if len(inliers) < params.min_inliers:
             break
-        normal = np.asarray(model[:3], dtype=np.float64)
-        normal /= np.linalg.norm(normal)
         if abs(normal[2]) >= cos_max:
+            # a level plane: a slightly tilted model can touch two tables metres apart
+            # at different heights; keep the densest height, leave the rest for later
+            inliers = _level(grid, inliers, params.distance_threshold)
             planes.append(_support_plane(pts, grid[inliers], params))
         grid = np.delete(grid, inliers, axis=0)
     return sorted(planes, key=lambda p: p.height, reverse=True)
+
+
+def _level(grid: FloatArray, inliers: IndexArray, threshold: float) -> IndexArray:
+    """The points of ``grid`` within ``threshold`` of the densest height among
+    ``inliers`` (1 cm bins): the plane as a level one."""
+    z = grid[inliers, 2]
+    bins = np.floor(z / 0.01).astype(np.int64)
+    values, counts = np.unique(bins, return_counts=True)
+    peak = z[bins == values[np.argmax(counts)]]
+    height = float(np.median(peak))
+    return np.flatnonzero(np.abs(grid[:, 2] - height) <= threshold)
+
+
+def voxel_centres(points: FloatArray, voxel: float) -> FloatArray:
+    """The mean of the points of each occupied voxel, in voxel order (deterministic)."""
+    keys = np.floor(points / voxel).astype(np.int64)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    sums = np.zeros((len(counts), 3))
+    np.add.at(sums, inverse, points)
+    return np.asarray(sums / counts[:, None], dtype=np.float64)
+
+
+def ransac_plane(points: FloatArray, threshold: float, iterations: int,
+                 rng: np.random.Generator, chunk: int = 64, score_points: int = 4000
+                 ) -> tuple[FloatArray, IndexArray]:
+    """The plane through three of ``points`` with the most inliers (distance ≤
+    ``threshold``) over ``iterations`` random triples: its unit normal and the inliers.
+    Candidates are scored on at most ``score_points`` of the points (a random subset: the
+    ranking of planes with thousands of inliers does not need them all), the winner's
+    inliers taken from all. Seeded numpy, so unlike open3d's ``segment_plane`` (its own
+    generator, several threads) the same input always gives the same plane."""
+    n = len(points)
+    scored = points if n <= score_points else points[rng.choice(n, score_points, replace=False)]
+    best_count, best_normal, best_offset = -1, np.array([0.0, 0.0, 1.0]), 0.0
+    for start in range(0, iterations, chunk):
+        k = min(chunk, iterations - start)
+        triples = points[rng.integers(0, n, size=(k, 3))]  # (k, 3, 3)
+        normal = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
+        norm = np.linalg.norm(normal, axis=1)
+        ok = norm > 1e-12
+        if not ok.any():
+            continue
+        normal = normal[ok] / norm[ok, None]
+        offset = -np.einsum("kj,kj->k", normal, triples[ok, 0])
+        counts = (np.abs(scored @ normal.T + offset) <= threshold).sum(axis=0)
+        i = int(np.argmax(counts))
+        if counts[i] > best_count:
+            best_count, best_normal, best_offset = int(counts[i]), normal[i], float(offset[i])
+    inliers = np.flatnonzero(np.abs(points @ best_normal + best_offset) <= threshold)
+    return best_normal, inliers
 
 
 def _support_plane(
@@ -301,10 +347,13 @@ def protrusions(
     """Clusters of the points above the supporting planes: (indices, support height)."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     which = plane_below(planes, pts, params)
+    idx = np.flatnonzero(which >= 0)
     out: list[tuple[IndexArray, float]] = []
-    for k, plane in enumerate(planes):
-        idx = np.flatnonzero(which == k)
-        out.extend((idx[group], plane.height) for group in euclidean_clusters(pts[idx], eps))
+    # clustered together: an object over two planes (a box top under its upper half)
+    # is one protrusion, standing on the plane under most of it
+    for group in euclidean_clusters(pts[idx], eps):
+        members = idx[group]
+        out.append((members, planes[int(np.bincount(which[members]).argmax())].height))
     return out
 
 

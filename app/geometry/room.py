@@ -38,7 +38,9 @@ class Box:
     def contains(self, xyz: FloatArray, margin: float = 0.0) -> NDArray[np.bool_]:
         """Which of the points (N, 3) lie inside the box grown by ``margin``."""
         half = 0.5 * self.size + margin
-        return np.all(np.abs(np.asarray(xyz) - self.center) <= half, axis=1)
+        inside: NDArray[np.bool_] = np.all(np.abs(np.asarray(xyz) - self.center) <= half,
+                                           axis=1)
+        return inside
 
 
 @dataclass

@@ -19,6 +19,7 @@ from app.geometry.clustering import (
     Cluster,
     ClusterParams,
     PlaneParams,
+    SupportPlane,
     filter_clusters,
     protrusions,
     supporting_planes,
@@ -35,13 +36,15 @@ class SegmentParams:
     planes: PlaneParams = field(default_factory=PlaneParams)
 
 
-def segments(points: NDArray[np.floating], params: SegmentParams = SegmentParams()
-             ) -> list[Cluster]:
-    """The compact, non-planar protrusions of ``points`` (N, 3) over horizontal planes."""
+def segments(points: NDArray[np.floating], params: SegmentParams = SegmentParams(),
+             planes: list[SupportPlane] | None = None) -> list[Cluster]:
+    """The compact, non-planar protrusions of ``points`` (N, 3) over horizontal planes
+    (``planes``: the supporting planes of ``points``, when the caller has them)."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(pts) < params.planes.min_inliers:
         return []
-    planes = supporting_planes(pts, params.planes)
+    if planes is None:
+        planes = supporting_planes(pts, params.planes)
     found = [Cluster.from_points(pts[idx], support_height=height)
              for idx, height in protrusions(pts, planes, params.clusters.eps, params.planes)]
     kept, _ = filter_clusters(found, params.clusters)
