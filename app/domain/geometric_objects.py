@@ -14,9 +14,10 @@ detections:
   leaves it ``unknown`` (``map_update``), and here it is ``active`` when the session's
   surface points fill its box, ``inactive`` when a verified missing cluster lies on it,
   moved when that cluster's shape was found elsewhere, else ``unknown``;
-* a new cluster on a labelled object that the session saw confirms it (its confidence is
-  raised, seed 003 eq. 1 for a new one); elsewhere it is a new ``unknown`` object;
-* a missing cluster on a labelled object the session missed confirms that miss;
+* a new cluster that is a labelled object the session saw (on it, of its size) confirms
+  it (its confidence is raised, seed 003 eq. 1 for a new one); elsewhere it is a new
+  ``unknown`` object (a bottle put on a table is not the table);
+* a missing cluster that is a labelled object the session missed confirms that miss;
 * a segment where the map has nothing becomes a *latent* object: geometry that was there,
   not yet a change. It stays ``unknown`` and out of the object list and the diffs until a
   verified missing cluster lies on it (then it is ``missing``: "something here is gone")
@@ -34,7 +35,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from app.domain.geometry import points_in_boxes
+from app.domain.geometry import extents_similar, points_in_boxes
 from app.domain.map_state import MAX_OBSERVERS, MapState, ObjectState
 from app.domain.probability import initial_probability, not_seen, seen_again, similarity
 
@@ -89,13 +90,15 @@ class GeometryParams:
     ``margin`` (m) grows boxes when deciding whether a cluster lies on an object;
     ``min_points`` is how many session points inside an object's box (above its bottom
     ``clearance``, m, so the table under it does not count) show it is still there;
-    ``xi`` is the false-negative term of eqs. (3), (5) (``MapParams.xi``)."""
+    ``xi`` is the false-negative term of eqs. (3), (5) (``MapParams.xi``); a cluster
+    confirms a labelled object when it lies on it with extents within ``size_ratio``."""
 
     confidence: float = 0.8
     margin: float = 0.05
     min_points: int = 20
     clearance: float = 0.02
     xi: float = 0.05
+    size_ratio: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -135,6 +138,19 @@ def lies_on(
     inside_cluster = np.all(
         np.abs(on - ck) <= 0.5 * np.repeat(size, n, axis=0) + margin, axis=1)
     return np.asarray((inside_obj | inside_cluster).reshape(k, n), dtype=bool)
+
+
+def _is(clusters: GeometricBoxes, state: MapState, rows: IntArray,
+        params: GeometryParams) -> BoolArray:
+    """(K, len(rows)): cluster k is the labelled object ``rows[n]``: it lies on it and
+    their boxes have similar extents (a bottle on a table lies on the table's box, but
+    is not the table)."""
+    on = lies_on(clusters.center, clusters.size, state.position[rows], state.size[rows],
+                 state.yaw[rows], params.margin)
+    similar = extents_similar(clusters.size[:, None, :], state.size[rows][None, :, :],
+                              params.size_ratio)
+    out: BoolArray = np.asarray(on & similar, dtype=bool)
+    return out
 
 
 def points_inside(
@@ -272,24 +288,26 @@ def apply_geometry(
     # labelled objects: a new cluster on one the session saw confirms it, a missing
     # cluster on one it missed confirms that
     seen_l = labelled[s.state[labelled] == ObjectState.ACTIVE]
-    on_seen = lies_on(ev.new.center, ev.new.size, s.position[seen_l], s.size[seen_l],
-                      s.yaw[seen_l], params.margin)
+    on_seen = _is(ev.new, s, seen_l, params)
     confirmed_new = np.unique(seen_l[on_seen.any(axis=0)])
     combined = 1.0 - (1.0 - confidence[confirmed_new]) * (1.0 - c)
     fresh = confirmed_new[s.number[confirmed_new] >= before.next_number]
     confidence[confirmed_new] = combined
     probability[fresh] = initial_probability(confidence[fresh])
     missed_l = labelled[s.state[labelled] == ObjectState.INACTIVE]
-    on_missed = lies_on(ev.missing.center, ev.missing.size, s.position[missed_l],
-                        s.size[missed_l], s.yaw[missed_l], params.margin)
+    on_missed = _is(ev.missing, s, missed_l, params)
     confirmed_missing = np.unique(missed_l[on_missed.any(axis=0)])
     unattributed = int(np.count_nonzero(~attributed & ~on_missed.any(axis=1)))
 
     # new clusters on no object: new unknown objects (latent geometry is no object: the
     # cluster is verified new geometry, whatever stood near it before)
-    shown_now = present & ~((s.label == UNKNOWN_LABEL) & (total_hits == 0))
+    # an unknown object already there is that object (it was seen above); a labelled one
+    # only when the cluster is that object (``_is``)
+    shown_now = present & (s.label == UNKNOWN_LABEL) & (total_hits > 0)
     on_present = lies_on(ev.new.center, ev.new.size, position[shown_now], size[shown_now],
                          yaw[shown_now], params.margin).any(axis=1)
+    on_present |= _is(ev.new, s, np.flatnonzero(present & (s.label != UNKNOWN_LABEL)),
+                      params).any(axis=1)
     new_rows = np.flatnonzero(~new_used & ~on_present & ~on_seen.any(axis=1))
     updated = replace(
         s, probability=probability, state=obj_state, present=present, position=position,
@@ -300,9 +318,15 @@ def apply_geometry(
     merged = updated.concat(fresh_objects)
 
     # segments where the map has nothing: latent geometry
-    on_any = lies_on(ev.segments.center, ev.segments.size, merged.position[merged.present],
-                     merged.size[merged.present], merged.yaw[merged.present],
+    # (on an unknown object already there, or being a labelled object: not a bottle on
+    # the table, which is no table)
+    unknown_now = merged.present & (merged.label == UNKNOWN_LABEL)
+    on_any = lies_on(ev.segments.center, ev.segments.size, merged.position[unknown_now],
+                     merged.size[unknown_now], merged.yaw[unknown_now],
                      params.margin).any(axis=1)
+    on_any |= _is(ev.segments, merged,
+                  np.flatnonzero(merged.present & (merged.label != UNKNOWN_LABEL)),
+                  params).any(axis=1)
     seg_rows = np.flatnonzero(~on_any)
     latent = _added(ev.segments, seg_rows, merged.next_number, ObjectState.UNKNOWN, 0, c)
     final = merged.concat(latent)
