@@ -53,8 +53,6 @@ def test_the_pipeline_finds_the_inserted_mustard_both_ways(rows: Rows) -> None:
         assert row["precision"] > rows[scene, "baseline"]["precision"]
 
 
-@pytest.mark.xfail(strict=True, reason="issue 4 bar not met yet: the kitchen halves differ "
-                   "by ~11 clusters (thin edges, 15-80 points) that survive verification")
 def test_the_kitchen_pair_with_the_mustard_has_no_wrong_detection(rows: Rows) -> None:
     assert rows["kitchen + YcbMustardBottle (new)", "pipeline"]["wrong"] == 0
     assert rows["kitchen unchanged", "pipeline"]["clusters"] == 0

@@ -10,6 +10,7 @@ detection for it.
 
 from __future__ import annotations
 
+import json
 import time
 from typing import Any
 
@@ -108,34 +109,24 @@ def test_kitchen_halves_have_no_geometric_change(client: TestClient) -> None:
     assert not [c for c in doc["changes"] if c["label"] == "unknown"], doc
 
 
-TABLE_NOT_MET = pytest.mark.xfail(
-    strict=True, reason="issue 4 bar not met on the table: the bottle among the table's "
-    "clutter is not found (see the issue note); on the floor it is")
-PLACES = [pytest.param("table", marks=TABLE_NOT_MET), "floor"]
-TAKEN_NOT_MET = pytest.mark.xfail(
-    strict=True, reason="issue 4 bar not met: the step finds the missing cluster, but the "
-    "first session's segments (latent geometry) do not cover the bottle, so the map has "
-    "no object to call missing (see the issue note)")
-
-
+PLACES = ["table", "floor"]
 @pytest.mark.parametrize("place", PLACES)
 def test_an_object_added_in_the_kitchen_is_one_new_unknown_change(
         client: TestClient, place: str) -> None:
     edit, centre = mustard(place)
     doc, jobs = pair(client, "kitchen", None, edit)
-    assert counts(doc) == (1, 0, 0), (doc["counts"], jobs[1]["result"]["geometry"])
+    assert counts(doc) == (1, 0, 0), json.dumps([doc["counts"], jobs[1]["result"]["geometry"]])
     change = doc["changes"][0]
     assert change["type"] == "new" and change["label"] == "unknown"
     assert np.linalg.norm(np.array(change["after"]["position"]) - centre) < 0.08, change
 
 
-@TAKEN_NOT_MET
-@pytest.mark.parametrize("place", ["table", "floor"])
+@pytest.mark.parametrize("place", PLACES)
 def test_an_object_taken_from_the_kitchen_is_one_missing_change(
         client: TestClient, place: str) -> None:
     edit, centre = mustard(place)
     doc, jobs = pair(client, "kitchen", edit, None)
-    assert counts(doc) == (0, 1, 0), (doc["counts"], jobs[1]["result"]["geometry"])
+    assert counts(doc) == (0, 1, 0), json.dumps([doc["counts"], jobs[1]["result"]["geometry"]])
     change = next(c for c in doc["changes"] if c["type"] == "missing")
     assert change["label"] == "unknown"
     assert np.linalg.norm(np.array(change["before"]["position"]) - centre) < 0.08, change
