@@ -201,7 +201,8 @@ class Worker:
             try:
                 out[record.id] = perceive.perceive_session(
                     self.database, self.blobs, record, self._detector, progress,
-                    LiftParams(min_confidence=self.settings.lift_min_confidence))
+                    LiftParams(min_confidence=self.settings.lift_min_confidence),
+                    depth_grids=self.settings.depth_visibility)
             except Exception as exc:
                 log.exception("perceiving session %s failed", record.id)
                 fail_session(self.database, site_id, record.id,

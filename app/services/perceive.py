@@ -106,8 +106,11 @@ def _camera2map(arrays: SessionArrays, i: int) -> np.ndarray:
 def perceive_session(
     database: Database, blobs: BlobStore, record: SessionRecord, detector: DetectorSource,
     progress: Progress | None = None, lift_params: LiftParams | None = None,
+    depth_grids: bool = True,
 ) -> dict[str, Any]:
-    """Detect, lift and summarise the depth of one session; return the summary stored."""
+    """Detect, lift and summarise the depth of one session; return the summary stored.
+    ``depth_grids``: also keep the depth grids (only the occlusion test of
+    ``OBJMAP_DEPTH_VISIBILITY`` reads them; a long session's grids are ~40 kB a frame)."""
     params = lift_params or LiftParams()
     with database.reading() as db:
         arrays = sessions.load_arrays(db, record)
@@ -154,7 +157,8 @@ def perceive_session(
         camera = arrays.cameras[int(arrays.frame_camera[i])]
         if has_depth[i]:
             depth = read_depth(blob(arrays.frame_depth[i] or ""))
-            grids.put(i, DepthGrid.from_image(depth, camera.depth_scale))
+            if depth_grids:
+                grids.put(i, DepthGrid.from_image(depth, camera.depth_scale))
             boxes = [arrays.det_bbox[k] for k in frame.rows] + [d.bbox for d in frame.new]
             conf = ([float(arrays.det_confidence[k]) for k in frame.rows]
                     + [d.confidence for d in frame.new])
@@ -195,7 +199,7 @@ def perceive_session(
             progress((step + 1) / max(n, 1))
             last_report = time.monotonic()
 
-    digest = grids.store(blobs) if depth_frames else None
+    digest = grids.store(blobs) if depth_frames and depth_grids else None
     summary = {
         "frames": n,
         "frames_with_depth": len(depth_frames),
