@@ -51,7 +51,9 @@ def assert_same_arrays(fast: ManifestColumns, careful: ManifestColumns) -> None:
     assert dict(fast.unknown_cameras) == dict(careful.unknown_cameras)
     for f in fields(fast.arrays):
         a, b = getattr(fast.arrays, f.name), getattr(careful.arrays, f.name)
-        if isinstance(b, np.ndarray):
+        if b is None:  # columns only the worker fills (det_partial)
+            assert a is None, f.name
+        elif isinstance(b, np.ndarray):
             assert isinstance(a, np.ndarray), f.name
             assert (a.dtype, a.shape) == (b.dtype, b.shape), f.name
             assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), f.name
