@@ -14,6 +14,10 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     OBJMAP_DATA_DIR=/data
 
+# libusb-1.0-0: the system library open3d (the geometric step) needs on Debian
+RUN apt-get update && apt-get install -y --no-install-recommends libusb-1.0-0 \
+    && rm -rf /var/lib/apt/lists/*
+
 RUN useradd --system --uid 10001 --user-group --home-dir /data --no-create-home objmap \
     && mkdir /data && chown objmap:objmap /data
 
@@ -21,7 +25,7 @@ RUN useradd --system --uid 10001 --user-group --home-dir /data --no-create-home 
 COPY pyproject.toml README.md /src/
 COPY app /src/app
 COPY migrations /src/migrations
-RUN cd /src && pip install . && cd / && rm -rf /src
+RUN cd /src && pip install '.[geometry]' && cd / && rm -rf /src
 
 USER objmap
 WORKDIR /data
