@@ -13,6 +13,7 @@ from numpy.typing import NDArray
 
 from app.domain.labels import normalise_label
 from app.domain.observations import Camera
+from app.evaluation_geometry import world2map
 from tests.rendering import o3d
 
 FloatArray = NDArray[np.float64]
@@ -32,17 +33,6 @@ class Kitchen:
     depth: NDArray[np.uint16]
     camera2map: FloatArray
     detections: list[tuple[list[str], FloatArray, FloatArray]]
-
-
-def world2map(gravity: FloatArray) -> FloatArray:
-    """(4, 4) rotation taking the world's up direction (−gravity) to +z (Rodrigues)."""
-    up = -np.asarray(gravity, float) / np.linalg.norm(gravity)
-    z = np.array([0.0, 0.0, 1.0])
-    v, c = np.cross(up, z), float(up @ z)
-    vx = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-    out = np.eye(4)
-    out[:3, :3] = np.eye(3) + vx + vx @ vx / (1.0 + c)
-    return out
 
 
 @functools.cache

@@ -24,22 +24,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from app.domain.observations import Camera
 from app.geometry.open3d_import import open3d
 from app.geometry.reconstruction import DepthFrame
 
 FloatArray = NDArray[np.float64]
 
 
-@dataclass(frozen=True)
-class Pinhole:
-    """Intrinsics of a depth image: size and focal lengths / principal point (pixels)."""
-
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
+Pinhole = Camera
+"""Intrinsics of a depth image (the domain's ``Camera``: size, focal lengths, principal
+point; its depth scale and range are not used here)."""
 
 
 @dataclass(frozen=True)
