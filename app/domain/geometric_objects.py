@@ -37,7 +37,13 @@ from numpy.typing import NDArray
 
 from app.domain.geometry import extents_similar, points_in_boxes
 from app.domain.map_state import MAX_OBSERVERS, MapState, ObjectState
-from app.domain.probability import initial_probability, not_seen, seen_again, similarity
+from app.domain.probability import (
+    departure_cap,
+    initial_probability,
+    not_seen,
+    seen_again,
+    similarity,
+)
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -263,6 +269,7 @@ def apply_geometry(
         present[row] = True
         moved[row] = True
         departures[row] += 1
+        probability[row] = min(probability[row], float(departure_cap(departures[row:row + 1])[0]))
         hits[row] = 1
         total_hits[row] += 1
         confidence[row] = c
@@ -270,6 +277,8 @@ def apply_geometry(
     probability[gone] = not_seen(probability[gone], params.xi)
     obj_state[gone] = ObjectState.INACTIVE
     present[gone] = False
+    # latent geometry reported gone is an object now (listed, in movability)
+    total_hits[gone] = np.maximum(total_hits[gone], 1)
     silent = np.array(sorted(set(silent_rows) - set(gone_set) - set(moved_rows)), np.int64)
     present[silent] = False
 

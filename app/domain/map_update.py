@@ -216,6 +216,8 @@ def _match_other_label(
     free_t[t_match] = False
     free_m = np.ones(n_map, bool)
     free_m[m_match] = False
+    # class-agnostic geometry is no labelled object seen under another name
+    free_m[state.label == UNKNOWN_LABEL] = False
     it = np.flatnonzero(free_t)
     im = np.flatnonzero(free_m)
     if it.size == 0 or im.size == 0:

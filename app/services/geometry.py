@@ -34,6 +34,13 @@ from app.domain.geometric_objects import GeometricEvidence
 from app.domain.geometry import rotations_from_quaternions
 from app.domain.lifting import depth_in_metres
 from app.geometry.open3d_import import GeometryUnavailable
+from app.geometry.reconstruction import (
+    DepthFrame,
+    Reconstruction,
+    ReconstructionParams,
+    reconstruct,
+)
+from app.geometry.session_changes import SessionChanges, StepParams, session_changes
 from app.services.perceive import needs_perception, read_depth
 
 log = logging.getLogger(__name__)
@@ -65,7 +72,6 @@ def reconstruct_session(database: Database, blobs: BlobStore, record: SessionRec
                         ) -> dict[str, Any]:
     """Fuse the session's depth frames (bounded memory: one image at a time); store the
     reconstruction and return the summary recorded with it."""
-    from app.geometry.reconstruction import DepthFrame, ReconstructionParams, reconstruct
 
     with database.reading() as db:
         arrays = sessions.load_arrays(db, record)
@@ -92,6 +98,7 @@ def reconstruct_session(database: Database, blobs: BlobStore, record: SessionRec
             rec = reconstruct(frames(), ReconstructionParams(
                 voxel_size=settings.voxel_size, frame_stride=settings.frame_stride),
                 progress, total=len(with_depth))
+            digest = blobs.put_bytes(rec.to_bytes())
         except GeometryUnavailable as error:
             summary["warnings"].append(f"no geometric step: {error}")
         except Exception as error:  # the labelled map goes on without it
@@ -99,8 +106,8 @@ def reconstruct_session(database: Database, blobs: BlobStore, record: SessionRec
             summary["warnings"].append(
                 f"reconstruction failed ({type(error).__name__}: {error}): no geometric step")
         else:
-            digest = blobs.put_bytes(rec.to_bytes())
             summary.update(points=len(rec), frames_integrated=rec.frames,
+                           voxel_size=settings.voxel_size,
                            seconds=round(time.perf_counter() - started, 3))
     else:
         summary["note"] = "no depth frames: no geometric step"
@@ -118,6 +125,7 @@ class _Row:
     reference_id: str | None
     previous_id: str | None
     changes_sha256: str | None
+    points: int
 
 
 class GeometryRunner:
@@ -132,6 +140,7 @@ class GeometryRunner:
                  settings: GeometrySettings | None = None) -> None:
         self.database, self.blobs = database, blobs
         self.settings = settings or GeometrySettings()
+        self.min_points = StepParams().min_points
         self._rows: dict[str, Any] = {}
         self._recs: OrderedDict[str, Any] = OrderedDict()
         self._changes: dict[str, Any] = {}
@@ -142,12 +151,12 @@ class GeometryRunner:
         with self.database.reading() as db:
             self._rows = {
                 sid: _Row(row.reconstruction_sha256, row.reference_id, row.previous_id,
-                          row.changes_sha256)
+                          row.changes_sha256, int(row.summary.get("points", 0)))
                 for sid, row in geometry.of_sessions(db, [r.id for r in order]).items()
-                if row.reconstruction_sha256}
+                if row.reconstruction_sha256
+                and row.summary.get("voxel_size") == self.settings.voxel_size}
 
     def _reconstruction(self, session_id: str) -> Any:
-        from app.geometry.reconstruction import Reconstruction
 
         if session_id not in self._recs:
             digest = self._rows[session_id].reconstruction_sha256
@@ -158,7 +167,6 @@ class GeometryRunner:
         return self._recs[session_id]
 
     def _stored_changes(self, session_id: str) -> Any:
-        from app.geometry.session_changes import SessionChanges
 
         if session_id not in self._changes:
             row = self._rows[session_id]
@@ -169,16 +177,17 @@ class GeometryRunner:
     def evidence(self, order: list[SessionRecord], i: int) -> GeometricEvidence | None:
         """The geometric evidence of ``order[i]``, or None (no reconstruction, or no
         usable registration: its warnings are in ``summaries``)."""
-        from app.geometry.session_changes import StepParams, session_changes
 
         record = order[i]
         if record.id not in self._rows:
             return None
-        earlier = [r.id for r in order[:i] if r.id in self._rows]
+        # the reference and the previous session: applied ones with enough surface
+        earlier = [r.id for r in order[:i] if r.id in self._rows
+                   and self._rows[r.id].points >= self.min_points]
         reference_id = earlier[0] if earlier else None
         previous_id = None
         for sid in reversed(earlier):
-            if self._registered(sid):
+            if self._registered(sid, reference_id):
                 previous_id = sid
                 break
         row = self._rows[record.id]
@@ -201,9 +210,16 @@ class GeometryRunner:
         self.summaries[record.id] = changes.summary()
         return changes.evidence(self._reconstruction(record.id))  # type: ignore[no-any-return]
 
-    def _registered(self, session_id: str) -> bool:
-        """Whether an earlier session's changes were computed with a usable registration."""
+    def _registered(self, session_id: str, reference_id: str | None) -> bool:
+        """Whether an earlier session's changes were computed, in this frame (against
+        ``reference_id``, or as the reference itself), with a usable registration."""
         row = self._rows[session_id]
         if row.changes_sha256 is None:
             return False
+        if session_id != reference_id and row.reference_id != reference_id:
+            return False
         return bool(self._stored_changes(session_id).registered)
+
+    def failed(self, session_id: str) -> None:
+        """The session failed in this run: it is no reference or previous session."""
+        self._rows.pop(session_id, None)

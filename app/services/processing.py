@@ -122,6 +122,8 @@ def process_site(
             after = _with_geometry(geometry, order, k + n, state, update.state)
         except Exception as exc:  # a bad session must not block its site forever
             log.exception("session %s failed", record.id)
+            if geometry is not None:
+                geometry.failed(record.id)
             fail_session(database, site_id, record.id, f"{type(exc).__name__}: {exc}")
             failed.append(record.id)
             continue
@@ -153,13 +155,14 @@ def _with_geometry(geometry: GeometryRunner | None, order: list[SessionRecord], 
         return after
     try:
         found = geometry.evidence(order, i)
+        return after if found is None else apply_geometry(before, after, found).state
     except Exception as exc:
         log.exception("geometric step of session %s failed", order[i].id)
+        geometry.failed(order[i].id)
         geometry.summaries[order[i].id] = {
             "warnings": [f"geometric step failed ({type(exc).__name__}: {exc}); "
                          "no geometric changes"]}
         return after
-    return after if found is None else apply_geometry(before, after, found).state
 
 
 def _movability(state: MapState) -> list[ClassMovability]:

@@ -159,3 +159,23 @@ def test_a_new_cluster_next_to_latent_geometry_is_still_new() -> None:
     assert out.new_unknown.tolist() == [2]
     d = diff(clutter, out.state)
     assert d.counts["new"] == 1 and d.counts["missing"] == 0
+
+
+def test_a_detection_on_latent_geometry_is_a_new_labelled_object() -> None:
+    # latent geometry on a table is not a bottle seen under another name: a bottle the
+    # detector finds there later is a new object
+    from app.domain.map_update import MapParams, apply_session
+    from tests.domain.factories import detections, frames, look_at, session
+
+    poses = [look_at((0, -2, 1.2), (0, 0, 0.8)) for _ in range(6)]
+    table = [(i, "dining table", (0, 0, 0.375), (1.2, 0.8, 0.75)) for i in range(6)]
+    first = apply_session(MapState.empty(), session(frames(poses), detections(table)),
+                          MapParams())
+    latent = apply_geometry(MapState.empty(), first.state, evidence(
+        segments=boxes(([0.1, 0.0, 0.85], [0.08, 0.08, 0.2])))).state
+    assert is_latent(latent).sum() == 1
+    bottle = [(i, "bottle", (0.1, 0.0, 0.85), (0.08, 0.08, 0.2)) for i in range(6)]
+    second = apply_session(latent, session(frames(poses), detections(table + bottle)),
+                           MapParams()).state
+    d = diff(latent, second)
+    assert d.counts["new"] == 1 and d.changes[0].label == "bottle", d.counts
