@@ -119,11 +119,6 @@ class Detections:
     missing: list[FloatArray] = field(default_factory=list)
 
 
-def change_params(voxel: float) -> ChangeParams:
-    """The service's parameters at ``voxel`` (``session_changes.scaled_changes``)."""
-    return scaled_changes(voxel)
-
-
 def surface_samples(mesh: Any, object2map: FloatArray, rng: np.random.Generator,
                     spacing: float = SAMPLE_SPACING) -> FloatArray:
     """Points (N, 3) drawn uniformly over the posed ``mesh``'s surface, about one per
@@ -463,7 +458,7 @@ def evaluate_geometry(shared: Path, seeds: Sequence[int] = (0, 1, 2), quick: boo
     per patrol) and the kitchen pairs. ``quick``: the first seed only, half the frames,
     and the kitchen without the floor object."""
     params = ReconstructionParams(voxel_size=voxel)
-    changes = change_params(voxel)
+    changes = scaled_changes(voxel)
     pairs = [room_pair(shared, seed, frames // 2 if quick else frames, params)
              for seed in (seeds[:1] if quick else seeds)]
     if (shared / "data" / "real" / "rgbd_7scenes_redkitchen").exists():

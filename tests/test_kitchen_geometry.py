@@ -19,7 +19,14 @@ import pytest
 from fastapi.testclient import TestClient
 from PIL import Image
 
-from app.geometry.insertion import MeshCaster, Pinhole, back_project, load_mesh, place_on_support
+from app.geometry.insertion import (
+    MeshCaster,
+    Pinhole,
+    back_project,
+    composite,
+    load_mesh,
+    place_on_support,
+)
 from tests.conftest import ADMIN_HEADERS, shared_data, wait_for_job
 from tests.kitchen import world2map
 from tests.test_kitchen_sessions import CAMERA, DepthEdit, kitchen_bundle
@@ -55,7 +62,6 @@ def mustard(place: str) -> tuple[DepthEdit, np.ndarray]:
     centre = pose[:3, :3] @ centre + pose[:3, 3]
 
     def edit(depth: np.ndarray, camera2map: np.ndarray) -> np.ndarray:
-        from app.geometry.insertion import composite
         return composite(depth, caster.depth(PINHOLE, camera2map)).depth
 
     return edit, centre

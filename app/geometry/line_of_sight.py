@@ -53,10 +53,16 @@ def in_view(points: FloatArray, rec: Reconstruction) -> NDArray[np.bool_]:
     return np.asarray((z >= lo) & (z <= hi) & (u >= 0) & (u < w) & (v >= 0) & (v < h))
 
 
+def surface_tree(rec: Reconstruction) -> cKDTree:
+    """The k-d tree of ``rec``'s surface, built once for all the clusters tested."""
+    return cKDTree(np.asarray(rec.points, np.float64))
+
+
 def clear_share(points: NDArray[np.floating], rec: Reconstruction,
-                params: SightParams = SightParams()) -> float:
+                params: SightParams = SightParams(), tree: cKDTree | None = None) -> float:
     """The share of ``points`` (a cluster, in ``rec``'s frame) that some camera of ``rec``
-    had in view with a clear line of sight; 0 for an empty cluster or no cameras."""
+    had in view with a clear line of sight; 0 for an empty cluster or no cameras.
+    ``tree``: ``surface_tree(rec)``, when testing several clusters."""
     pts = np.asarray(points, np.float64).reshape(-1, 3)
     if not len(pts) or not len(rec.cameras):
         return 0.0
@@ -78,7 +84,7 @@ def clear_share(points: NDArray[np.floating], rec: Reconstruction,
     valid = t[None, :] <= reach[:, None]  # (P, S)
     direction = (target - origin) / np.maximum(length, 1e-9)[:, None]
     samples = origin[:, None, :] + t[None, :, None] * direction[:, None, :]
-    tree = cKDTree(np.asarray(rec.points, np.float64))
+    tree = tree if tree is not None else surface_tree(rec)
     hit, _ = tree.query(samples[valid], k=1, distance_upper_bound=params.clearance)
     blocked = np.zeros(valid.shape, bool)
     blocked[valid] = np.isfinite(hit)

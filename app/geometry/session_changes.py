@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from app.domain.geometric_objects import GeometricBoxes, GeometricEvidence
 from app.geometry.candidates import ChangeParams, find_changes
 from app.geometry.clustering import Cluster, ClusterParams, PlaneParams, supporting_planes
-from app.geometry.line_of_sight import SightParams, clear_share
+from app.geometry.line_of_sight import SightParams, clear_share, surface_tree
 from app.geometry.reconstruction import Reconstruction
 from app.geometry.registration import RegistrationParams, register, transformed
 from app.geometry.segments import SegmentParams, segments
@@ -144,7 +144,7 @@ class SessionChanges:
         if not self.registered:
             return None
         return GeometricEvidence(self.new, self.missing, self.segments, self.moves,
-                                 transformed(surface, self.transform))
+                                 _MovedPoints(surface.points, self.transform))
 
     def to_bytes(self) -> bytes:
         arrays: dict[str, Any] = {"format": np.int64(_FORMAT), "transform": self.transform,
@@ -178,6 +178,20 @@ class SessionChanges:
                        tuple(meta["warnings"]), dict(meta["rejected"]))
 
 
+@dataclass(frozen=True)
+class _MovedPoints:
+    """A session's surface points moved by its correction (what ``apply_geometry`` reads:
+    the points only, not the observed-space grids ``transformed`` would move too)."""
+
+    raw: NDArray[np.float32]
+    transform: FloatArray
+
+    @property
+    def points(self) -> NDArray[np.float32]:
+        t = np.asarray(self.transform, np.float64)
+        return (np.asarray(self.raw, np.float64) @ t[:3, :3].T + t[:3, 3]).astype(np.float32)
+
+
 def _boxes(clusters: list[Cluster]) -> GeometricBoxes:
     if not clusters:
         return GeometricBoxes.empty()
@@ -186,10 +200,13 @@ def _boxes(clusters: list[Cluster]) -> GeometricBoxes:
                           np.array([c.yaw for c in clusters], np.float64))
 
 
-def _nothing(warning: str, registered: bool = False, fitness: float = 0.0,
-             rmse: float = 0.0) -> SessionChanges:
+def _uncompared(warning: str, registered: bool = False, fitness: float = 0.0,
+                rmse: float = 0.0, transform: FloatArray | None = None,
+                found: list[Cluster] | None = None) -> SessionChanges:
+    """No new or missing geometry looked for, and why; the segments ``found``, if any."""
     empty = GeometricBoxes.empty()
-    return SessionChanges(np.eye(4), fitness, rmse, registered, False, empty, empty, empty,
+    return SessionChanges(np.eye(4) if transform is None else transform, fitness, rmse,
+                          registered, False, empty, empty, _boxes(found or []),
                           np.zeros((0, 2), np.int64), (warning,))
 
 
@@ -203,17 +220,14 @@ def session_changes(
     and ``previous_transform`` its correction (default: the reference itself)."""
     params = params or StepParams()
     if len(session) < params.min_points:
-        return _nothing(f"too little depth to compare: {len(session)} surface points "
+        return _uncompared(f"too little depth to compare: {len(session)} surface points "
                         f"(< {params.min_points}); no geometric changes")
     if reference is None:
-        found = segments(session.points, params.segment_params())
-        return SessionChanges(np.eye(4), 1.0, 0.0, True, False, GeometricBoxes.empty(),
-                              GeometricBoxes.empty(), _boxes(found),
-                              np.zeros((0, 2), np.int64),
-                              ("first session with depth: it is the site's reference",))
+        return _uncompared("first session with depth: it is the site's reference", True,
+                           1.0, 0.0, found=segments(session.points, params.segment_params()))
     reg = register(session, reference, params.registration)
     if not reg.ok:
-        return _nothing(f"registration to the site's reference failed ({reg.reason}); "
+        return _uncompared(f"registration to the site's reference failed ({reg.reason}); "
                         "no geometric changes", False, reg.fitness, reg.rmse)
     moved = transformed(session, reg.transform)
     if previous is None:
@@ -226,19 +240,20 @@ def session_changes(
     found = segments(moved.points, params.segment_params(), planes)
     overlap = float(np.mean(before.is_observed(moved.points))) if len(moved) else 0.0
     if overlap < params.min_overlap:
-        out = _nothing(f"too little overlap with the previous session ({overlap:.0%} of the "
-                       f"points in space it observed, < {params.min_overlap:.0%}); "
-                       "no geometric changes", True, reg.fitness, reg.rmse)
-        return SessionChanges(reg.transform, reg.fitness, reg.rmse, True, False, out.new,
-                              out.missing, _boxes(found), out.moves, out.warnings)
+        return _uncompared(f"too little overlap with the previous session ({overlap:.0%} of "
+                           f"the points in space it observed, < {params.min_overlap:.0%}); "
+                           "no geometric changes", True, reg.fitness, reg.rmse, reg.transform,
+                           found)
     changes = find_changes(SeenThrough(moved), SeenThrough(before), params.change_params(),
                            planes)
     # a change is one only where the other session could see the place: new geometry
     # in the reference's view, gone geometry in the session's (``line_of_sight``)
+    before_tree = surface_tree(before) if changes.new else None
+    moved_tree = surface_tree(moved) if changes.missing else None
     new = [i for i, c in enumerate(changes.new)
-           if clear_share(c.points, before, params.sight) >= params.min_clear]
+           if clear_share(c.points, before, params.sight, before_tree) >= params.min_clear]
     gone = [i for i, c in enumerate(changes.missing)
-            if clear_share(c.points, moved, params.sight) >= params.min_clear]
+            if clear_share(c.points, moved, params.sight, moved_tree) >= params.min_clear]
     new_at = {old: k for k, old in enumerate(new)}
     gone_at = {old: k for k, old in enumerate(gone)}
     moves = np.array([(gone_at[i], new_at[j]) for i, j, _ in changes.moves

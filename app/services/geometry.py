@@ -20,7 +20,7 @@ import logging
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -55,7 +55,6 @@ class GeometrySettings:
     enabled: bool = True
     voxel_size: float = 0.015
     frame_stride: int = 1
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 def pending(database: Database, site_id: str) -> list[SessionRecord]:
@@ -141,9 +140,9 @@ class GeometryRunner:
         self.database, self.blobs = database, blobs
         self.settings = settings or GeometrySettings()
         self.min_points = StepParams().min_points
-        self._rows: dict[str, Any] = {}
-        self._recs: OrderedDict[str, Any] = OrderedDict()
-        self._changes: dict[str, Any] = {}
+        self._rows: dict[str, _Row] = {}
+        self._recs: OrderedDict[str, Reconstruction] = OrderedDict()
+        self._changes: dict[str, SessionChanges] = {}
         self.summaries: dict[str, dict[str, Any]] = {}
 
     def load(self, order: list[SessionRecord]) -> None:
@@ -156,9 +155,11 @@ class GeometryRunner:
                 if row.reconstruction_sha256
                 and row.summary.get("voxel_size") == self.settings.voxel_size}
 
-    def _reconstruction(self, session_id: str) -> Any:
-
-        if session_id not in self._recs:
+    def _reconstruction(self, session_id: str) -> Reconstruction:
+        """A session's reconstruction; the last three used stay in memory."""
+        if session_id in self._recs:
+            self._recs.move_to_end(session_id)  # the reference is wanted every session
+        else:
             digest = self._rows[session_id].reconstruction_sha256
             self._recs[session_id] = Reconstruction.from_bytes(
                 self.blobs.path(digest).read_bytes())
@@ -166,12 +167,13 @@ class GeometryRunner:
                 self._recs.popitem(last=False)
         return self._recs[session_id]
 
-    def _stored_changes(self, session_id: str) -> Any:
-
+    def _stored_changes(self, session_id: str) -> SessionChanges:
+        """The changes stored for an earlier session (callers check it has some)."""
         if session_id not in self._changes:
-            row = self._rows[session_id]
+            digest = self._rows[session_id].changes_sha256
+            assert digest is not None
             self._changes[session_id] = SessionChanges.from_bytes(
-                self.blobs.path(row.changes_sha256).read_bytes())
+                self.blobs.path(digest).read_bytes())
         return self._changes[session_id]
 
     def evidence(self, order: list[SessionRecord], i: int) -> GeometricEvidence | None:
@@ -208,7 +210,7 @@ class GeometryRunner:
             row.changes_sha256 = digest
             self._changes[record.id] = changes
         self.summaries[record.id] = changes.summary()
-        return changes.evidence(self._reconstruction(record.id))  # type: ignore[no-any-return]
+        return changes.evidence(self._reconstruction(record.id))
 
     def _registered(self, session_id: str, reference_id: str | None) -> bool:
         """Whether an earlier session's changes were computed, in this frame (against
