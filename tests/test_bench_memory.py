@@ -49,7 +49,8 @@ def test_bench_bundle_memory_small(tmp_path: Path) -> None:
     assert peak["overall"] < 4096  # a 20 MB bundle: nowhere near gigabytes
     assert figures["rss_samples"] > 0
     head_start = figures["worker_head_start_s"]
-    assert head_start is None or 0 < head_start <= figures["upload_s"]
+    # rounded to 10 ms: a worker that started a few ms before the 202 reads 0.0
+    assert head_start is None or 0 <= head_start <= figures["upload_s"]
     assert figures["met"] == (peak["overall"] <= GOAL_MB)
     out = io.StringIO()
     print_figures(Console(file=out, width=120), figures)
