@@ -268,7 +268,8 @@ def _reasons(
              + half[:, 1] * np.abs(-forward[:, 0] * s + forward[:, 1] * c)
              + half[:, 2] * np.abs(forward[:, 2]))
     zt = z[test]
-    threshold = zt - reach - (params.noise_margin + params.noise_fraction * distance[test])
+    tolerance = params.noise_margin + params.noise_fraction * distance[test]
+    threshold = zt - reach - tolerance
     # window: about half the object's projected smallest half-extent, in cells
     cell = grids.cell
     projected = fx[test] * half.min(axis=1) / zt
@@ -277,6 +278,8 @@ def _reasons(
     gu = np.floor(u[test] / cell).astype(np.int64)
     gv = np.floor(v[test] / cell).astype(np.int64)
     gh, gw = grids.depth.shape[1:]
+    box = _BoxRays(rotation[test], camera2map[test, :3, 3], center[point[test]], half,
+                   yaw[point[test]], fx[test], fy[test], cx[test], cy[test])
     verdict = np.empty(test.size, np.int8)
     for r in np.unique(radius).tolist():  # a few window sizes: one gather each
         mine = np.flatnonzero(radius == r)
@@ -289,13 +292,63 @@ def _reasons(
         values[~on_grid] = np.nan
         cells = on_grid.sum(axis=1)
         readings = np.count_nonzero(~np.isnan(values), axis=1)
+        # where a cell's line of sight passes through the box, the object's own surface
+        # cannot be nearer than where that line enters it; elsewhere (the window's edge
+        # beside a small object) the box's nearest point bounds it
+        entry = box.entry(mine, (cu + 0.5) * cell - 0.5, (cv + 0.5) * cell - 0.5)
+        limit = np.where(np.isnan(entry), threshold[mine, None],
+                         entry - tolerance[mine, None])
         with np.errstate(invalid="ignore"):
-            nearer = np.count_nonzero(values < threshold[mine, None], axis=1)
+            nearer = np.count_nonzero(values < limit, axis=1)
         hidden = (nearer >= params.hidden_fraction * cells) & (nearer > 0)
         silent = readings < params.min_evidence * cells
         verdict[mine] = np.where(hidden, HIDDEN, np.where(silent, NO_DEPTH, IN_VIEW))
     reason[test] = verdict
     return reason.astype(np.int8)
+
+
+@dataclass(frozen=True)
+class _BoxRays:
+    """The pairs' cameras and boxes, for the depth at which pixel rays enter the box."""
+
+    rotation: FloatArray  # (K, 3, 3) camera to map
+    eye: FloatArray  # (K, 3)
+    center: FloatArray  # (K, 3)
+    half: FloatArray  # (K, 3)
+    yaw: FloatArray  # (K,)
+    fx: FloatArray
+    fy: FloatArray
+    cx: FloatArray
+    cy: FloatArray
+
+    def entry(self, rows: IntArray, u: FloatArray, v: FloatArray) -> FloatArray:
+        """Optical depth (rows, C) at which the ray through pixel (u, v) enters pair
+        ``rows``' box (slab test), 0 from inside it, NaN where the ray misses it."""
+        ray = np.stack([(u - self.cx[rows, None]) / self.fx[rows, None],
+                        (v - self.cy[rows, None]) / self.fy[rows, None],
+                        np.ones_like(u)], axis=-1)  # z = 1: t along the ray is the depth
+        direction = np.einsum("kij,kcj->kci", self.rotation[rows], ray)
+        c, s = np.cos(self.yaw[rows])[:, None], np.sin(self.yaw[rows])[:, None]
+        offset = self.eye[rows] - self.center[rows]
+        origin = np.stack([c[:, 0] * offset[:, 0] + s[:, 0] * offset[:, 1],
+                           -s[:, 0] * offset[:, 0] + c[:, 0] * offset[:, 1],
+                           offset[:, 2]], axis=-1)[:, None, :]
+        local = np.stack([c * direction[..., 0] + s * direction[..., 1],
+                          -s * direction[..., 0] + c * direction[..., 1],
+                          direction[..., 2]], axis=-1)
+        half = self.half[rows, None, :]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1 = (-half - origin) / local
+            t2 = (half - origin) / local
+        parallel = local == 0
+        inside = np.abs(origin) <= half
+        t_near = np.where(parallel, np.where(inside, -np.inf, np.inf),
+                          np.minimum(t1, t2)).max(axis=-1)
+        t_far = np.where(parallel, np.where(inside, np.inf, -np.inf),
+                         np.maximum(t1, t2)).min(axis=-1)
+        hit = (t_near <= t_far) & (t_far > 0)
+        out: FloatArray = np.where(hit, np.maximum(t_near, 0.0), np.nan)
+        return out
 
 
 def expected_in_frames(
