@@ -32,7 +32,7 @@ from app.notify.events import EventSettings
 from app.perception.detector import Detector, shared_detector
 from app.services import geometry, perceive
 from app.services.geometry import GeometryRunner
-from app.services.processing import fail_session, process_site
+from app.services.processing import Outcome, fail_session, process_site
 from app.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -66,6 +66,25 @@ def hold_sqlite_worker_lock(database_path: str | None) -> None:
             ) from None
         _held_files[path] = fd
 _local_guard = threading.Lock()
+
+
+def job_result(perceived: dict[str, dict[str, Any]], shaped: dict[str, dict[str, Any]],
+               outcome: Outcome) -> dict[str, Any]:
+    """What a finished job reports: the run's replay, perception, reconstruction and
+    geometric step per session, and every warning of them in one list."""
+    result: dict[str, Any] = {"replayed_sessions": outcome.replayed,
+                              "from_seq": outcome.from_seq}
+    if perceived:
+        result["perception"] = perceived
+    if shaped:
+        result["reconstruction"] = shaped
+    if outcome.geometry:
+        result["geometry"] = outcome.geometry
+    warnings = [w for part in (perceived, shaped, outcome.geometry)
+                for p in part.values() for w in p.get("warnings", [])]
+    if warnings:
+        result["warnings"] = warnings
+    return result
 
 
 def worker_name() -> str:
@@ -158,7 +177,8 @@ class Worker:
             outcome = process_site(self.database, site_id, self.params, progress,
                                    EventSettings.from_settings(self.settings),
                                    blobs=self.blobs if self.settings.depth_visibility else None,
-                                   geometry=runner)
+                                   geometry=runner,
+                                   job_result=lambda o: job_result(perceived, shaped, o))
         except Exception as exc:
             log.exception("processing site %s failed (job %s)", site_id, job_id)
             with self.database.writing() as db:
@@ -166,25 +186,10 @@ class Worker:
                                    self.settings.job_max_attempts,
                                    f"{type(exc).__name__}: {exc}")
             return
-        result: dict[str, Any] = {"replayed_sessions": outcome.replayed,
-                                  "from_seq": outcome.from_seq}
-        if perceived:
-            result["perception"] = perceived
-        if shaped:
-            result["reconstruction"] = shaped
-        if outcome.geometry:
-            result["geometry"] = outcome.geometry
-        warnings = [w for part in (perceived, shaped, outcome.geometry)
-                    for p in part.values() for w in p.get("warnings", [])]
-        if warnings:
-            result["warnings"] = warnings
         with self.database.writing() as db:
             # jobs whose sessions were already stored by an earlier run end here
             jobs.finish(db, jobs.running_for(db, site_id, self.name), jobs.SUCCEEDED,
-                        result=result)
-            job = jobs.get(db, job_id)
-            if job is not None and job.status == jobs.SUCCEEDED:
-                job.result = result
+                        result=job_result(perceived, shaped, outcome))
 
     def _detector(self) -> Detector | None:
         if self.settings.detector_model is None:

@@ -18,11 +18,12 @@ from typing import Any
 import numpy as np
 
 from app.blobs import BlobStore
-from app.db import jobs, results, sessions, sites
+from app.db import jobs, results, sessions, sightings, sites
 from app.db.database import Database
 from app.db.models import SessionRecord
+from app.domain.appearance import Sighting
 from app.domain.diff import diff
-from app.domain.geometric_objects import apply_geometry, is_latent
+from app.domain.geometric_objects import is_latent
 from app.domain.map_state import MapState
 from app.domain.map_update import MapParams, apply_session
 from app.domain.movability import ClassMovability, movability
@@ -35,6 +36,8 @@ from app.services.perceive import load_grids
 log = logging.getLogger(__name__)
 
 Progress = Callable[[float], None]
+# the result a finished job carries, from what the run has done when its session is stored
+JobResult = Callable[["Outcome"], dict[str, Any]]
 CHUNK_SESSIONS = 16
 
 
@@ -65,6 +68,7 @@ class _Applied:
     detection_objects: np.ndarray
     movability: list[ClassMovability]
     evidence: evidence.SessionEvidence
+    sightings: tuple[Sighting, ...]
 
 
 def process_site(
@@ -75,6 +79,7 @@ def process_site(
     notify: EventSettings | None = None,
     blobs: BlobStore | None = None,
     geometry: GeometryRunner | None = None,
+    job_result: JobResult | None = None,
 ) -> Outcome:
     """Recompute the site's map from the first stale session on. Caller holds the site lock.
 
@@ -83,6 +88,8 @@ def process_site(
     depth grids that the perceive step stored (app.services.perceive) make the update's
     visibility occlusion-aware. With ``geometry``, reconstructed sessions get the
     geometric step (app.services.geometry): class-agnostic changes, labelled ``unknown``.
+    A job ends in the transaction that stores its session, with ``job_result`` of the run
+    so far: a client never sees it succeeded without its result.
     """
     params = params or MapParams()
     notify = notify or EventSettings()
@@ -108,10 +115,18 @@ def process_site(
 
     todo = order[k:]
     if geometry is not None:
-        geometry.load(order)
+        geometry.load(order, k)
     failed: list[str] = []
     pending: list[_Applied] = []
     seq = k
+
+    def so_far() -> Outcome:
+        return Outcome(replayed=seq - k, failed=list(failed), from_seq=k,
+                       geometry=dict(geometry.summaries) if geometry is not None else {})
+
+    def write() -> None:
+        result = job_result(so_far()) if job_result is not None else None
+        _write(database, site_id, pending, move_threshold, notify, result)
     previous = order[k - 1] if k > 0 else None
     for n, record in enumerate(todo):
         with database.reading() as db:
@@ -119,7 +134,7 @@ def process_site(
         try:
             grids = load_grids(database, blobs, record.id) if blobs is not None else None
             update = apply_session(state, arrays.observations(grids), params)
-            after = _with_geometry(geometry, order, k + n, state, update.state)
+            after = _with_geometry(geometry, order, k + n, seq, state, update.state)
         except Exception as exc:  # a bad session must not block its site forever
             log.exception("session %s failed", record.id)
             if geometry is not None:
@@ -133,29 +148,28 @@ def process_site(
         pending.append(_Applied(
             seq, record, previous, state, after, attributed, _movability(after),
             evidence.of_session(arrays, attributed),
+            geometry.sightings_of(record.id) if geometry is not None else (),
         ))
         seq += 1
         state, previous = after, record
         if len(pending) >= CHUNK_SESSIONS:
-            _write(database, site_id, pending, move_threshold, notify)
+            write()
             pending = []
         if progress is not None:
             progress((n + 1) / len(todo))
     if pending:
-        _write(database, site_id, pending, move_threshold, notify)
-    return Outcome(replayed=len(todo) - len(failed), failed=failed, from_seq=k,
-                   geometry=geometry.summaries if geometry is not None else {})
+        write()
+    return so_far()
 
 
 def _with_geometry(geometry: GeometryRunner | None, order: list[SessionRecord], i: int,
-                   before: MapState, after: MapState) -> MapState:
+                   seq: int, before: MapState, after: MapState) -> MapState:
     """``after`` with the geometric evidence of ``order[i]``, when it has some. A failure
     of the geometric step is a warning of the session, not a failure of it."""
     if geometry is None:
         return after
     try:
-        found = geometry.evidence(order, i)
-        return after if found is None else apply_geometry(before, after, found).state
+        return geometry.apply(order, i, seq, before, after)
     except Exception as exc:
         log.exception("geometric step of session %s failed", order[i].id)
         geometry.failed(order[i].id)
@@ -181,7 +195,7 @@ def fail_session(database: Database, site_id: str, session_id: str, error: str) 
 
 def _write(
     database: Database, site_id: str, pending: list[_Applied], move_threshold: float,
-    notify: EventSettings,
+    notify: EventSettings, result: dict[str, Any] | None,
 ) -> None:
     """Store whole sessions, answer alarms, finish their jobs and write their events, in
     one transaction."""
@@ -200,9 +214,10 @@ def _write(
                 movability=p.movability, diff_counts=d.counts,
             )
             evidence.store(db, site_id, p.record.id, p.seq, p.evidence)
+            sightings.replace(db, site_id, p.record.id, p.seq, p.sightings)
             if p.record.id in first_time:
                 doc = diff_doc(site_id, p.previous or p.record, p.record, d)
                 events.session_processed(db, notify, site_id, p.record, p.previous, doc)
         sessions.set_status(db, list(ids), "processed")
         alarms.answer_waiting(db, site_id, notify)
-        jobs.finish(db, [j.id for j in open_jobs], jobs.SUCCEEDED)
+        jobs.finish(db, [j.id for j in open_jobs], jobs.SUCCEEDED, result=result)

@@ -1,0 +1,69 @@
+"""A job ends in the transaction that stores its session: whoever reads the job the moment
+the session is stored finds it succeeded *with* its result, never succeeded with none."""
+
+from __future__ import annotations
+
+import hashlib
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+from typing import Any
+
+import orjson
+import pytest
+
+from app.db import jobs, sessions, sites
+from app.db.database import Database
+from app.db.migrate import upgrade
+from app.services import ingest, processing
+from app.worker import Worker
+from tests.conftest import make_settings
+from tests.factories import manifest
+
+START = datetime(2026, 12, 1, 8, tzinfo=UTC)
+
+
+def test_job_succeeds_with_its_result_in_the_session_transaction(
+        tmp_path: Path, database_url: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    upgrade(database_url)
+    settings = make_settings(tmp_path, database_url, in_process_worker=False)
+    database = Database.connect(database_url)
+    try:
+        with database.writing() as db:
+            site = sites.create(db, "home", "Home", 0.3)
+        job_ids = []
+        for i in range(2):
+            raw = orjson.dumps(manifest(objects=[("cup", [2.0, 0.0, 0.8])], name=f"p{i}",
+                                        start=START + timedelta(days=i)))
+            path = tmp_path / f"s{i}.json"
+            path.write_bytes(raw)
+            _, job, _ = ingest.store(
+                database, site, ingest.stage(path, "application/json", settings),
+                sha256=hashlib.sha256(raw).hexdigest(), idempotency_key=None,
+                settings=settings)
+            job_ids.append(job.id)
+
+        seen: list[tuple[str, str, Any]] = []
+        real_write = processing._write
+
+        def write_then_look(*args: Any, **kwargs: Any) -> None:
+            real_write(*args, **kwargs)  # committed: what a polling client can see now
+            with database.reading() as db:
+                for job_id in job_ids:
+                    record = jobs.get(db, job_id)
+                    assert record is not None
+                    session = sessions.get(db, site.id, record.session_id)
+                    assert session is not None
+                    seen.append((session.status, record.status, record.result))
+
+        monkeypatch.setattr(processing, "_write", write_then_look)
+        assert Worker(database, settings).run_once()
+    finally:
+        database.dispose()
+
+    assert seen, "the worker stored no session"
+    for session_status, job_status, result in seen:
+        assert session_status == "processed"
+        assert job_status == "succeeded"
+        assert result is not None and result["replayed_sessions"] >= 1, result
+        assert result["from_seq"] == 0
+
