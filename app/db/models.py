@@ -188,6 +188,28 @@ class SessionGeometry(Base):
     changes: Mapped[dict[str, Any] | None]
 
 
+class ObjectSighting(Base):
+    """An object the geometric step saw in one session (derived, issue 4): the cluster's
+    box and point count, and the view descriptors it added to the object's appearance
+    model (float32, ``view_count`` rows; app.db.sightings). Written with the session's
+    results; ``seq`` is the session's place in the applied order, as its result's."""
+
+    __tablename__ = "object_sightings"
+    __table_args__ = (Index("ix_object_sightings_site_seq", "site_id", "seq"),)
+
+    session_id: Mapped[str] = mapped_column(
+        ForeignKey("sessions.id", ondelete="CASCADE"), primary_key=True
+    )
+    object_number: Mapped[int] = mapped_column(Integer, primary_key=True)
+    site_id: Mapped[str] = mapped_column(ForeignKey("sites.id", ondelete="CASCADE"))
+    seq: Mapped[int] = mapped_column(Integer)
+    kind: Mapped[str] = mapped_column(String(24))
+    box: Mapped[dict[str, Any]]
+    points: Mapped[int] = mapped_column(Integer)
+    view_count: Mapped[int] = mapped_column(Integer)
+    views: Mapped[bytes | None] = mapped_column(LargeBinary)
+
+
 class SessionResult(Base):
     """The map after a session (derived): a columnar snapshot, so a diff is a lookup."""
 

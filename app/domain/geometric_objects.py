@@ -4,27 +4,40 @@ A detector only knows its classes. The geometric step (``app.geometry``) compare
 session's reconstruction with the previous one (seed 004, "Object-based change detection
 using ...", eq. 1 and section III-B) and gives verified clusters: ``new`` (in the session,
 not before) and ``missing`` (before, not in the session, inside the space the session
-observed), ``moves`` (a missing and a new cluster of the same shape, seed 001 "Semantic
-... re-identification", cases 2 and 3) and ``segments``, the compact things standing on
-the session's supporting planes. This module puts them in the map, with the label
-``unknown`` of the contract, after ``map_update.apply_session`` has applied the labelled
-detections:
+observed), ``moves`` (a missing and a new cluster of the same shape, seed 001 "Object
+Persistence in 3D for Home Robots", cases 2 and 3) and ``segments``, the compact things
+standing on the session's supporting planes, each with its view descriptor. This module
+puts them in the map, with the label ``unknown`` of the contract, after
+``map_update.apply_session`` has applied the labelled detections:
 
 * an ``unknown`` object is expected by geometry, not by the detector: the labelled update
   leaves it ``unknown`` (``map_update``), and here it is ``active`` when the session's
   surface points fill its box, ``inactive`` when a verified missing cluster lies on it,
   moved when that cluster's shape was found elsewhere, else ``unknown``;
+* a new cluster whose shape matches the appearance model of an ``unknown`` object that
+  is gone (this session or any earlier one) is that object, moved (seed 001 III-B: new
+  views are matched against all stored views of the known objects; ``appearance``);
 * a new cluster that is a labelled object the session saw (on it, of its size) confirms
-  it (its confidence is raised, seed 003 eq. 1 for a new one); elsewhere it is a new
-  ``unknown`` object (a bottle put on a table is not the table);
+  it (its confidence is raised, seed 003 eq. 1 for a new one, and the cluster's box and
+  point count are kept as a ``confirmed`` sighting); elsewhere it is a new ``unknown``
+  object (a bottle put on a table is not the table);
 * a missing cluster that is a labelled object the session missed confirms that miss;
 * a segment where the map has nothing becomes a *latent* object: geometry that was there,
   not yet a change. It stays ``unknown`` and out of the object list and the diffs until a
   verified missing cluster lies on it (then it is ``missing``: "something here is gone")
   or its shape turns up elsewhere (``moved``). Latent objects are the ``unknown`` objects
-  with no hit (``total_hits == 0``).
+  with no hit (``total_hits == 0``). A new cluster on a latent object replaces it (the
+  place's geometry is now the new object's), and latent geometry that the surface has
+  not shown for ``latent_sessions`` sessions is retired silently (``present`` false),
+  so that latent rows do not pile up.
 
-Probabilities follow seed 003 eqs. (1), (3)-(5) with the cluster's confidence ``c``.
+Every object geometry saw gives a ``Sighting`` (its box, and its view when it adds to
+the object's model), which the caller stores with the session's results: the models are
+a function of the session log. Probabilities follow seed 003 eqs. (1), (3)-(5) with the
+cluster's confidence ``c``.
+
+Robot-sent detections labelled ``unknown`` (the contract's word for what cannot be
+attributed to a label) are objects of the same kind: expected by geometry only.
 """
 
 from __future__ import annotations
@@ -34,8 +47,10 @@ from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
-from app.domain.geometry import extents_similar, points_in_boxes
+from app.domain.appearance import AppearanceModels, Sighting, match_to_models
+from app.domain.geometry import ball_pairs, extents_similar, points_in_boxes
 from app.domain.map_state import MAX_OBSERVERS, MapState, ObjectState
 from app.domain.probability import (
     departure_cap,
@@ -61,11 +76,15 @@ class SurfacePoints(Protocol):
 
 @dataclass(frozen=True)
 class GeometricBoxes:
-    """K clusters as gravity-aligned boxes: ``center``/``size`` (K, 3), ``yaw`` (K,)."""
+    """K clusters as gravity-aligned boxes: ``center``/``size`` (K, 3), ``yaw`` (K,);
+    ``views`` (K, D) their view descriptors (NaN rows: none; None: not computed) and
+    ``points`` (K,) their point counts (None: not known)."""
 
     center: FloatArray
     size: FloatArray
     yaw: FloatArray
+    views: FloatArray | None = None
+    points: IntArray | None = None
 
     def __len__(self) -> int:
         return int(self.center.shape[0])
@@ -73,6 +92,16 @@ class GeometricBoxes:
     @classmethod
     def empty(cls) -> GeometricBoxes:
         return cls(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+
+    def view(self, k: int) -> FloatArray | None:
+        """Cluster ``k``'s descriptor, or None when it has none."""
+        if self.views is None or not len(self.views):
+            return None
+        row = np.asarray(self.views[k], np.float64)
+        return row if bool(np.all(np.isfinite(row))) else None
+
+    def count(self, k: int) -> int:
+        return 0 if self.points is None else int(self.points[k])
 
 
 @dataclass(frozen=True)
@@ -97,7 +126,10 @@ class GeometryParams:
     ``min_points`` is how many session points inside an object's box (above its bottom
     ``clearance``, m, so the table under it does not count) show it is still there;
     ``xi`` is the false-negative term of eqs. (3), (5) (``MapParams.xi``); a cluster
-    confirms a labelled object when it lies on it with extents within ``size_ratio``."""
+    confirms a labelled object when it lies on it with extents within ``size_ratio``;
+    ``match_distance`` is the descriptor distance under which a new cluster is a gone
+    object (``candidates.ChangeParams.match_distance``); latent geometry not shown by the
+    surface for ``latent_sessions`` sessions is retired."""
 
     confidence: float = 0.8
     margin: float = 0.05
@@ -105,20 +137,26 @@ class GeometryParams:
     clearance: float = 0.02
     xi: float = 0.05
     size_ratio: float = 2.0
+    match_distance: float = 0.8
+    latent_sessions: int = 5
 
 
 @dataclass(frozen=True)
 class GeometryUpdate:
-    """The map after the geometric step, and what it did (object numbers)."""
+    """The map after the geometric step, and what it did (object numbers); ``sightings``
+    are to be stored with the session (``appearance``)."""
 
     state: MapState
     new_unknown: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
     latent_added: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
     gone: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
     moved: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
+    reidentified: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
     confirmed_new: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
     confirmed_missing: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
+    retired: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
     unattributed_missing: int = 0
+    sightings: tuple[Sighting, ...] = ()
 
 
 def is_latent(state: MapState) -> BoolArray:
@@ -163,23 +201,23 @@ def points_inside(
     points: NDArray[np.float32], center: FloatArray, size: FloatArray, yaw: FloatArray,
     clearance: float,
 ) -> IntArray:
-    """(N,) how many ``points`` lie in each box, above its bottom by ``clearance``."""
+    """(N,) how many ``points`` lie in each box, above its bottom by ``clearance``: one
+    k-d tree over the points, one ball query per box (its half diagonal), one vectorised
+    box test over all the (box, point) pairs found."""
     out = np.zeros(len(center), np.int64)
-    if len(points) == 0:
+    if len(points) == 0 or len(center) == 0:
         return out
-    pts = np.asarray(points, dtype=np.float64)
-    for i in range(len(center)):
-        reach = 0.5 * float(np.linalg.norm(size[i]))
-        near = pts[np.all(np.abs(pts - center[i]) <= reach, axis=1)]
-        if not len(near):
-            continue
-        lifted = center[i] + np.array([0.0, 0.0, 0.5 * clearance])
-        shrunk = size[i] - np.array([0.0, 0.0, clearance])
-        m = len(near)
-        out[i] = int(np.count_nonzero(points_in_boxes(
-            near, np.tile(lifted, (m, 1)), np.tile(np.maximum(shrunk, 1e-3), (m, 1)),
-            np.full(m, yaw[i]))))
-    return out
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    center = np.asarray(center, np.float64).reshape(-1, 3)
+    size = np.asarray(size, np.float64).reshape(-1, 3)
+    reach = 0.5 * np.linalg.norm(size, axis=1)
+    box, point = ball_pairs(cKDTree(pts), center, reach)
+    if not box.size:
+        return out
+    lifted = center + np.array([0.0, 0.0, 0.5 * clearance])
+    shrunk = np.maximum(size - np.array([0.0, 0.0, clearance]), 1e-3)
+    inside = points_in_boxes(pts[point], lifted[box], shrunk[box], np.asarray(yaw)[box])
+    return np.bincount(box[inside], minlength=len(center)).astype(np.int64)
 
 
 def _added(
@@ -209,18 +247,56 @@ def _added(
     )
 
 
+class _Sightings:
+    """The session's sightings, one per object: the box of the latest cluster it was
+    seen as, and every view that adds to its model."""
+
+    def __init__(self, models: AppearanceModels) -> None:
+        self.models = models
+        self.by_number: dict[int, Sighting] = {}
+
+    def add(self, number: int, kind: str, boxes: GeometricBoxes, k: int) -> None:
+        old = self.by_number.get(number)
+        views = old.views if old is not None else ()
+        view = boxes.view(k)
+        if view is not None and self.models.with_views(number, views).novel(number, view):
+            views = (*views, view)
+        self.by_number[number] = Sighting(number, kind, np.array(boxes.center[k], float),
+                                          np.array(boxes.size[k], float),
+                                          float(boxes.yaw[k]), boxes.count(k), views)
+
+    def seen(self, number: int, state: MapState, row: int) -> None:
+        """Seen by the surface filling its box: a sighting without a cluster of its own."""
+        if number not in self.by_number:
+            self.by_number[number] = Sighting(
+                number, "seen", np.array(state.position[row], float),
+                np.array(state.size[row], float), float(state.yaw[row]))
+
+    def all(self) -> tuple[Sighting, ...]:
+        return tuple(self.by_number[n] for n in sorted(self.by_number))
+
+
+def _nearest(rows: IntArray, position: FloatArray, to: FloatArray) -> int:
+    return int(rows[np.argmin(np.linalg.norm(position[rows] - to, axis=1))])
+
+
 def apply_geometry(
     before: MapState, after: MapState, evidence: GeometricEvidence,
-    params: GeometryParams | None = None,
+    params: GeometryParams | None = None, models: AppearanceModels | None = None,
+    seq: int = 0,
 ) -> GeometryUpdate:
     """The map ``after`` (``apply_session``'s) with the session's geometric evidence.
 
     ``before`` is the map before the session: objects numbered from its ``next_number``
-    on were added by this session. Pure and deterministic.
+    on were added by this session. ``models`` are the appearance models before the
+    session and ``seq`` its place in the site's order (for the latent bound). Pure and
+    deterministic.
     """
     params = params or GeometryParams()
+    models = models or AppearanceModels()
     ev = evidence
     s = after
+    sightings = _Sightings(models)
     unknown = np.flatnonzero((s.label == UNKNOWN_LABEL) & s.present)
     labelled = np.flatnonzero(s.label != UNKNOWN_LABEL)
 
@@ -234,32 +310,9 @@ def apply_geometry(
     departures = s.departures.copy()
     c = params.confidence
 
-    # missing clusters on unknown objects: gone, or moved where their shape turned up
-    on_unknown = lies_on(ev.missing.center, ev.missing.size, s.position[unknown],
-                         s.size[unknown], s.yaw[unknown], params.margin)
-    gone_rows: list[int] = []
-    silent_rows: list[int] = []
-    attributed: BoolArray = np.asarray(on_unknown.any(axis=1), dtype=bool)
-    for k in np.flatnonzero(attributed).tolist():
-        # one missing thing: the nearest object it lies on is reported gone; latent
-        # fragments of the same thing go silently, reported objects are gone too
-        rows = unknown[on_unknown[k]]
-        nearest = int(rows[np.argmin(np.linalg.norm(
-            s.position[rows] - ev.missing.center[k], axis=1))])
-        gone_rows.append(nearest)
-        for row in rows.tolist():
-            if row != nearest:
-                (silent_rows if s.total_hits[row] == 0 else gone_rows).append(row)
-    gone_set = sorted(set(gone_rows))
-    new_used = np.zeros(len(ev.new), bool)
-    moved_rows: list[int] = []
-    for mi, nj in np.asarray(ev.moves, dtype=np.int64).reshape(-1, 2).tolist():
-        owners = unknown[on_unknown[mi]] if attributed[mi] else np.zeros(0, np.int64)
-        if owners.size != 1 or new_used[nj] or int(owners[0]) in moved_rows:
-            continue
-        row = int(owners[0])
-        new_used[nj] = True
-        moved_rows.append(row)
+    def move(row: int, nj: int, kind: str) -> None:
+        """Object ``row`` is new cluster ``nj``: it moved there (seed 003 eq. 3 with the
+        distance's similarity, capped by its departures)."""
         target = ev.new.center[nj]
         sim = similarity(target[None], s.position[row][None])
         probability[row] = seen_again(probability[row:row + 1], np.array([c]), sim,
@@ -269,16 +322,52 @@ def apply_geometry(
         present[row] = True
         moved[row] = True
         departures[row] += 1
-        probability[row] = min(probability[row], float(departure_cap(departures[row:row + 1])[0]))
+        probability[row] = min(probability[row],
+                               float(departure_cap(departures[row:row + 1])[0]))
         hits[row] = 1
         total_hits[row] += 1
         confidence[row] = c
+        sightings.add(int(s.number[row]), kind, ev.new, nj)
+
+    # missing clusters on unknown objects: gone, or moved where their shape turned up
+    on_unknown = lies_on(ev.missing.center, ev.missing.size, s.position[unknown],
+                         s.size[unknown], s.yaw[unknown], params.margin)
+    gone_rows: list[int] = []
+    silent_rows: list[int] = []
+    attributed: BoolArray = np.asarray(on_unknown.any(axis=1), dtype=bool)
+    owner_of: dict[int, int] = {}
+    for k in np.flatnonzero(attributed).tolist():
+        # one missing thing: the nearest object it lies on is reported gone (a reported
+        # object before latent geometry); latent fragments of the same thing go
+        # silently, other reported objects are gone too
+        rows = unknown[on_unknown[k]]
+        reported = rows[s.total_hits[rows] > 0]
+        nearest = _nearest(reported if reported.size else rows, s.position,
+                           ev.missing.center[k])
+        owner_of[k] = nearest
+        gone_rows.append(nearest)
+        for row in rows.tolist():
+            if row != nearest:
+                (silent_rows if s.total_hits[row] == 0 else gone_rows).append(row)
+    gone_set = sorted(set(gone_rows))
+    new_used = np.zeros(len(ev.new), bool)
+    moved_rows: list[int] = []
+    for mi, nj in np.asarray(ev.moves, dtype=np.int64).reshape(-1, 2).tolist():
+        if mi not in owner_of or new_used[nj] or owner_of[mi] in moved_rows:
+            continue
+        new_used[nj] = True
+        moved_rows.append(owner_of[mi])
+        sightings.add(int(s.number[owner_of[mi]]), "moved", ev.missing, mi)
+        move(owner_of[mi], nj, "moved")
     gone = np.array([r for r in gone_set if r not in moved_rows], dtype=np.int64)
     probability[gone] = not_seen(probability[gone], params.xi)
     obj_state[gone] = ObjectState.INACTIVE
     present[gone] = False
     # latent geometry reported gone is an object now (listed, in movability)
     total_hits[gone] = np.maximum(total_hits[gone], 1)
+    for k, row in owner_of.items():
+        if row in gone.tolist():
+            sightings.add(int(s.number[row]), "gone", ev.missing, k)
     silent = np.array(sorted(set(silent_rows) - set(gone_set) - set(moved_rows)), np.int64)
     present[silent] = False
 
@@ -293,6 +382,18 @@ def apply_geometry(
     obj_state[shown] = ObjectState.ACTIVE
     hits[shown] = 1
     total_hits[shown] += 1
+    for row in there.tolist():
+        sightings.seen(int(s.number[row]), s, row)
+    # latent geometry the surface has not shown for a while: retired, silently
+    waiting = np.setdiff1d(rest, there)
+    waiting = waiting[total_hits[waiting] == 0]
+    stale = np.array([r for r in waiting.tolist()
+                      if seq - models.last_seen.get(int(s.number[r]), seq)
+                      >= params.latent_sessions], np.int64)
+    present[stale] = False
+    for row in waiting.tolist():
+        if int(s.number[row]) not in models.last_seen:
+            sightings.seen(int(s.number[row]), s, row)  # mapped before the models: count
 
     # labelled objects: a new cluster on one the session saw confirms it, a missing
     # cluster on one it missed confirms that
@@ -306,46 +407,83 @@ def apply_geometry(
     missed_l = labelled[s.state[labelled] == ObjectState.INACTIVE]
     on_missed = _is(ev.missing, s, missed_l, params)
     confirmed_missing = np.unique(missed_l[on_missed.any(axis=0)])
+    for k, n in zip(*np.nonzero(on_seen), strict=True):
+        sightings.add(int(s.number[seen_l[n]]), "confirmed", ev.new, int(k))
+    for k, n in zip(*np.nonzero(on_missed), strict=True):
+        sightings.add(int(s.number[missed_l[n]]), "confirmed_missing", ev.missing, int(k))
     unattributed = int(np.count_nonzero(~attributed & ~on_missed.any(axis=1)))
 
-    # new clusters on no object: new unknown objects (latent geometry is no object: the
-    # cluster is verified new geometry, whatever stood near it before)
-    # an unknown object already there is that object (it was seen above); a labelled one
-    # only when the cluster is that object (``_is``)
-    shown_now = present & (s.label == UNKNOWN_LABEL) & (total_hits > 0)
-    on_present = lies_on(ev.new.center, ev.new.size, position[shown_now], size[shown_now],
-                         yaw[shown_now], params.margin).any(axis=1)
+    # new clusters: an unknown object already there is that object (it was seen above);
+    # a labelled one only when the cluster is that object (``_is``)
+    reported_now = present & (s.label == UNKNOWN_LABEL) & (total_hits > 0)
+    on_present = lies_on(ev.new.center, ev.new.size, position[reported_now],
+                         size[reported_now], yaw[reported_now], params.margin).any(axis=1)
     on_present |= _is(ev.new, s, np.flatnonzero(present & (s.label != UNKNOWN_LABEL)),
                       params).any(axis=1)
+    free = np.flatnonzero(~new_used & ~on_present & ~on_seen.any(axis=1))
+    # ... the shape of a gone unknown object (this session's or an earlier one's): that
+    # object, moved (seed 001 III-B, against all the stored views)
+    gone_before = np.flatnonzero((s.label == UNKNOWN_LABEL) & ~present & (total_hits > 0))
+    reidentified: list[int] = []
+    if free.size and gone_before.size and ev.new.views is not None:
+        pairs = match_to_models(models.with_sightings(seq, sightings.all()),
+                                ev.new.views[free], s.number[gone_before],
+                                params.match_distance)
+        for fi, gi in pairs:
+            row = int(gone_before[gi])
+            new_used[free[fi]] = True
+            reidentified.append(row)
+            move(row, int(free[fi]), "moved")
     new_rows = np.flatnonzero(~new_used & ~on_present & ~on_seen.any(axis=1))
+    # a new cluster on latent geometry replaces it: the place's geometry is the new
+    # object's now (a later move of it has one owner)
+    latent_now = np.flatnonzero(present & (s.label == UNKNOWN_LABEL) & (total_hits == 0))
+    under = lies_on(ev.new.center[new_rows], ev.new.size[new_rows], position[latent_now],
+                    size[latent_now], yaw[latent_now], params.margin)
+    replaced = latent_now[under.any(axis=0)]
+    present[replaced] = False
+    obj_state[replaced] = ObjectState.UNKNOWN
     updated = replace(
         s, probability=probability, state=obj_state, present=present, position=position,
         size=size, yaw=yaw, confidence=confidence, hits=hits, total_hits=total_hits,
         moved=moved, departures=departures,
     )
     fresh_objects = _added(ev.new, new_rows, s.next_number, ObjectState.ACTIVE, 1, c)
+    for number, k in zip(fresh_objects.number.tolist(), new_rows.tolist(), strict=True):
+        sightings.add(int(number), "new", ev.new, int(k))
     merged = updated.concat(fresh_objects)
 
-    # segments where the map has nothing: latent geometry
-    # (on an unknown object already there, or being a labelled object: not a bottle on
-    # the table, which is no table)
-    unknown_now = merged.present & (merged.label == UNKNOWN_LABEL)
-    on_any = lies_on(ev.segments.center, ev.segments.size, merged.position[unknown_now],
-                     merged.size[unknown_now], merged.yaw[unknown_now],
-                     params.margin).any(axis=1)
+    # segments where the map has nothing: latent geometry (on an unknown object already
+    # there, it is a view of that object; being a labelled object: not a bottle on the
+    # table, which is no table)
+    unknown_now = np.flatnonzero(merged.present & (merged.label == UNKNOWN_LABEL))
+    on_unknown_seg = lies_on(ev.segments.center, ev.segments.size,
+                             merged.position[unknown_now], merged.size[unknown_now],
+                             merged.yaw[unknown_now], params.margin)
+    for k in np.flatnonzero(on_unknown_seg.any(axis=1)).tolist():
+        row = _nearest(unknown_now[on_unknown_seg[k]], merged.position,
+                       ev.segments.center[k])
+        sightings.add(int(merged.number[row]), "seen", ev.segments, k)
+    on_any = on_unknown_seg.any(axis=1)
     on_any |= _is(ev.segments, merged,
                   np.flatnonzero(merged.present & (merged.label != UNKNOWN_LABEL)),
                   params).any(axis=1)
     seg_rows = np.flatnonzero(~on_any)
     latent = _added(ev.segments, seg_rows, merged.next_number, ObjectState.UNKNOWN, 0, c)
+    for number, k in zip(latent.number.tolist(), seg_rows.tolist(), strict=True):
+        sightings.add(int(number), "latent", ev.segments, int(k))
     final = merged.concat(latent)
+    moved_all = np.array(moved_rows + reidentified, dtype=np.int64)
     return GeometryUpdate(
         state=final,
         new_unknown=fresh_objects.number,
         latent_added=latent.number,
-        gone=s.number[gone],
-        moved=s.number[np.array(moved_rows, dtype=np.int64)],
+        gone=s.number[gone[~np.isin(gone, moved_all)]],
+        moved=s.number[moved_all],
+        reidentified=s.number[np.array(reidentified, dtype=np.int64)],
         confirmed_new=s.number[confirmed_new],
         confirmed_missing=s.number[confirmed_missing],
+        retired=s.number[np.union1d(stale, replaced).astype(np.int64)],
         unattributed_missing=unattributed,
+        sightings=sightings.all(),
     )

@@ -39,9 +39,11 @@ from app.geometry.clustering import (
     support_height_of,
     supporting_planes,
 )
-from app.geometry.descriptors import DescriptorParams, describe, match
+from app.geometry.descriptors import DIMENSIONS, DescriptorParams, describe_all, match
 from app.geometry.differencing import ObservedCloud, difference
 from app.geometry.verification import VerificationParams, verify
+
+FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -89,7 +91,9 @@ class ChangeCandidates:
     the reference absent from the session, where the session observed; ``moves``:
     (index into ``missing``, index into ``new``, descriptor distance) for the pairs that
     are one object that moved; ``new_overlaps`` and ``missing_overlaps``: the local
-    verification overlap of each kept cluster (0 when the crop held nothing to align to).
+    verification overlap of each kept cluster (0 when the crop held nothing to align to);
+    ``new_views`` and ``missing_views`` their view descriptors (``descriptors``), for
+    re-identification against the map's appearance models.
     """
 
     new: list[Cluster]
@@ -98,6 +102,8 @@ class ChangeCandidates:
     moves: list[tuple[int, int, float]]
     new_overlaps: list[float] = field(default_factory=list)
     missing_overlaps: list[float] = field(default_factory=list)
+    new_views: FloatArray = field(default_factory=lambda: np.zeros((0, DIMENSIONS)))
+    missing_views: FloatArray = field(default_factory=lambda: np.zeros((0, DIMENSIONS)))
 
 
 def candidate_clusters(
@@ -174,13 +180,13 @@ def find_changes(
     missing, missing_overlaps, rejected_missing = _screen(
         missing_candidates, reference_pts, session_pts, params
     )
+    new_views = describe_all(new, params.descriptors)
+    missing_views = describe_all(missing, params.descriptors)
     moves: list[tuple[int, int, float]] = []
     if new and missing:
-        moves = match(
-            [describe(c, params.descriptors) for c in missing],
-            [describe(c, params.descriptors) for c in new],
-            params.match_distance,
-        )
+        # clusters too small to describe (NaN) match nothing
+        moves = match(list(np.nan_to_num(missing_views, nan=1e6)),
+                      list(np.nan_to_num(new_views, nan=-1e6)), params.match_distance)
     return ChangeCandidates(
         new=new,
         missing=missing,
@@ -188,4 +194,6 @@ def find_changes(
         moves=moves,
         new_overlaps=new_overlaps,
         missing_overlaps=missing_overlaps,
+        new_views=new_views,
+        missing_views=missing_views,
     )

@@ -89,6 +89,18 @@ def describe(
     )
 
 
+def describe_all(
+    clusters: list[Cluster], params: DescriptorParams = DescriptorParams()
+) -> FloatArray:
+    """(K, DIMENSIONS) descriptors of ``clusters``; NaN rows for clusters too small to
+    describe (fewer than 4 points)."""
+    out = np.full((len(clusters), DIMENSIONS), np.nan)
+    for k, cluster in enumerate(clusters):
+        if len(cluster.points) >= 4:
+            out[k] = describe(cluster, params)
+    return out
+
+
 def match(
     missing: list[FloatArray], new: list[FloatArray], max_distance: float
 ) -> list[tuple[int, int, float]]:

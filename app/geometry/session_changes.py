@@ -29,13 +29,14 @@ from numpy.typing import NDArray
 from app.domain.geometric_objects import GeometricBoxes, GeometricEvidence
 from app.geometry.candidates import ChangeParams, find_changes
 from app.geometry.clustering import Cluster, ClusterParams, PlaneParams, supporting_planes
+from app.geometry.descriptors import describe_all
 from app.geometry.line_of_sight import SightParams, clear_share, surface_tree
 from app.geometry.reconstruction import Reconstruction
 from app.geometry.registration import RegistrationParams, register, transformed
 from app.geometry.segments import SegmentParams, segments
 
 FloatArray = NDArray[np.float64]
-_FORMAT = 1
+_FORMAT = 2  # 2: clusters with view descriptors and point counts (1: boxes only)
 _BOX_SETS = ("new", "missing", "segments")
 
 
@@ -153,6 +154,8 @@ class SessionChanges:
             boxes: GeometricBoxes = getattr(self, name)
             arrays[f"{name}_center"], arrays[f"{name}_size"] = boxes.center, boxes.size
             arrays[f"{name}_yaw"] = boxes.yaw
+            if boxes.views is not None and boxes.points is not None:
+                arrays[f"{name}_views"], arrays[f"{name}_points"] = boxes.views, boxes.points
         arrays["meta"] = np.frombuffer(json.dumps({
             "fitness": self.fitness, "rmse": self.rmse, "registered": self.registered,
             "compared": self.compared, "warnings": list(self.warnings),
@@ -164,13 +167,18 @@ class SessionChanges:
     @classmethod
     def from_bytes(cls, data: bytes) -> SessionChanges:
         with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-            if int(npz["format"]) != _FORMAT:
+            if int(npz["format"]) not in (1, _FORMAT):
                 raise ValueError(f"unknown session changes format {int(npz['format'])}")
             meta = json.loads(npz["meta"].tobytes().decode())
-            boxes = {name: GeometricBoxes(np.asarray(npz[f"{name}_center"]).reshape(-1, 3),
-                                          np.asarray(npz[f"{name}_size"]).reshape(-1, 3),
-                                          np.asarray(npz[f"{name}_yaw"]).reshape(-1))
-                     for name in _BOX_SETS}
+            boxes = {name: GeometricBoxes(
+                np.asarray(npz[f"{name}_center"]).reshape(-1, 3),
+                np.asarray(npz[f"{name}_size"]).reshape(-1, 3),
+                np.asarray(npz[f"{name}_yaw"]).reshape(-1),
+                np.asarray(npz[f"{name}_views"], np.float64)
+                if f"{name}_views" in npz.files else None,
+                np.asarray(npz[f"{name}_points"], np.int64)
+                if f"{name}_points" in npz.files else None)
+                for name in _BOX_SETS}
             return cls(np.asarray(npz["transform"]), float(meta["fitness"]),
                        float(meta["rmse"]), bool(meta["registered"]), bool(meta["compared"]),
                        boxes["new"], boxes["missing"], boxes["segments"],
@@ -192,12 +200,15 @@ class _MovedPoints:
         return (np.asarray(self.raw, np.float64) @ t[:3, :3].T + t[:3, 3]).astype(np.float32)
 
 
-def _boxes(clusters: list[Cluster]) -> GeometricBoxes:
+def _boxes(clusters: list[Cluster], views: FloatArray | None = None) -> GeometricBoxes:
+    """The clusters' boxes, view descriptors (computed unless given) and point counts."""
+    views = describe_all(clusters) if views is None else views
+    points = np.array([len(c.points) for c in clusters], np.int64)
     if not clusters:
-        return GeometricBoxes.empty()
+        return replace(GeometricBoxes.empty(), views=views, points=points)
     return GeometricBoxes(np.array([c.centroid for c in clusters], np.float64),
                           np.array([c.size for c in clusters], np.float64),
-                          np.array([c.yaw for c in clusters], np.float64))
+                          np.array([c.yaw for c in clusters], np.float64), views, points)
 
 
 def _uncompared(warning: str, registered: bool = False, fitness: float = 0.0,
@@ -262,6 +273,7 @@ def session_changes(
                 "static": changes.rejected.static,
                 "hidden": len(changes.new) + len(changes.missing) - len(new) - len(gone)}
     return SessionChanges(reg.transform, reg.fitness, reg.rmse, True, True,
-                          _boxes([changes.new[i] for i in new]),
-                          _boxes([changes.missing[i] for i in gone]), _boxes(found), moves,
+                          _boxes([changes.new[i] for i in new], changes.new_views[new]),
+                          _boxes([changes.missing[i] for i in gone],
+                                 changes.missing_views[gone]), _boxes(found), moves,
                           (), rejected)

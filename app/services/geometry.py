@@ -11,7 +11,11 @@
    compares it with the previous reconstructed session (``app.geometry.session_changes``).
    The result depends only on those three sessions; it is stored, and a replay reuses it
    unless a late upload changed the reference or the previous session. The map update
-   then applies it (``app.domain.geometric_objects.apply_geometry``).
+   then applies it (``app.domain.geometric_objects.apply_geometry``) with the site's
+   appearance models (``app.domain.appearance``), rebuilt at the start of a run from the
+   sightings stored with the results of the sessions kept (``app.db.sightings``) and
+   grown by each session's sightings, which are stored with its results: a replay gives
+   the same models, hence the same map.
 """
 
 from __future__ import annotations
@@ -26,13 +30,15 @@ from typing import Any
 import numpy as np
 
 from app.blobs import BlobStore
-from app.db import files, geometry, sessions
+from app.db import files, geometry, sessions, sightings
 from app.db.database import Database
 from app.db.ids import utcnow
 from app.db.models import SessionRecord
-from app.domain.geometric_objects import GeometricEvidence
+from app.domain.appearance import AppearanceModels, Sighting
+from app.domain.geometric_objects import GeometricEvidence, apply_geometry
 from app.domain.geometry import rotations_from_quaternions
 from app.domain.lifting import depth_in_metres
+from app.domain.map_state import MapState
 from app.geometry.open3d_import import GeometryUnavailable
 from app.geometry.reconstruction import (
     DepthFrame,
@@ -130,9 +136,12 @@ class _Row:
 class GeometryRunner:
     """The compare step for ``process_site``: the evidence of each session in time order.
 
-    ``evidence(order, i)`` is called for the sessions in order; it loads or computes the
-    session's changes (see the module docstring) and keeps the few reconstructions it
-    needs next in memory.
+    ``apply(order, i, before, after)`` is called for the sessions in order; it loads or
+    computes the session's changes (see the module docstring), keeps the few
+    reconstructions it needs next in memory, applies the changes to the map with the
+    appearance models, and keeps the session's sightings for ``sightings_of``.
+    ``summaries`` hold the step's account of the sessions it compared in this run (a
+    session whose stored changes were reused was reported by the run that made them).
     """
 
     def __init__(self, database: Database, blobs: BlobStore,
@@ -144,10 +153,14 @@ class GeometryRunner:
         self._recs: OrderedDict[str, Reconstruction] = OrderedDict()
         self._changes: dict[str, SessionChanges] = {}
         self.summaries: dict[str, dict[str, Any]] = {}
+        self.models = AppearanceModels()
+        self._sightings: dict[str, tuple[Sighting, ...]] = {}
 
-    def load(self, order: list[SessionRecord]) -> None:
-        """Read the records of the sessions about to be applied (once per run)."""
+    def load(self, order: list[SessionRecord], kept: int = 0) -> None:
+        """Read the records of the sessions about to be applied (once per run), and the
+        appearance models after the first ``kept`` sessions (whose results stay)."""
         with self.database.reading() as db:
+            self.models = sightings.models(db, {r.id: i for i, r in enumerate(order[:kept])})
             self._rows = {
                 sid: _Row(row.reconstruction_sha256, row.reference_id, row.previous_id,
                           row.changes_sha256, int(row.summary.get("points", 0)))
@@ -176,6 +189,26 @@ class GeometryRunner:
                 self.blobs.path(digest).read_bytes())
         return self._changes[session_id]
 
+    def apply(self, order: list[SessionRecord], i: int, seq: int, before: MapState,
+              after: MapState) -> MapState:
+        """The map ``after`` the labelled update of ``order[i]`` with its geometric
+        evidence (unchanged without any); the models grow by its sightings. ``seq`` is
+        the session's place among the sessions applied (its result's ``seq``)."""
+        found = self.evidence(order, i)
+        if found is None:
+            return after
+        update = apply_geometry(before, after, found, models=self.models, seq=seq)
+        self.models = self.models.with_sightings(seq, update.sightings)
+        self._sightings[order[i].id] = update.sightings
+        summary = self.summaries.get(order[i].id)
+        if summary is not None and len(update.reidentified):
+            summary["reidentified"] = len(update.reidentified)
+        return update.state
+
+    def sightings_of(self, session_id: str) -> tuple[Sighting, ...]:
+        """The sightings of a session applied in this run (none without geometry)."""
+        return self._sightings.get(session_id, ())
+
     def evidence(self, order: list[SessionRecord], i: int) -> GeometricEvidence | None:
         """The geometric evidence of ``order[i]``, or None (no reconstruction, or no
         usable registration: its warnings are in ``summaries``)."""
@@ -194,8 +227,9 @@ class GeometryRunner:
                 break
         row = self._rows[record.id]
         if (row.changes_sha256 is not None and row.reference_id == reference_id
-                and row.previous_id == previous_id):
-            changes = self._stored_changes(record.id)
+                and row.previous_id == previous_id
+                and self._stored_changes(record.id).segments.views is not None):
+            changes = self._stored_changes(record.id)  # reported when it was made
         else:
             reference = self._reconstruction(reference_id) if reference_id else None
             previous = self._reconstruction(previous_id) if previous_id else None
@@ -209,7 +243,11 @@ class GeometryRunner:
             row.reference_id, row.previous_id = reference_id, previous_id
             row.changes_sha256 = digest
             self._changes[record.id] = changes
-        self.summaries[record.id] = changes.summary()
+            summary = changes.summary()
+            if reference_id is None and changes.registered:
+                summary["note"] = " ".join(summary.pop("warnings"))  # not a problem
+                summary["warnings"] = []
+            self.summaries[record.id] = summary
         return changes.evidence(self._reconstruction(record.id))
 
     def _registered(self, session_id: str, reference_id: str | None) -> bool:

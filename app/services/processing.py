@@ -18,11 +18,12 @@ from typing import Any
 import numpy as np
 
 from app.blobs import BlobStore
-from app.db import jobs, results, sessions, sites
+from app.db import jobs, results, sessions, sightings, sites
 from app.db.database import Database
 from app.db.models import SessionRecord
+from app.domain.appearance import Sighting
 from app.domain.diff import diff
-from app.domain.geometric_objects import apply_geometry, is_latent
+from app.domain.geometric_objects import is_latent
 from app.domain.map_state import MapState
 from app.domain.map_update import MapParams, apply_session
 from app.domain.movability import ClassMovability, movability
@@ -67,6 +68,7 @@ class _Applied:
     detection_objects: np.ndarray
     movability: list[ClassMovability]
     evidence: evidence.SessionEvidence
+    sightings: tuple[Sighting, ...]
 
 
 def process_site(
@@ -113,7 +115,7 @@ def process_site(
 
     todo = order[k:]
     if geometry is not None:
-        geometry.load(order)
+        geometry.load(order, k)
     failed: list[str] = []
     pending: list[_Applied] = []
     seq = k
@@ -132,7 +134,7 @@ def process_site(
         try:
             grids = load_grids(database, blobs, record.id) if blobs is not None else None
             update = apply_session(state, arrays.observations(grids), params)
-            after = _with_geometry(geometry, order, k + n, state, update.state)
+            after = _with_geometry(geometry, order, k + n, seq, state, update.state)
         except Exception as exc:  # a bad session must not block its site forever
             log.exception("session %s failed", record.id)
             if geometry is not None:
@@ -146,6 +148,7 @@ def process_site(
         pending.append(_Applied(
             seq, record, previous, state, after, attributed, _movability(after),
             evidence.of_session(arrays, attributed),
+            geometry.sightings_of(record.id) if geometry is not None else (),
         ))
         seq += 1
         state, previous = after, record
@@ -160,14 +163,13 @@ def process_site(
 
 
 def _with_geometry(geometry: GeometryRunner | None, order: list[SessionRecord], i: int,
-                   before: MapState, after: MapState) -> MapState:
+                   seq: int, before: MapState, after: MapState) -> MapState:
     """``after`` with the geometric evidence of ``order[i]``, when it has some. A failure
     of the geometric step is a warning of the session, not a failure of it."""
     if geometry is None:
         return after
     try:
-        found = geometry.evidence(order, i)
-        return after if found is None else apply_geometry(before, after, found).state
+        return geometry.apply(order, i, seq, before, after)
     except Exception as exc:
         log.exception("geometric step of session %s failed", order[i].id)
         geometry.failed(order[i].id)
@@ -212,6 +214,7 @@ def _write(
                 movability=p.movability, diff_counts=d.counts,
             )
             evidence.store(db, site_id, p.record.id, p.seq, p.evidence)
+            sightings.replace(db, site_id, p.record.id, p.seq, p.sightings)
             if p.record.id in first_time:
                 doc = diff_doc(site_id, p.previous or p.record, p.record, d)
                 events.session_processed(db, notify, site_id, p.record, p.previous, doc)

@@ -1,0 +1,57 @@
+"""Geometric sightings (``ObjectSighting``): per session, the objects the geometric step
+saw and the views they added to their appearance models (app.domain.appearance)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+from sqlalchemy import delete, insert, select
+from sqlalchemy.orm import Session
+
+from app.db.models import ObjectSighting
+from app.domain.appearance import AppearanceModels, Sighting
+
+
+def replace(db: Session, site_id: str, session_id: str, seq: int,
+            sightings: Iterable[Sighting]) -> None:
+    """The session's sightings, instead of any stored before (a replay rewrites them)."""
+    db.execute(delete(ObjectSighting).where(ObjectSighting.session_id == session_id))
+    rows = [{
+        "session_id": session_id, "object_number": s.number, "site_id": site_id, "seq": seq,
+        "kind": s.kind,
+        "box": {"position": [round(float(v), 4) for v in s.center],
+                "size": [round(float(v), 4) for v in s.size], "yaw": round(s.yaw, 4)},
+        "points": s.points, "view_count": len(s.views),
+        "views": np.stack(s.views).astype("<f4").tobytes() if s.views else None,
+    } for s in sightings]
+    if rows:
+        db.execute(insert(ObjectSighting), rows)
+
+
+def models(db: Session, seqs: dict[str, int]) -> AppearanceModels:
+    """The appearance models after the sessions ``seqs`` (id → place in the order)."""
+    if not seqs:
+        return AppearanceModels()
+    found = db.execute(
+        select(ObjectSighting.session_id, ObjectSighting.object_number,
+               ObjectSighting.view_count, ObjectSighting.views)
+        .where(ObjectSighting.session_id.in_(list(seqs))))
+    by_seq: dict[int, list[Sighting]] = {}
+    for session_id, number, count, views in found:
+        rows = (np.frombuffer(views, "<f4").astype(np.float64).reshape(count, -1)
+                if views and count else np.zeros((0, 0)))
+        by_seq.setdefault(seqs[session_id], []).append(Sighting(
+            int(number), "", np.zeros(3), np.zeros(3), 0.0, 0, tuple(rows)))
+    out = AppearanceModels()
+    for seq in sorted(by_seq):
+        out = out.with_sightings(seq, sorted(by_seq[seq], key=lambda s: s.number))
+    return out
+
+
+def of_object(db: Session, site_id: str, number: int) -> list[ObjectSighting]:
+    """One object's sightings, in session order."""
+    return list(db.scalars(
+        select(ObjectSighting)
+        .where(ObjectSighting.site_id == site_id, ObjectSighting.object_number == number)
+        .order_by(ObjectSighting.seq)))

@@ -1,0 +1,127 @@
+"""Appearance models of geometric objects, kept across sessions (seed 001 section III-B).
+
+"Object Persistence in 3D for Home Robots" (Herbst et al.), section III-B: each view of a
+changed region is described by a global shape descriptor; new views are matched by
+nearest neighbour to *all* stored views of the known objects, and the views of an object
+are merged over time, so that its model grows as it is seen from new sides. Here a model
+is the set of view descriptors (``app.geometry.descriptors``: mean FPFH, D2 histogram,
+box extents) of one map object, by its number, and the session (its place in the site's
+order) in which geometry last re-observed it.
+
+The models are a function of the session log: each session's ``Sighting`` rows (which
+object geometry saw, where, and the view it added) are stored with the session's results,
+and the models before a session are rebuilt from the sightings of the sessions before it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import linear_sum_assignment
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+MAX_VIEWS = 8
+"""Views kept per object: the newest, when more were novel (a bounded model)."""
+NOVEL_DISTANCE = 0.2
+"""A view closer than this to a stored one adds nothing (views of one side of one YCB
+object lie within 0.1-0.7 of each other, ``candidates.ChangeParams.match_distance``)."""
+
+
+@dataclass(frozen=True)
+class Sighting:
+    """Geometry saw object ``number`` in one session: ``kind`` (``new``, ``moved``,
+    ``seen``, ``latent``, ``gone``, ``confirmed`` — a labelled object a cluster
+    coincides with), the cluster's box (``center``/``size`` (3,), ``yaw``) and its point
+    count, and ``views``, the descriptors it added to the model (none: nothing new)."""
+
+    number: int
+    kind: str
+    center: FloatArray
+    size: FloatArray
+    yaw: float
+    points: int = 0
+    views: tuple[FloatArray, ...] = ()
+
+
+@dataclass(frozen=True)
+class AppearanceModels:
+    """Per object number: its stored views (V, D) and the session it was last seen in."""
+
+    views: Mapping[int, FloatArray] = field(default_factory=dict)
+    last_seen: Mapping[int, int] = field(default_factory=dict)
+
+    def distances(self, descriptors: FloatArray, numbers: IntArray) -> FloatArray:
+        """(K, N) nearest-view distance from each descriptor to each object's model;
+        inf where the object has no view or the descriptor is unknown (NaN)."""
+        d = np.asarray(descriptors, np.float64).reshape(len(descriptors), -1)
+        out = np.full((len(d), len(numbers)), np.inf)
+        for n, number in enumerate(np.asarray(numbers).tolist()):
+            views = self.views.get(int(number))
+            if views is None or not len(views) or views.shape[1] != d.shape[1]:
+                continue
+            diff = d[:, None, :] - views[None, :, :]
+            near = np.sqrt(np.sum(diff * diff, axis=2)).min(axis=1)
+            out[:, n] = np.where(np.isnan(near), np.inf, near)
+        return out
+
+    def novel(self, number: int, view: FloatArray | None) -> bool:
+        """Whether ``view`` shows the object from a side its model lacks."""
+        if view is None or not np.all(np.isfinite(view)):
+            return False
+        stored = self.views.get(number)
+        if stored is None or not len(stored):
+            return True
+        dist = float(np.sqrt(np.sum((stored - view) ** 2, axis=1)).min())
+        return dist > NOVEL_DISTANCE
+
+    def with_views(self, number: int, views: tuple[FloatArray, ...]) -> AppearanceModels:
+        """These models with ``views`` added to object ``number``'s (last seen unchanged)."""
+        if not views:
+            return self
+        out = dict(self.views)
+        out[number] = _stacked(out.get(number), views)
+        return AppearanceModels(out, self.last_seen)
+
+    def with_sightings(self, seq: int, sightings: Iterable[Sighting]) -> AppearanceModels:
+        """The models after session ``seq`` saw ``sightings`` (views appended, the
+        oldest dropped past ``MAX_VIEWS``)."""
+        views = dict(self.views)
+        last = dict(self.last_seen)
+        for s in sightings:
+            last[s.number] = seq
+            if s.views:
+                views[s.number] = _stacked(views.get(s.number), s.views)
+        return AppearanceModels(views, last)
+
+
+def _stacked(old: FloatArray | None, views: tuple[FloatArray, ...]) -> FloatArray:
+    """``old`` (V, D) with ``views`` appended, the newest ``MAX_VIEWS`` kept."""
+    rows = np.stack([np.asarray(v, np.float64) for v in views])
+    if old is not None and len(old) and old.shape[1] == rows.shape[1]:
+        rows = np.vstack([old, rows])
+    out: FloatArray = rows[-MAX_VIEWS:]
+    return out
+
+
+def match_to_models(
+    models: AppearanceModels, descriptors: FloatArray, numbers: IntArray,
+    max_distance: float,
+) -> list[tuple[int, int]]:
+    """One-to-one pairs (descriptor row, object row) of new clusters and the objects whose
+    model they match within ``max_distance``: the assignment of least total distance
+    (scipy ``linear_sum_assignment``), as ``descriptors.match`` does for one session
+    pair; a cluster like no model stays new (seed 001 III-C, cases 1 and 4)."""
+    if not len(descriptors) or not len(numbers):
+        return []
+    cost = models.distances(descriptors, numbers)
+    usable = cost <= max_distance
+    if not usable.any():
+        return []
+    big = max_distance * 10.0 + 1.0
+    rows, cols = linear_sum_assignment(np.where(usable, cost, big))
+    return [(int(i), int(j)) for i, j in zip(rows, cols, strict=True) if usable[i, j]]
