@@ -4,9 +4,10 @@ A target must be ``http`` or ``https``. Its name is resolved once; every address
 resolves to is checked, and addresses on loopback, link-local (``169.254.0.0/16`` and
 ``fe80::/10``: cloud metadata services live there, as do AWS's ``fd00:ec2::254`` and
 Alibaba's ``100.100.100.200``), unspecified, multicast, reserved, or
-belonging to this host's own interfaces are refused, unless the operator allows them in
-``OBJMAP_WEBHOOK_ALLOW``. Private LAN addresses (``192.168.x.x``, ``10.x``, ``fd00::/8``)
-are fine: Home Assistant lives there.
+belonging to this host's own interfaces are refused, and so are IPv6 transition addresses
+(6to4, Teredo, NAT64) whose IPv4 address inside is one of those, unless the operator
+allows them in ``OBJMAP_WEBHOOK_ALLOW``. Private LAN addresses (``192.168.x.x``,
+``10.x``, ``fd00::/8``) are fine: Home Assistant lives there.
 
 The request then goes to one of the checked addresses (``PinnedBackend``): the name is
 not resolved again, so a DNS answer that changes between the check and the connection
@@ -49,6 +50,9 @@ TOTAL_TIMEOUT_FACTOR = 2.0
 # otherwise allowed for LANs), Alibaba Cloud's is in the shared 100.64.0.0/10
 _METADATA = frozenset({ipaddress.ip_address("fd00:ec2::254"),
                        ipaddress.ip_address("100.100.100.200")})
+# NAT64 prefixes (RFC 6052 well-known, RFC 8215 local use): the last 32 bits are an IPv4
+# address that the translator connects to
+_NAT64 = (ipaddress.ip_network("64:ff9b::/96"), ipaddress.ip_network("64:ff9b:1::/48"))
 
 
 class Refused(ValueError):
@@ -134,8 +138,29 @@ def _normal_host(host: str) -> str:
     return host.strip().rstrip(".").lower()
 
 
+def embedded_ipv4(address: Address) -> tuple[str, ipaddress.IPv4Address] | None:
+    """The IPv4 address an IPv6 transition address leads to (6to4, Teredo, NAT64), with
+    the mechanism's name: a gateway would carry the request there."""
+    if not isinstance(address, ipaddress.IPv6Address):
+        return None
+    if address.sixtofour is not None:
+        return "6to4", address.sixtofour
+    if address.teredo is not None:
+        return "Teredo", address.teredo[1]
+    for prefix in _NAT64:
+        if address in prefix:
+            return "NAT64", ipaddress.IPv4Address(int(address) & 0xFFFFFFFF)
+    return None
+
+
 def why_refused(address: Address, own: frozenset[Address]) -> str | None:
-    """Why a connection to ``address`` is refused by default, or None."""
+    """Why a connection to ``address`` is refused by default, or None (an IPv6 transition
+    address is judged by the IPv4 address inside it too)."""
+    inner = embedded_ipv4(address)
+    if inner is not None:
+        reason = why_refused(inner[1], own)
+        if reason is not None:
+            return f"{reason} inside a {inner[0]} address ({inner[1]})"
     if address.is_loopback:
         return "a loopback address"
     if address.is_link_local:

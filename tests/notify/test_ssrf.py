@@ -42,6 +42,14 @@ def guard(allow: str = "", resolver: ssrf.Resolver = ssrf.system_resolver,
     ("http://[::1]/", "::1 is a loopback address"),
     ("http://[::ffff:127.0.0.1]/", "127.0.0.1 is a loopback address"),
     ("http://[fe80::1]/", "fe80::1 is a link-local address"),
+    # IPv6 transition addresses lead to the IPv4 address inside them
+    ("http://[2002:7f00:1::]/", "a loopback address inside a 6to4 address (127.0.0.1)"),
+    ("http://[2002:a9fe:a9fe::1]/", "link-local address (cloud metadata services live there) "
+                                    "inside a 6to4 address (169.254.169.254)"),
+    ("http://[64:ff9b::7f00:1]/", "a loopback address inside a NAT64 address (127.0.0.1)"),
+    ("http://[64:ff9b:1::a9fe:a9fe]/", "inside a NAT64 address (169.254.169.254)"),
+    ("http://[2001:0:4136:e378:8000:63bf:80ff:fffe]/",
+     "a loopback address inside a Teredo address (127.0.0.1)"),
     ("http://0.0.0.0:8000/", "0.0.0.0 is an unspecified address"),
     ("http://0.1.2.3/", "0.1.2.3 is an unspecified address"),
     ("http://224.0.0.251/", "224.0.0.251 is a multicast address"),
@@ -64,6 +72,7 @@ def test_internal_targets_are_refused(url: str, why: str) -> None:
     "http://192.168.1.20:8123/api/webhook/objmap",  # Home Assistant on the LAN
     "https://10.0.0.5/hook", "http://172.16.0.9/", "http://[fd12:3456::1]:8080/x",
     "http://100.64.0.1/", "https://93.184.215.14/",
+    "http://[2002:c0a8:114::1]/",  # 6to4 of a LAN address
 ])
 def test_lan_and_public_targets_are_fine(url: str) -> None:
     target = guard().check(url)
