@@ -68,6 +68,15 @@ def rotate(webhook_id: HookArg, site: SiteOpt, url: UrlOpt = DEFAULT_URL,
                   f"{short_time(doc.get('previous_secret_until'))})")
 
 
+@webhooks_cli.command("enable")
+def enable(webhook_id: HookArg, site: SiteOpt, url: UrlOpt = DEFAULT_URL,
+           token: TokenOpt = None) -> None:
+    """Deliver again to a subscription that its receiver disabled (410 Gone)."""
+    call(url, token, "POST", f"/api/v1/sites/{site}/webhooks/{webhook_id}/enable")
+    console.print(f"subscription {webhook_id} enabled (replay its failed deliveries with "
+                  "`objmap webhooks replay`)")
+
+
 @webhooks_cli.command("remove")
 def remove(webhook_id: HookArg, site: SiteOpt, url: UrlOpt = DEFAULT_URL,
            token: TokenOpt = None) -> None:

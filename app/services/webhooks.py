@@ -74,6 +74,21 @@ def rotate(db: Session, hook: Webhook, settings: Settings) -> str:
     return secret
 
 
+def enable(db: Session, hook: Webhook, settings: Settings) -> Webhook:
+    """Deliver to a subscription again after it was disabled (its receiver answered 410
+    Gone and has been fixed). Its URL passes the SSRF guard again, since the allow list
+    may have changed; deliveries that failed when it was disabled stay failed (replay
+    them). Enabling an enabled subscription changes nothing."""
+    try:
+        Guard.from_settings(settings).check(hook.url)
+    except Refused as exc:
+        raise Problem(409, "webhook-url-refused", "Subscription URL refused",
+                      f"the subscription cannot be enabled: {exc}") from None
+    hook.enabled, hook.disabled_reason = True, None
+    db.flush()
+    return hook
+
+
 def replay(db: Session, hook: Webhook, delivery_id: str) -> dict[str, Any]:
     """Send a delivery again, with the same ``webhook-id``, from the start of the schedule."""
     found = repo.delivery(db, hook.id, delivery_id)
@@ -82,7 +97,7 @@ def replay(db: Session, hook: Webhook, delivery_id: str) -> dict[str, Any]:
     if not hook.enabled:
         raise Problem(409, "webhook-disabled", "Subscription disabled",
                       f"the subscription is disabled ({hook.disabled_reason or 'no reason'}); "
-                      "subscribe again to receive deliveries")
+                      "enable it again (POST .../enable) to receive deliveries")
     outbox.replay(db, delivery_id)
     delivery, event, attempts = found
     return delivery_doc(delivery, event, attempts)

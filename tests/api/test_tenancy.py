@@ -231,6 +231,7 @@ CASES: dict[tuple[str, str], Case] = {
     ("GET", "/api/v1/sites/{site}/webhooks/{webhook_id}"): Case(200, 200),
     ("DELETE", "/api/v1/sites/{site}/webhooks/{webhook_id}"): Case(204, 204),
     ("POST", "/api/v1/sites/{site}/webhooks/{webhook_id}/rotate"): Case(200, 200),
+    ("POST", "/api/v1/sites/{site}/webhooks/{webhook_id}/enable"): Case(200, 200),
     ("GET", "/api/v1/sites/{site}/webhooks/{webhook_id}/deliveries"): Case(200, 200),
     ("POST", "/api/v1/sites/{site}/webhooks/{webhook_id}/deliveries/{delivery_id}/replay"):
         Case(202, 202),

@@ -220,3 +220,34 @@ def test_a_disabled_subscription_is_not_replayed(app_client: TestClient, site: s
                     f"{delivery['id']}/replay")
     assert r.status_code == 409, r.text
     assert r.headers["content-type"].startswith("application/problem+json")
+
+
+def test_a_disabled_subscription_is_enabled_again(app_client: TestClient, site: str,
+                                                  receiver: Receiver) -> None:
+    client = app_client
+    receiver.script("/hook", Reply(410))
+    hook = client.post(f"{API}/sites/{site}/webhooks", json={"url": receiver.url()}).json()
+    alarm(client, site)
+    [delivery] = wait_deliveries(client, site, hook["id"],
+                                 lambda ds: ds and ds[0]["status"] == "failed")
+    assert client.get(f"{API}/sites/{site}/webhooks/{hook['id']}").json()["enabled"] is False
+
+    receiver.script("/hook", Reply(200))  # the receiver has been fixed
+    r = client.post(f"{API}/sites/{site}/webhooks/{hook['id']}/enable")
+    assert r.status_code == 200, r.text
+    assert r.json()["enabled"] is True and r.json()["disabled_reason"] is None
+    assert "secret" not in r.json()
+    # the failed delivery stays failed until it is replayed; new events are delivered
+    assert wait_deliveries(client, site, hook["id"], bool)[0]["status"] == "failed"
+    r = client.post(f"{API}/sites/{site}/webhooks/{hook['id']}/deliveries/"
+                    f"{delivery['id']}/replay")
+    assert r.status_code == 202, r.text
+    alarm(client, site)
+    got = receiver.wait_for(3)  # the 410, the replay, the new alarm's event
+    assert {g.headers["webhook-id"] for g in got[1:]} >= {got[0].headers["webhook-id"]}
+    for request in got:
+        verify(hook["secret"], request)
+    wait_deliveries(client, site, hook["id"],
+                    lambda ds: len(ds) == 2 and all(d["status"] == "delivered" for d in ds))
+    missing = client.post(f"{API}/sites/{site}/webhooks/nope/enable")
+    assert missing.status_code == 404

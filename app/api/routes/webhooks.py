@@ -60,6 +60,15 @@ def rotate_webhook(site: SiteSlug, webhook_id: str, db: WriteDB, who: PrincipalD
     return JSON(webhooks.webhook_doc(hook, secret))
 
 
+@router.post(BASE + "/{webhook_id}/enable", response_model=WebhookOut,
+             summary="Deliver again to a subscription disabled by its receiver (410 Gone)")
+def enable_webhook(site: SiteSlug, webhook_id: str, db: WriteDB, who: PrincipalDep,
+                   settings: SettingsDep) -> JSON:
+    record = visible_site(db, who, site)
+    hook = webhooks.enable(db, webhooks.find(db, record, webhook_id), settings)
+    return JSON(webhooks.webhook_doc(hook))
+
+
 @router.get(BASE + "/{webhook_id}/deliveries", response_model=list[DeliveryOut],
             summary="The delivery log: each delivery, newest first, with its attempts")
 def list_deliveries(site: SiteSlug, webhook_id: str, db: ReadDB, who: PrincipalDep,
