@@ -59,6 +59,9 @@ class Settings(BaseSettings):
     notify_poll_seconds: float = Field(1.0, gt=0)
     delivery_lease_seconds: float = Field(60.0, gt=0)
     webhook_timeout_seconds: float = Field(10.0, gt=0)
+    # subscriptions sent to at once: a dead receiver (timeouts) delays only its own
+    # deliveries; one subscription's deliveries still go one at a time, in order
+    webhook_concurrency: int = Field(4, ge=1, le=64)
     webhook_retry_schedule: str = "5s,5m,30m,2h,5h,10h,10h"
     secret_rotation_overlap_seconds: float = Field(24 * 3600.0, ge=0)
     alarm_answer_timeout_seconds: float = Field(3600.0, gt=0)

@@ -29,11 +29,14 @@ class Channel(Protocol):
     """Sends one event; must not raise for a failed delivery (it returns the outcome).
 
     ``retries_forever``: after the schedule is used up, keep retrying at its last step
-    instead of failing (MQTT: a broker outage must never drop an event).
+    instead of failing (MQTT: a broker outage must never drop an event). ``concurrent``:
+    ``send`` may run in several threads at once for different subscriptions (webhooks);
+    otherwise one delivery at a time (MQTT: one client, one ordered stream).
     """
 
     name: str
     retries_forever: bool
+    concurrent: bool
 
     def start(self) -> None: ...
 

@@ -1,16 +1,20 @@
 """The dispatcher: claims due deliveries from the outbox, sends them, settles them.
 
 Runs beside the job worker (a thread of ``objmap serve``, or ``objmap worker``). Sending
-happens outside any database transaction; each outcome is recorded with the retry
+happens outside any database transaction, one subscription's deliveries in order and
+different subscriptions at once (``OBJMAP_WEBHOOK_CONCURRENCY``), so that a receiver
+that times out delays only its own; each outcome is recorded with the retry
 schedule (``app.notify.retry``), so a restart resumes exactly where the outbox says.
 """
 
 from __future__ import annotations
 
+import itertools
 import logging
 import threading
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from datetime import timedelta
 
 from app.db import outbox
@@ -54,19 +58,35 @@ class Dispatcher:
             with self.database.writing() as db:
                 due = outbox.claim_due(db, channel.name, self.name, self.lease)
             claimed = time.monotonic()
-            stopped: set[str] = set()
-            for n, item in enumerate(due):
-                if time.monotonic() - claimed > self._send_window():
-                    # slow receivers ate the lease: give the rest back rather than send
-                    # them after another dispatcher may have taken them over
-                    with self.database.writing() as db:
-                        outbox.release(db, [d.id for d in due[n:]], self.name)
-                    break
-                if item.webhook_id in stopped:
-                    continue  # its subscription was disabled by an earlier item of the batch
-                if self._deliver(channel, item).disable and item.webhook_id:
-                    stopped.add(item.webhook_id)
-                sent += 1
+            if not channel.concurrent or self.settings.webhook_concurrency == 1:
+                sent += self._send_in_order(channel, due, claimed)
+                continue
+            # one queue per subscription, in claim order; subscriptions in parallel
+            queues: dict[str | None, list[outbox.Due]] = {}
+            for item in due:
+                queues.setdefault(item.webhook_id, []).append(item)
+            with ThreadPoolExecutor(self.settings.webhook_concurrency,
+                                    thread_name_prefix="objmap-webhook") as pool:
+                sent += sum(pool.map(self._send_in_order, itertools.repeat(channel),
+                                     queues.values(), itertools.repeat(claimed)))
+        return sent
+
+    def _send_in_order(self, channel: Channel, due: list[outbox.Due], claimed: float) -> int:
+        """Send ``due`` one after another while the lease allows; how many were sent."""
+        sent = 0
+        stopped: set[str] = set()
+        for n, item in enumerate(due):
+            if time.monotonic() - claimed > self._send_window():
+                # slow receivers ate the lease: give the rest back rather than send
+                # them after another dispatcher may have taken them over
+                with self.database.writing() as db:
+                    outbox.release(db, [d.id for d in due[n:]], self.name)
+                break
+            if item.webhook_id in stopped:
+                continue  # its subscription was disabled by an earlier item of the batch
+            if self._deliver(channel, item).disable and item.webhook_id:
+                stopped.add(item.webhook_id)
+            sent += 1
         return sent
 
     def _send_window(self) -> float:

@@ -91,6 +91,7 @@ class MqttChannel:
 
     name = outbox.MQTT
     retries_forever = True
+    concurrent = False
 
     def __init__(self, database: Database, settings: Settings, *,
                  reconnect_delay: tuple[int, int] = (1, 30)) -> None:

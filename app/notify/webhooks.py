@@ -112,6 +112,7 @@ class WebhookChannel:
 
     name = WEBHOOK
     retries_forever = False
+    concurrent = True
 
     def __init__(self, database: Database, settings: Settings, *, guard: Guard | None = None,
                  ssl_context: ssl.SSLContext | None = None) -> None:

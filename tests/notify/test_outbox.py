@@ -40,6 +40,7 @@ class Recorder:
 
     name = outbox.WEBHOOK
     retries_forever = False
+    concurrent = True
 
     def __init__(self, outcomes: list[Outcome] | None = None) -> None:
         self.outcomes = list(outcomes or [])

@@ -351,3 +351,35 @@ def test_signing_keeps_to_the_library_api_that_takes_text(
     secret, body, at = new_secret(), '{"type":"x","note":"caf\u00e9"}'.encode(), utcnow()
     headers = channel.signature_headers("msg_1", body, (secret,), at)
     assert Verifier(secret).verify(body, headers) == {"type": "x", "note": "caf\u00e9"}
+
+
+@pytest.mark.parametrize("concurrency", [4, 1])
+def test_a_hanging_receiver_delays_only_its_own_deliveries(env: Env, concurrency: int) -> None:
+    """Subscriptions are sent to at once (``OBJMAP_WEBHOOK_CONCURRENCY``): the healthy one
+    gets both events while the other hangs on the first; a subscription's own deliveries
+    still go one at a time, in order. With a concurrency of 1, everything waits."""
+    hang = threading.Event()
+    settings = env.configured(webhook_timeout_seconds=5.0, webhook_concurrency=concurrency)
+    env.subscribe(env.receiver.url("/slow"), settings=settings)
+    env.subscribe(env.receiver.url("/fast"), settings=settings)
+    env.receiver.script("/slow", Reply(200, hang=hang))
+    emitted = [env.emit(), env.emit()]
+    dispatcher = env.dispatcher(settings=settings)
+    sending = threading.Thread(target=dispatcher.run_once)
+    sending.start()
+    try:
+        env.receiver.wait_for(1, "/slow", timeout=3.0)
+        if concurrency > 1:
+            fast = env.receiver.wait_for(2, "/fast", timeout=3.0)
+            assert [r.headers["webhook-id"] for r in fast] == emitted
+        else:  # the fast one's deliveries claimed after the hanging one wait for it
+            time.sleep(0.5)
+            assert len(env.receiver.to("/fast")) < 2
+        assert len(env.receiver.to("/slow")) == 1  # the second waits behind the first
+    finally:
+        hang.set()
+        sending.join(20)
+    assert not sending.is_alive()
+    slow = env.receiver.to("/slow")
+    assert [r.headers["webhook-id"] for r in slow] == emitted
+    assert [r.headers["webhook-id"] for r in env.receiver.to("/fast")] == emitted
