@@ -18,14 +18,13 @@ import pytest
 from fastapi.testclient import TestClient
 from scipy.spatial.transform import Rotation
 
+from app.geometry.room import Room, default_room, patrol_poses, render_depth
 from tests.conftest import ADMIN_HEADERS, wait_for_job
+from tests.geometry.test_registration import CAMERA
 from tests.test_kitchen_geometry import with_result
 from tests.test_kitchen_sessions import png16
 
 pytest.importorskip("open3d", reason="open3d (pip: open3d-cpu; apt: libusb-1.0-0)")
-
-from app.geometry.room import Room, default_room, patrol_poses, render_depth  # noqa: E402
-from tests.geometry.test_registration import CAMERA  # noqa: E402
 
 SIZE = (0.34, 0.22, 0.26)
 FIRST = (0.45, -0.55)  # two free spots of the floor, in view of the patrols
@@ -45,8 +44,9 @@ def room(at: tuple[float, float] | None) -> Room:
     return out
 
 
-def bundle(at: tuple[float, float] | None, index: int) -> bytes:
-    """One patrol of the room (depth only, no detection) as a bundle."""
+def bundle(at: tuple[float, float] | None, index: int, label: str | None = None) -> bytes:
+    """One patrol of the room as a bundle: depth only, no detection, or with ``label``
+    every frame detects the box as that (its 3D box, as a robot's detector gives it)."""
     scene = room(at).scene()
     frames: list[dict[str, Any]] = []
     buffer = io.BytesIO()
@@ -55,7 +55,10 @@ def bundle(at: tuple[float, float] | None, index: int) -> bytes:
             depth = render_depth(scene, CAMERA, pose)
             name = f"depth/{k:06d}.png"
             archive.writestr(name, png16(np.round(depth * 1000.0)))
-            frames.append({"t": float(k), "camera": "cam", "depth": name, "detections": [],
+            found = [] if label is None or at is None else [
+                {"label": label, "confidence": 0.9, "box3d": {
+                    "center": [at[0], at[1], SIZE[2] / 2], "size": list(SIZE), "yaw": 0.0}}]
+            frames.append({"t": float(k), "camera": "cam", "depth": name, "detections": found,
                            "pose": {"position": pose[:3, 3].tolist(), "orientation":
                                     Rotation.from_matrix(pose[:3, :3]).as_quat().tolist()}})
         archive.writestr("manifest.json", json.dumps({
@@ -111,6 +114,8 @@ def test_a_box_taken_and_put_back_elsewhere_two_sessions_later_is_one_move(
         client, "room", ids[1], ids[2]), diff(client, "room", ids[3], ids[4])
     assert [(c["type"], c["label"]) for c in put["changes"]] == [("new", "unknown")], report
     assert [(c["type"], c["label"]) for c in taken["changes"]] == [("missing", "unknown")]
+    # from a session after it was gone, it is new again (it was not present after it)
+    assert [(c["type"], c["label"]) for c in back["changes"]] == [("new", "unknown")]
     # the session that puts it back compares with one that never had it: a new cluster,
     # which only the stored appearance model of the gone box makes the same object
     assert steps[ids[4]]["moves"] == 0 and steps[ids[4]].get("reidentified") == 1, report
@@ -121,6 +126,9 @@ def test_a_box_taken_and_put_back_elsewhere_two_sessions_later_is_one_move(
     assert near(change["before"]["position"], FIRST), change
     assert near(change["after"]["position"], SECOND), change
     assert change["object_id"] == put["changes"][0]["object_id"]
+    r = client.get(f"/api/v1/sites/room/objects/{change['object_id']}", headers=ADMIN_HEADERS)
+    kinds = {h["session"]["id"]: h.get("geometry", {}).get("kind") for h in r.json()["history"]}
+    assert (kinds[ids[1]], kinds[ids[2]], kinds[ids[4]]) == ("new", "gone", "moved"), kinds
     assert "reference" not in " ".join(jobs[4]["result"].get("warnings", []))
 
     # the same log, with session 3 uploaded last: sessions 3 and 4 are replayed from the
@@ -131,3 +139,24 @@ def test_a_box_taken_and_put_back_elsewhere_two_sessions_later_is_one_move(
     again = diff(client, "late", late[1], late[4])
     assert [(c["type"], c["label"]) for c in again["changes"]] == [("moved", "unknown")]
     assert unknown_objects(client, "late") == unknown_objects(client, "room")
+
+
+def test_a_cluster_that_is_a_detected_object_confirms_it_with_its_size(
+        client: TestClient, bundles: list[bytes]) -> None:
+    """Issue 4 item 5: the geometric cluster of a labelled new object is no ``unknown``
+    object; it confirms the labelled one, and the object's history shows its box."""
+    assert client.put("/api/v1/sites/labelled", json={"name": "Labelled"},
+                      headers=ADMIN_HEADERS).status_code in (200, 201)
+    first, _ = upload(client, "labelled", bundles[0])
+    second, job = upload(client, "labelled", bundle(FIRST, 1, "suitcase"))
+    doc = diff(client, "labelled", first, second)
+    assert [(c["type"], c["label"]) for c in doc["changes"]] == [("new", "suitcase")], doc
+    assert job["result"]["geometry"][second]["new"] == 1, job["result"]
+    r = client.get(f"/api/v1/sites/labelled/objects/{doc['changes'][0]['object_id']}",
+                   headers=ADMIN_HEADERS)
+    assert r.status_code == 200, r.text
+    (entry,) = [h for h in r.json()["history"] if h["session"]["id"] == second]
+    seen = entry["geometry"]
+    assert seen["kind"] == "confirmed" and seen["points"] > 50, seen
+    assert np.allclose(sorted(seen["size"]), sorted(SIZE), atol=0.05), seen
+    assert near(seen["position"], FIRST), seen

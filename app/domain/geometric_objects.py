@@ -248,8 +248,9 @@ def _added(
 
 
 class _Sightings:
-    """The session's sightings, one per object: the box of the latest cluster it was
-    seen as, and every view that adds to its model."""
+    """The session's sightings, one per object: the kind and box of the latest cluster
+    it was found as (a segment on it, ``seen``, adds only its view), and every view that
+    adds to its model."""
 
     def __init__(self, models: AppearanceModels) -> None:
         self.models = models
@@ -261,6 +262,9 @@ class _Sightings:
         view = boxes.view(k)
         if view is not None and self.models.with_views(number, views).novel(number, view):
             views = (*views, view)
+        if old is not None and kind == "seen":
+            self.by_number[number] = replace(old, views=views)
+            return
         self.by_number[number] = Sighting(number, kind, np.array(boxes.center[k], float),
                                           np.array(boxes.size[k], float),
                                           float(boxes.yaw[k]), boxes.count(k), views)

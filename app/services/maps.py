@@ -11,7 +11,7 @@ import orjson
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.db import results, sessions
+from app.db import results, sessions, sightings
 from app.db.models import DetectionRecord, FrameRecord
 from app.domain.geometric_objects import is_latent
 from app.errors import not_found
@@ -77,6 +77,7 @@ def object_detail(db: Session, site_id: str, object_id: str) -> dict[str, Any] |
         return None
     doc = objects_doc(state.select(np.array([row])))[0]
     by_session = dict(results.object_history(db, site_id, number))
+    seen_by_geometry = {g.session_id: g for g in sightings.of_object(db, site_id, number)}
     history: list[dict[str, Any]] = []
     last: dict[str, Any] | None = None
     for record in sessions.in_time_order(db, site_id, ("processed",)):
@@ -91,6 +92,10 @@ def object_detail(db: Session, site_id: str, object_id: str) -> dict[str, Any] |
             history.append({"session": session_ref(record), "state": rec.state, **last,
                             "moved": rec.moved, "detections": rec.hits,
                             "expected_frames": rec.expected})
+            seen = seen_by_geometry.get(record.id)
+            if seen is not None:  # the geometric step's cluster (issue 4 item 5)
+                history[-1]["geometry"] = {"kind": seen.kind, **seen.box,
+                                           "points": seen.points}
         elif last is not None:
             history.append({"session": session_ref(record), "state": "unknown", **last,
                             "moved": False, "detections": 0, "expected_frames": 0})

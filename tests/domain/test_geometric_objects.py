@@ -7,6 +7,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pytest
 
+from app.domain.appearance import AppearanceModels
 from app.domain.diff import diff
 from app.domain.geometric_objects import (
     UNKNOWN_LABEL,
@@ -150,7 +151,8 @@ def test_lies_on_and_points_inside() -> None:
 
 
 def test_a_new_cluster_next_to_latent_geometry_is_still_new() -> None:
-    # the table's clutter was latent geometry; a bottle put among it is a new object
+    # the table's clutter was latent geometry; a bottle put among it is a new object (and
+    # the clutter's latent row gives way to it)
     clutter = one_object(UNKNOWN_LABEL, [0.0, 0.0, 0.8], [0.5, 0.4, 0.1], hits=0,
                          state=ObjectState.UNKNOWN, probability=0.4)
     out = apply_geometry(clutter, clutter, evidence(
@@ -179,3 +181,94 @@ def test_a_detection_on_latent_geometry_is_a_new_labelled_object() -> None:
                            MapParams()).state
     d = diff(latent, second)
     assert d.counts["new"] == 1 and d.changes[0].label == "bottle", d.counts
+
+
+VIEW = np.linspace(0.0, 1.0, 8)  # a view descriptor (any dimension the models share)
+
+
+def viewed(b: GeometricBoxes, *views: np.ndarray) -> GeometricBoxes:
+    return replace(b, views=np.stack(views), points=np.full(len(b), 120, np.int64))
+
+
+def test_a_gone_object_found_elsewhere_sessions_later_is_one_move() -> None:
+    """Seed 001 III-B: the new cluster is matched to the stored views of gone objects,
+    not only to the missing clusters of its own session pair."""
+    models = AppearanceModels()
+    empty = MapState.empty()
+    put = apply_geometry(empty, empty, evidence(
+        new=viewed(boxes(([1.0, 0.0, 0.15], [0.3, 0.2, 0.3])), VIEW)), models=models, seq=1)
+    models = models.with_sightings(1, put.sightings)
+    assert [s.kind for s in put.sightings] == ["new"] and len(models.views[1]) == 1
+    taken = apply_geometry(put.state, put.state, evidence(
+        missing=viewed(boxes(([1.0, 0.0, 0.15], [0.3, 0.2, 0.3])), VIEW + 0.05)),
+        models=models, seq=2)
+    models = models.with_sightings(2, taken.sightings)
+    assert taken.gone.tolist() == [1] and not taken.state.present[0]
+    away = apply_geometry(taken.state, taken.state, evidence(), models=models, seq=3)
+    far = viewed(boxes(([-1.0, 2.0, 0.15], [0.3, 0.2, 0.3])), VIEW + 0.1)
+    back = apply_geometry(away.state, away.state, evidence(new=far), models=models, seq=4)
+    assert back.reidentified.tolist() == [1] and back.new_unknown.size == 0
+    d = diff(put.state, back.state)
+    assert (d.counts["moved"], d.counts["new"], d.counts["missing"]) == (1, 0, 0)
+    assert back.state.position[0].tolist() == [-1.0, 2.0, 0.15]
+    assert back.state.moved[0] and back.state.departures[0] == 1
+
+    # another shape there is another object: new, and the box stays gone
+    other = viewed(boxes(([-1.0, 2.0, 0.15], [0.3, 0.2, 0.3])), VIEW[::-1] * 3)
+    not_it = apply_geometry(away.state, away.state, evidence(new=other), models=models, seq=4)
+    assert not_it.reidentified.size == 0 and not_it.new_unknown.tolist() == [2]
+    assert not not_it.state.present[0]
+
+
+def test_a_new_cluster_on_latent_geometry_replaces_it_so_a_later_move_has_one_owner() -> None:
+    empty = MapState.empty()
+    where = ([0.0, 0.0, 0.85], [0.1, 0.1, 0.2])
+    latent = apply_geometry(empty, empty, evidence(segments=viewed(boxes(where), VIEW))).state
+    put = apply_geometry(latent, latent, evidence(new=viewed(boxes(where), VIEW)))
+    assert put.new_unknown.tolist() == [2] and put.retired.tolist() == [1]
+    assert put.state.present.tolist() == [False, True]
+    assert sum(diff(latent, put.state).counts[k] for k in ("missing", "unobserved")) == 0
+    moved = apply_geometry(put.state, put.state, evidence(
+        missing=boxes(where), new=boxes(([2.0, 0.0, 0.85], [0.1, 0.1, 0.2])), moves=[(0, 0)]))
+    assert moved.moved.tolist() == [2] and moved.new_unknown.size == 0
+
+
+def test_latent_geometry_not_shown_for_a_while_is_retired_silently() -> None:
+    empty = MapState.empty()
+    seg = viewed(boxes(([1.0, 2.0, 0.8], [0.1, 0.1, 0.2])), VIEW)
+    first = apply_geometry(empty, empty, evidence(segments=seg), seq=0)
+    models = AppearanceModels().with_sightings(0, first.sightings)
+    state = first.state
+    there = cube_points([1.0, 2.0, 0.8], 0.08)
+    shown = apply_geometry(state, state, evidence(points=there), models=models, seq=3)
+    assert shown.retired.size == 0 and shown.state.present[0]
+    assert [s.kind for s in shown.sightings] == ["seen"]
+    early = apply_geometry(state, state, evidence(), models=models, seq=4)
+    assert early.retired.size == 0 and early.state.present[0]
+    late = apply_geometry(state, state, evidence(), models=models, seq=5)
+    assert late.retired.tolist() == [1] and not late.state.present[0]
+    assert sum(diff(state, late.state).counts.values()) == 0
+
+
+def test_a_confirmed_labelled_object_gets_the_clusters_box_in_its_sighting() -> None:
+    cup = one_object("cup", [1.0, 1.0, 0.8], [0.08, 0.08, 0.1])
+    cluster = viewed(boxes(([1.01, 1.0, 0.8], [0.07, 0.09, 0.11])), VIEW)
+    out = apply_geometry(cup, cup, evidence(new=cluster))
+    (seen,) = out.sightings
+    assert (seen.number, seen.kind, seen.points) == (1, "confirmed", 120)
+    assert seen.size.tolist() == [0.07, 0.09, 0.11] and len(seen.views) == 1
+
+
+def test_points_inside_matches_a_box_by_box_count() -> None:
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-1, 1, (3000, 3)).astype(np.float32)
+    center = rng.uniform(-0.8, 0.8, (40, 3))
+    size = rng.uniform(0.05, 0.6, (40, 3))
+    yaw = rng.uniform(-np.pi, np.pi, 40)
+    from app.domain.geometry import points_in_boxes
+    want = [int(np.count_nonzero(points_in_boxes(
+        pts.astype(np.float64), np.tile(center[i] + [0, 0, 0.01], (len(pts), 1)),
+        np.tile(np.maximum(size[i] - [0, 0, 0.02], 1e-3), (len(pts), 1)),
+        np.full(len(pts), yaw[i])))) for i in range(40)]
+    assert points_inside(pts, center, size, yaw, 0.02).tolist() == want
+    assert sum(want) > 0
