@@ -53,6 +53,12 @@ def for_site(db: Session, site_id: str) -> list[Alarm]:
     ))
 
 
+def answered_for_site(db: Session, site_id: str) -> list[Alarm]:
+    return list(db.scalars(select(Alarm).where(Alarm.site_id == site_id,
+                                               Alarm.status == ANSWERED)
+                           .order_by(Alarm.fired_at, Alarm.id)))
+
+
 def open_for_site(db: Session, site_id: str) -> list[Alarm]:
     """The site's alarms that a finished patrol would answer, oldest first."""
     return list(db.scalars(

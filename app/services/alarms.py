@@ -9,7 +9,8 @@ patrol did not check, and a summary text (``app.services.answers``).
 Statuses (``app.db.alarms``): ``waiting`` → ``answered`` when its patrol finishes;
 ``waiting`` → ``unanswered`` (``alarm.unanswered``, once) when no patrol has finished
 ``alarm_answer_timeout_seconds`` after it fired and was recorded; an unanswered alarm is
-still answered by a patrol that finishes later.
+still answered by a patrol that finishes later. An answered alarm is answered again
+(``revised``, with a new ``alarm.answered``) when a late upload changes its answer.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from sqlalchemy.orm import Session
 from app.db import alarms, results, sessions, sites
 from app.db.database import Database
 from app.db.ids import utcnow
-from app.db.models import Alarm, Site
+from app.db.models import Alarm, SessionRecord, Site
 from app.domain.diff import diff
 from app.domain.map_state import MapState
 from app.errors import FieldError, Problem
@@ -92,30 +93,86 @@ def answer_waiting(db: Session, site_id: str, notify: EventSettings | None = Non
         return 0
     answered = 0
     for alarm in alarms.open_for_site(db, site_id):
-        patrol = first_after(db, site_id, alarm.fired_at)
-        if patrol is None:
+        found = _answer(db, site, alarm, notify)
+        if found is None:
             continue
-        reference = reference_before(db, site_id, alarm.fired_at)
-        after = results.snapshot(db, patrol.id)
-        if after is None:
-            continue
-        before = results.snapshot(db, reference.id) if reference else MapState.empty()
-        before = before if before is not None else MapState.empty()
-        d = diff(before, after, site.move_threshold)
-        answer = diff_doc(site_id, reference or patrol, patrol, d)
-        if reference is None:
-            answer["from"] = None
-        answers.rank_answer(answer, answers.belief(db, reference, before))
-        answer["summary"] = answers.summary(answer, notify.zone, alarm.fired_at)
-        alarm.reference_session_id = reference.id if reference else None
-        alarm.answer_session_id = patrol.id
-        alarm.answer = answer
-        alarm.status = alarms.ANSWERED
-        alarm.answered_at = utcnow()
-        events.alarm_answered(db, notify, alarm, reference, patrol)
+        _settle(db, alarm, *found, notify)
         answered += 1
     db.flush()
     return answered
+
+
+def revise_answered(db: Session, site_id: str, since: datetime,
+                    notify: EventSettings | None = None) -> int:
+    """Answer again the answered alarms whose patrol started at or after ``since``, where
+    the maps were just (re)computed: a late upload may have changed their reference,
+    their patrol or the maps between (the answer is a function of the session log, like
+    the map). Those whose answer changed get it, marked ``revised``, and a new
+    ``alarm.answered``; how many."""
+    notify = notify or EventSettings()
+    site = sites.get(db, site_id)
+    if site is None:
+        return 0
+    revised = 0
+    for alarm in alarms.answered_for_site(db, site_id):
+        patrol = sessions.get(db, site_id, alarm.answer_session_id or "")
+        if patrol is not None and patrol.started_at < since:
+            continue
+        found = _answer(db, site, alarm, notify)
+        if found is None:  # its patrol's map is being recomputed: a later write answers
+            continue
+        reference, patrol, answer = found
+        if (patrol.id == alarm.answer_session_id
+                and (reference.id if reference else None) == alarm.reference_session_id
+                and _same(answer, alarm.answer)):
+            continue
+        answer["revised"] = True
+        _settle(db, alarm, reference, patrol, answer, notify)
+        revised += 1
+    db.flush()
+    return revised
+
+
+def _same(answer: dict[str, Any], stored: dict[str, Any] | None) -> bool:
+    """Whether two answers say the same (key order aside: PostgreSQL's JSONB sorts keys)."""
+    if stored is None:
+        return False
+    mine = {k: v for k, v in answer.items() if k != "revised"}
+    theirs = {k: v for k, v in stored.items() if k != "revised"}
+    return bool(orjson.dumps(mine, option=orjson.OPT_SORT_KEYS)
+                == orjson.dumps(theirs, option=orjson.OPT_SORT_KEYS))
+
+
+def _answer(db: Session, site: Site, alarm: Alarm, notify: EventSettings
+            ) -> tuple[SessionRecord | None, SessionRecord, dict[str, Any]] | None:
+    """The alarm's reference, patrol and answer as the session log says now; None while
+    no patrol after it has finished."""
+    patrol = first_after(db, site.id, alarm.fired_at)
+    if patrol is None:
+        return None
+    reference = reference_before(db, site.id, alarm.fired_at)
+    after = results.snapshot(db, patrol.id)
+    if after is None:
+        return None
+    before = results.snapshot(db, reference.id) if reference else MapState.empty()
+    before = before if before is not None else MapState.empty()
+    d = diff(before, after, site.move_threshold)
+    answer = diff_doc(site.id, reference or patrol, patrol, d)
+    if reference is None:
+        answer["from"] = None
+    answers.rank_answer(answer, answers.belief(db, reference, before))
+    answer["summary"] = answers.summary(answer, notify.zone, alarm.fired_at)
+    return reference, patrol, answer
+
+
+def _settle(db: Session, alarm: Alarm, reference: SessionRecord | None,
+            patrol: SessionRecord, answer: dict[str, Any], notify: EventSettings) -> None:
+    alarm.reference_session_id = reference.id if reference else None
+    alarm.answer_session_id = patrol.id
+    alarm.answer = answer
+    alarm.status = alarms.ANSWERED
+    alarm.answered_at = utcnow()
+    events.alarm_answered(db, notify, alarm, reference, patrol)
 
 
 def expire_unanswered(database: Database, settings: Settings,

@@ -219,5 +219,6 @@ def _write(
                 doc = diff_doc(site_id, p.previous or p.record, p.record, d)
                 events.session_processed(db, notify, site_id, p.record, p.previous, doc)
         sessions.set_status(db, list(ids), "processed")
+        alarms.revise_answered(db, site_id, min(p.record.started_at for p in pending), notify)
         alarms.answer_waiting(db, site_id, notify)
         jobs.finish(db, [j.id for j in open_jobs], jobs.SUCCEEDED, result=result)

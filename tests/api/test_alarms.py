@@ -436,3 +436,51 @@ def test_extra_fields_beyond_64_bit_integers_are_ignored_not_a_crash(
                         headers={**ADMIN_HEADERS, "Content-Type": "application/json",
                                  "Idempotency-Key": "k1"})
     assert again.status_code == 202 and again.headers["idempotent-replayed"] == "true"
+
+
+def test_a_late_upload_revises_the_answer(server: TestClient, site: str,
+                                          backend: tuple[Path, str]) -> None:
+    """The answer follows the session log: a patrol uploaded late that started after the
+    alarm, before the one that answered it, is the alarm's patrol now; one that started
+    between the reference and the alarm is its reference. Each revision is announced."""
+    _, url = backend
+    upload(server, site, patrol([("cup", CUP), ("laptop", LAPTOP)], EVENING, "evening",
+                                other_room=False))
+    r = server.post(f"{site}/alarms", json={"fired_at": rfc3339(FIRED)}, headers=H)
+    alarm_id = r.json()["alarm"]["id"]
+    # the next morning's patrol answers it: the laptop is gone (and so is the cup)
+    morning = upload(server, site, patrol([], FIRED + timedelta(hours=12), "morning",
+                                          other_room=False))
+    shown = server.get(f"{site}/alarms/{alarm_id}", headers=H).json()
+    assert shown["answer_session"]["id"] == morning["id"]
+    assert {c["label"] for c in shown["answer"]["changes"] if c["type"] == "missing"} == {
+        "cup", "laptop"}
+    assert "revised" not in shown["answer"]
+
+    # a patrol 10 minutes after the alarm arrives late: only the laptop was gone then
+    check = upload(server, site, patrol([("cup", CUP)], FIRED + timedelta(minutes=10),
+                                        "alarm check", other_room=False))
+    shown = server.get(f"{site}/alarms/{alarm_id}", headers=H).json()
+    assert shown["status"] == "answered"
+    assert shown["answer_session"]["id"] == check["id"]
+    assert shown["answer"]["revised"] is True
+    assert [(c["type"], c["label"]) for c in shown["answer"]["changes"]
+            if c["type"] != "unchanged"] == [("missing", "laptop")]
+    announced = events_of(url, site, "alarm.answered")
+    assert [e["data"]["alarm"]["answer_session"]["id"] for e in announced] == [
+        morning["id"], check["id"]]
+
+    # a patrol in between the evening and the alarm, late too: the laptop had gone already
+    between = upload(server, site, patrol([("cup", CUP)], FIRED - timedelta(hours=1),
+                                          "before the alarm", other_room=False))
+    shown = server.get(f"{site}/alarms/{alarm_id}", headers=H).json()
+    assert shown["reference_session"]["id"] == between["id"]
+    assert shown["answer"]["changes"] == [] or all(
+        c["type"] == "unchanged" for c in shown["answer"]["changes"]), shown["answer"]
+    assert len(events_of(url, site, "alarm.answered")) == 3
+
+    # a late upload long before changes nothing about it: no new announcement
+    upload(server, site, patrol([("cup", CUP), ("laptop", LAPTOP)],
+                                EVENING - timedelta(days=3), "days before",
+                                other_room=False))
+    assert len(events_of(url, site, "alarm.answered")) == 3
