@@ -272,3 +272,26 @@ def test_points_inside_matches_a_box_by_box_count() -> None:
         np.full(len(pts), yaw[i])))) for i in range(40)]
     assert points_inside(pts, center, size, yaw, 0.02).tolist() == want
     assert sum(want) > 0
+
+
+def test_a_robot_sent_unknown_detection_is_an_object_geometry_answers_for() -> None:
+    """The contract's ``unknown`` is what cannot be attributed to a label; a robot's
+    detection so labelled is mapped, and then, like geometry's own, only geometry says
+    whether it is still there (the detector cannot be expected to see it again)."""
+    from app.domain.map_update import MapParams, apply_session
+    from tests.domain.factories import detections, frames, look_at, session
+
+    poses = [look_at((0, -2, 1.2), (0, 0, 0.8)) for _ in range(6)]
+    parcel = [(i, UNKNOWN_LABEL, (0.0, 0.0, 0.2), (0.3, 0.2, 0.4)) for i in range(6)]
+    first = apply_session(MapState.empty(), session(frames(poses), detections(parcel)),
+                          MapParams()).state
+    assert first.label.tolist() == [UNKNOWN_LABEL] and first.total_hits[0] > 0
+    # not detected again: the labelled update leaves it unknown, never missing
+    unseen = apply_session(first, session(frames(poses), detections([])), MapParams()).state
+    assert unseen.state.tolist() == [ObjectState.UNKNOWN]
+    assert diff(first, unseen).counts["missing"] == 0
+    # geometry that finds its place empty reports it gone
+    gone = apply_geometry(first, unseen, evidence(
+        missing=boxes(([0.0, 0.0, 0.2], [0.3, 0.2, 0.4]))))
+    assert gone.gone.tolist() == [1]
+    assert diff(first, gone.state).counts["missing"] == 1

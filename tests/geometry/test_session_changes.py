@@ -4,11 +4,13 @@ box put on a table is one new cluster, taking it away one missing cluster, and p
 
 from __future__ import annotations
 
+import io
 from collections.abc import Iterator
 
 import numpy as np
 import pytest
 
+from app.geometry.descriptors import DIMENSIONS
 from app.geometry.line_of_sight import clear_share
 from app.geometry.reconstruction import (
     DepthFrame,
@@ -123,6 +125,48 @@ def test_changes_round_trip(sessions: dict[str, Reconstruction]) -> None:
     assert back.summary() == out.summary()
     assert np.array_equal(back.new.center, out.new.center)
     assert np.array_equal(back.transform, out.transform)
+    # the clusters' view descriptors and point counts, for the map's appearance models
+    assert out.new.views is not None and out.new.points is not None
+    assert out.new.views.shape == (1, DIMENSIONS) and np.isfinite(out.new.views).all()
+    assert out.new.points[0] >= PARAMS.change_params().clusters.min_points
+    assert back.new.views is not None and np.array_equal(back.new.views, out.new.views)
+    assert back.segments.views is not None
+    assert back.segments.views.shape == (len(out.segments), DIMENSIONS)
+
+
+def test_the_box_put_back_looks_like_the_box_taken(sessions: dict[str, Reconstruction]
+                                                   ) -> None:
+    """Seed 001 III-B: the missing cluster's view and the new cluster's view of one box
+    (two patrols) are within the match distance, and nearer to each other than the box
+    is to any other thing standing in the room (a box of similar size on the other side
+    of the table comes within the distance too: matching is against the models of gone
+    objects only)."""
+    put = session_changes(sessions["box"], sessions["empty"], params=PARAMS)
+    taken = session_changes(sessions["empty again"], sessions["box"], params=PARAMS)
+    assert put.new.views is not None and taken.missing.views is not None
+    limit = PARAMS.change_params().match_distance
+    own = float(np.linalg.norm(put.new.views[0] - taken.missing.views[0]))
+    assert own < limit
+    segs = put.segments.views
+    assert segs is not None
+    others = [np.linalg.norm(v - put.new.views[0]) for c, v in
+              zip(put.segments.center, segs, strict=True)
+              if not near_box(c) and np.isfinite(v).all()]
+    assert others and min(others) > own, (own, others)
+    assert np.median(others) > 2 * limit, others
+
+
+def test_changes_of_the_first_format_read_without_views(
+        sessions: dict[str, Reconstruction]) -> None:
+    out = session_changes(sessions["box"], sessions["empty"], params=PARAMS)
+    with np.load(io.BytesIO(out.to_bytes())) as npz:
+        arrays = {k: npz[k] for k in npz.files if not k.endswith(("_views", "_points"))}
+    arrays["format"] = np.int64(1)
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    old = SessionChanges.from_bytes(buffer.getvalue())
+    assert old.new.views is None and old.segments.views is None
+    assert np.array_equal(old.new.center, out.new.center)
 
 
 def test_the_step_is_deterministic(sessions: dict[str, Reconstruction]) -> None:
