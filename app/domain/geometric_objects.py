@@ -26,10 +26,10 @@ puts them in the map, with the label ``unknown`` of the contract, after
   not yet a change. It stays ``unknown`` and out of the object list and the diffs until a
   verified missing cluster lies on it (then it is ``missing``: "something here is gone")
   or its shape turns up elsewhere (``moved``). Latent objects are the ``unknown`` objects
-  with no hit (``total_hits == 0``). A new cluster on a latent object replaces it (the
-  place's geometry is now the new object's), and latent geometry that the surface has
-  not shown for ``latent_sessions`` sessions is retired silently (``present`` false),
-  so that latent rows do not pile up.
+  with no hit (``total_hits == 0``). A new cluster on a latent object of its size
+  replaces it (the place's geometry is now the new object's), and latent geometry that
+  the surface has not shown for ``latent_sessions`` sessions is retired silently
+  (``present`` false), so that latent rows do not pile up.
 
 Every object geometry saw gives a ``Sighting`` (its box, and its view when it adds to
 the object's model), which the caller stores with the session's results: the models are
@@ -439,11 +439,14 @@ def apply_geometry(
             reidentified.append(row)
             move(row, int(free[fi]), "moved")
     new_rows = np.flatnonzero(~new_used & ~on_present & ~on_seen.any(axis=1))
-    # a new cluster on latent geometry replaces it: the place's geometry is the new
-    # object's now (a later move of it has one owner)
+    # a new cluster on latent geometry of its size replaces it: the place's geometry is
+    # the new object's now (latent clutter it stands among stays; a missing cluster
+    # prefers the reported object to latent geometry, so a later move has one owner)
     latent_now = np.flatnonzero(present & (s.label == UNKNOWN_LABEL) & (total_hits == 0))
     under = lies_on(ev.new.center[new_rows], ev.new.size[new_rows], position[latent_now],
                     size[latent_now], yaw[latent_now], params.margin)
+    under &= extents_similar(ev.new.size[new_rows][:, None, :],
+                             size[latent_now][None, :, :], params.size_ratio)
     replaced = latent_now[under.any(axis=0)]
     present[replaced] = False
     obj_state[replaced] = ObjectState.UNKNOWN

@@ -151,16 +151,22 @@ def test_lies_on_and_points_inside() -> None:
 
 
 def test_a_new_cluster_next_to_latent_geometry_is_still_new() -> None:
-    # the table's clutter was latent geometry; a bottle put among it is a new object (and
-    # the clutter's latent row gives way to it)
+    # the table's clutter was latent geometry; a bottle put among it is a new object
     clutter = one_object(UNKNOWN_LABEL, [0.0, 0.0, 0.8], [0.5, 0.4, 0.1], hits=0,
                          state=ObjectState.UNKNOWN, probability=0.4)
+    bottle = ([0.1, 0.05, 0.85], [0.08, 0.08, 0.18])
     out = apply_geometry(clutter, clutter, evidence(
-        new=boxes(([0.1, 0.05, 0.85], [0.08, 0.08, 0.18])),
-        points=cube_points([0.0, 0.0, 0.8], 0.09)))
-    assert out.new_unknown.tolist() == [2]
+        new=boxes(bottle), points=cube_points([0.0, 0.0, 0.8], 0.09)))
+    assert out.new_unknown.tolist() == [2] and out.retired.size == 0
     d = diff(clutter, out.state)
     assert d.counts["new"] == 1 and d.counts["missing"] == 0
+    # the bottle taken elsewhere: the missing cluster lies on it and on the clutter, and
+    # the reported bottle is the one that moved
+    moved = apply_geometry(out.state, out.state, evidence(
+        missing=boxes(bottle), new=boxes(([2.0, 0.0, 0.85], [0.08, 0.08, 0.18])),
+        moves=[(0, 0)]))
+    assert moved.moved.tolist() == [2] and moved.new_unknown.size == 0
+    assert diff(out.state, moved.state).counts["moved"] == 1
 
 
 def test_a_detection_on_latent_geometry_is_a_new_labelled_object() -> None:
