@@ -28,6 +28,7 @@ from app.cli_alarms import alarms_cli
 from app.cli_http import (
     JsonOpt,
     SiteOpt,
+    SvgOpt,
     TokenOpt,
     UrlOpt,
     call,
@@ -36,6 +37,7 @@ from app.cli_http import (
     console,
     err,
     print_json,
+    save_picture,
 )
 from app.cli_webhooks import webhooks_cli
 from app.settings import Settings
@@ -294,11 +296,14 @@ def diff(
     url: UrlOpt = "http://127.0.0.1:8000",
     token: TokenOpt = None,
     as_json: JsonOpt = False,
+    svg: SvgOpt = None,
 ) -> None:
     """What changed between two sessions."""
-    doc = call(url, token, "GET", f"/api/v1/sites/{site}/diff",
-               params={"from": from_, "to": to})
+    params = {"from": from_, "to": to}
+    doc = call(url, token, "GET", f"/api/v1/sites/{site}/diff", params=params)
     print_json(doc) if as_json else _print_diff(doc)
+    if svg is not None:
+        save_picture(url, token, f"/api/v1/sites/{site}/diff.svg", svg, params)
 
 
 @cli.command()
@@ -309,10 +314,13 @@ def changes(
     url: UrlOpt = "http://127.0.0.1:8000",
     token: TokenOpt = None,
     as_json: JsonOpt = False,
+    svg: SvgOpt = None,
 ) -> None:
     """What changed since a time."""
     doc = call(url, token, "GET", f"/api/v1/sites/{site}/changes", params={"since": since})
     print_json(doc) if as_json else _print_diff(doc)
+    if svg is not None:
+        save_picture(url, token, f"/api/v1/sites/{site}/changes.svg", svg, {"since": since})
 
 
 def _database() -> Any:

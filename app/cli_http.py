@@ -4,6 +4,7 @@ client, and problem documents printed as one readable line."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Annotated, Any
 
 import httpx
@@ -17,6 +18,8 @@ UrlOpt = Annotated[str, typer.Option(envvar="OBJMAP_URL", help="service URL")]
 TokenOpt = Annotated[str | None, typer.Option(envvar="OBJMAP_TOKEN", help="bearer token")]
 SiteOpt = Annotated[str, typer.Option("--site", "-s", envvar="OBJMAP_SITE", help="site slug")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="print the raw JSON document")]
+SvgOpt = Annotated[Path | None, typer.Option(
+    "--svg", metavar="FILE", help="also write the changes as a picture (SVG top view)")]
 DEFAULT_URL = "http://127.0.0.1:8000"
 
 
@@ -45,6 +48,16 @@ def call(url: str, token: str | None, method: str, path: str, **kwargs: Any) -> 
     """One request to the service: its JSON answer, or the problem printed and exit 1."""
     with client_for(url, token) as client:
         return check(client.request(method, path, **kwargs))
+
+
+def save_picture(url: str, token: str | None, path: str, target: Path,
+                 params: dict[str, str]) -> None:
+    """Fetch a picture route's SVG into ``target`` (or the problem printed and exit 1)."""
+    with client_for(url, token) as client:
+        response = client.get(path, params=params)
+        check(response) if response.status_code >= 400 else None
+        target.write_bytes(response.content)
+    err.print(f"picture written to {target}")
 
 
 def print_json(doc: Any) -> None:

@@ -65,9 +65,13 @@ def test_upload_diff_changes_and_tokens(servers: Callable[[str], Server], tmp_pa
     doc = json.loads(as_json.stdout)
     assert [(c["type"], c["label"]) for c in doc["changes"]] == [("missing", "laptop")]
 
-    table = run(server, "changes", "--site", "home", "--since", "2026-12-01T12:00:00Z")
+    table = run(server, "changes", "--site", "home", "--since", "2026-12-01T12:00:00Z",
+                "--svg", str(tmp_path / "plan.svg"))
     assert table.returncode == 0, table.stderr
     assert "missing" in table.stdout and "laptop" in table.stdout
+    picture = (tmp_path / "plan.svg").read_text()
+    assert picture.startswith("<svg") and 'class="missing"' in picture
+    assert 'data-label="laptop"' in picture
 
     bad = run(server, "changes", "--site", "home", "--since", "someday")
     assert bad.returncode == 1

@@ -10,10 +10,11 @@ from sqlalchemy.orm import Session
 
 from app.db import results, sessions
 from app.db.models import SessionRecord, Site
-from app.domain.diff import diff
+from app.domain.diff import Diff, diff
 from app.domain.map_update import MapParams, observed_places
 from app.errors import FieldError, Problem, not_found
 from app.services.documents import diff_doc, diff_wire_doc
+from app.services.plan import plan_svg, title_of
 
 PROCESSED = ("processed",)
 
@@ -62,6 +63,20 @@ def diff_between(db: Session, site: Site, before: SessionRecord, after: SessionR
     With ``wire``, the document is for an orjson response: its ``changes`` are already
     JSON (``documents.diff_wire_doc``), the same bytes orjson would write for them.
     """
+    d = _diff(db, site, before, after, versions)
+    return (diff_wire_doc if wire else diff_doc)(site.id, before, after, d)
+
+
+def plan_between(db: Session, site: Site, before: SessionRecord, after: SessionRecord, *,
+                 versions: dict[str, datetime | None] | None = None) -> str:
+    """``diff_between`` as a picture (``app.services.plan``), with ``after``'s path."""
+    d = _diff(db, site, before, after, versions)
+    path = sessions.load_arrays(db, after).frame_position
+    return plan_svg(d.rows, title=title_of(site.id, before.name, after.name), path=path)
+
+
+def _diff(db: Session, site: Site, before: SessionRecord, after: SessionRecord,
+          versions: dict[str, datetime | None] | None) -> Diff:
     a, b = results.snapshots_of(db, [before.id, after.id], versions)
     if a is None or b is None:
         raise Problem(409, "session-not-finished", "Session not finished",
@@ -76,8 +91,7 @@ def diff_between(db: Session, site: Site, before: SessionRecord, after: SessionR
         if full is not None:
             observations = sessions.load_arrays(db, after).observations()
             observed = observed_places(full, observations, MapParams())
-    d = diff(a, b, site.move_threshold, observed_in_to=observed)
-    return (diff_wire_doc if wire else diff_doc)(site.id, before, after, d)
+    return diff(a, b, site.move_threshold, observed_in_to=observed)
 
 
 def reference_before(db: Session, site_id: str, when: datetime) -> SessionRecord | None:
@@ -92,15 +106,21 @@ def first_after(db: Session, site_id: str, when: datetime) -> SessionRecord | No
     return later[0] if later else None
 
 
-def changes_since(db: Session, site: Site, when: datetime, *,
-                  wire: bool = False) -> dict[str, Any]:
-    """Diff from the last finished session before ``when`` to the latest finished one
-    (``wire``: as ``diff_between``)."""
+def since_pair(db: Session, site: Site, when: datetime) -> tuple[SessionRecord, SessionRecord]:
+    """``changes?since=``'s sessions: the last finished one before ``when`` (the first
+    when there is none) and the latest finished one."""
     finished = sessions.in_time_order(db, site.id, PROCESSED)
     if not finished:
         raise Problem(409, "no-sessions", "No finished session",
                       f"site {site.id!r} has no finished session yet")
-    before = reference_before(db, site.id, when) or finished[0]
-    doc = diff_between(db, site, before, finished[-1], wire=wire)
+    return reference_before(db, site.id, when) or finished[0], finished[-1]
+
+
+def changes_since(db: Session, site: Site, when: datetime, *,
+                  wire: bool = False) -> dict[str, Any]:
+    """Diff from the last finished session before ``when`` to the latest finished one
+    (``wire``: as ``diff_between``)."""
+    before, after = since_pair(db, site, when)
+    doc = diff_between(db, site, before, after, wire=wire)
     doc["since"] = when.isoformat().replace("+00:00", "Z")
     return doc

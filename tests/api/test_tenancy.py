@@ -217,6 +217,10 @@ CASES: dict[tuple[str, str], Case] = {
         200, 200, lambda ids: {"params": {"from": ids["session_id"], "to": ids["session_id"]}}),
     ("GET", "/api/v1/sites/{site}/changes"): Case(
         200, 200, lambda ids: {"params": {"since": "2026-12-01T00:00:00Z"}}),
+    ("GET", "/api/v1/sites/{site}/diff.svg"): Case(
+        200, 200, lambda ids: {"params": {"from": ids["session_id"], "to": ids["session_id"]}}),
+    ("GET", "/api/v1/sites/{site}/changes.svg"): Case(
+        200, 200, lambda ids: {"params": {"since": "2026-12-01T00:00:00Z"}}),
     ("POST", "/api/v1/sites/{site}/alarms"): Case(
         202, 202, lambda ids: {"json": {"fired_at": "2026-12-03T10:00:00Z"}}),
     ("GET", "/api/v1/sites/{site}/alarms"): Case(200, 200),

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Query
+from starlette.responses import Response
 
 from app.api.deps import PrincipalDep, ReadDB, SettingsDep, SiteSlug, visible_site
 from app.api.responses import JSON
 from app.api.schemas import PROBLEMS, DiffOut
 from app.db.ids import utcnow
-from app.services.diffs import changes_since, diff_between, finished_pair
+from app.services.diffs import changes_since, diff_between, finished_pair, plan_between, since_pair
 from app.services.when import parse_since
 
 router = APIRouter(prefix="/api/v1", tags=["diffs"], responses=PROBLEMS)
@@ -37,3 +38,30 @@ def get_changes(
     record = visible_site(db, who, site)
     when = parse_since(since, utcnow(), settings.zone)
     return JSON(changes_since(db, record, when, wire=True))
+
+
+SVG = {200: {"content": {"image/svg+xml": {}}, "description": "the picture (SVG)"}}
+
+
+@router.get("/sites/{site}/diff.svg", response_class=Response, responses=SVG,
+            summary="The diff as a picture: a top view of the map with its changes marked")
+def get_diff_plan(
+    site: SiteSlug, db: ReadDB, who: PrincipalDep,
+    from_: str = Query(alias="from", min_length=1, max_length=64),
+    to: str = Query(min_length=1, max_length=64),
+) -> Response:
+    record = visible_site(db, who, site)
+    pair = finished_pair(db, record, from_, to)
+    return Response(plan_between(db, record, pair.before, pair.after, versions=pair.versions),
+                    media_type="image/svg+xml")
+
+
+@router.get("/sites/{site}/changes.svg", response_class=Response, responses=SVG,
+            summary="Changes since a time as a picture (as /changes, drawn from above)")
+def get_changes_plan(
+    site: SiteSlug, db: ReadDB, who: PrincipalDep, settings: SettingsDep,
+    since: str = Query(min_length=1, max_length=64, examples=["yesterday", "P1D"]),
+) -> Response:
+    record = visible_site(db, who, site)
+    before, after = since_pair(db, record, parse_since(since, utcnow(), settings.zone))
+    return Response(plan_between(db, record, before, after), media_type="image/svg+xml")
