@@ -5,7 +5,7 @@ Used by the demo (`demo_scenario`), the tests and the benchmarks (`scale`).
 
 from app.simulator.detector import CameraConfig, DetectorConfig, MisalignmentConfig
 from app.simulator.dynamics import DEFAULT_DYNAMICS, ClassDynamics
-from app.simulator.files import read_scenario, write_scenario
+from app.simulator.files import read_scenario, write_bundles, write_scenario
 from app.simulator.patrol import RobotConfig
 from app.simulator.scale import synthetic_session, synthetic_sessions, synthetic_world
 from app.simulator.scenario import (
@@ -39,5 +39,6 @@ __all__ = [
     "synthetic_session",
     "synthetic_sessions",
     "synthetic_world",
+    "write_bundles",
     "write_scenario",
 ]

@@ -85,46 +85,57 @@ def render_boxes(
     """Ray-cast boxes (B, 3) / (B, 3) / (B,) (map frame, yaw about z) and the plane
     ``z = floor_z`` from the camera at ``camera2map`` (4, 4)."""
     rotation, eye = camera2map[:3, :3], camera2map[:3, 3]
-    rays = pixel_rays(camera)  # t along a ray with z = 1 is the depth itself
-    direction = rays @ rotation.T
-    best = np.full(len(rays), np.inf)
-    hit = np.full(len(rays), NOTHING, np.int32)
+    shape = (camera.height, camera.width)
+    # t along a ray with z = 1 is the depth itself; per pixel (H, W, 3), map frame
+    direction = (pixel_rays(camera) @ rotation.T).astype(np.float32).reshape(*shape, 3)
+    best = np.full(shape, np.inf, np.float32)
+    hit = np.full(shape, NOTHING, np.int32)
     if floor_z is not None:
         with np.errstate(divide="ignore", invalid="ignore"):
-            t = (floor_z - eye[2]) / direction[:, 2]
+            t = (floor_z - eye[2]) / direction[..., 2]
         t = np.where(np.isfinite(t) & (t > 0), t, np.inf)
         hit[t < best] = FLOOR
         best = np.minimum(best, t)
-    # only the rays inside a box's projected corners can hit it
-    windows = box_bboxes(camera, camera2map, center, size, yaw)
-    for b in range(len(center)):
-        if np.isnan(windows[b]).any():
-            rows = np.arange(len(rays))
-        else:
-            u0, v0, u1, v1 = windows[b]
-            u = np.arange(max(int(u0) - 1, 0), min(int(np.ceil(u1)) + 1, camera.width))
-            v = np.arange(max(int(v0) - 1, 0), min(int(np.ceil(v1)) + 1, camera.height))
-            rows = (v[:, None] * camera.width + u[None, :]).ravel()
-        if rows.size == 0:
+    with np.errstate(divide="ignore"):
+        inverse = 1.0 / direction  # ±inf along an axis the ray is parallel to
+    # only the rays inside a box's projected outline (clipped to the near plane) can hit it
+    # (nearest first, so that a box wholly behind what is drawn already is skipped)
+    windows, nearest = clipped_windows(camera, camera2map, center, size, yaw)
+    for b in np.argsort(nearest, kind="stable").tolist():
+        u0, v0, u1, v1 = windows[b]
+        if np.isnan(u0):
             continue
-        c, s = np.cos(yaw[b]), np.sin(yaw[b])
-        to_box = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
-        origin = to_box @ (eye - center[b])
-        d = direction[rows] @ to_box.T
-        half = 0.5 * np.asarray(size[b], dtype=np.float64)
-        inside = np.abs(origin) <= half
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t1 = (-half - origin) / d
-            t2 = (half - origin) / d
-        t_near = np.where(d == 0, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2)).max(1)
-        t_far = np.where(d == 0, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2)).min(1)
-        t = np.where((t_near <= t_far) & (t_near > 0), t_near, np.inf)
-        closer = t < best[rows]
-        hit[rows[closer]] = b
-        best[rows[closer]] = t[closer]
+        window = (slice(max(int(v0) - 1, 0), min(int(np.ceil(v1)) + 1, camera.height)),
+                  slice(max(int(u0) - 1, 0), min(int(np.ceil(u1)) + 1, camera.width)))
+        if best[window].max() < nearest[b]:
+            continue
+        c, s = float(np.cos(yaw[b])), float(np.sin(yaw[b]))
+        offset = eye - center[b]
+        origin = (float(c * offset[0] + s * offset[1]), float(-s * offset[0] + c * offset[1]),
+                  float(offset[2]))
+        if s == 0.0 and c == 1.0:
+            inv = (inverse[(*window, 0)], inverse[(*window, 1)])
+        else:
+            d = direction[window]
+            with np.errstate(divide="ignore"):
+                inv = (1.0 / (c * d[..., 0] + s * d[..., 1]),
+                       1.0 / (-s * d[..., 0] + c * d[..., 1]))
+        half = [0.5 * float(v) for v in size[b]]
+        t_near: FloatArray | None = None
+        t_far: FloatArray | None = None
+        with np.errstate(invalid="ignore"):  # 0 · inf on a face's plane: no hit
+            for axis, inv_axis in enumerate((*inv, inverse[(*window, 2)])):
+                t1 = (-half[axis] - origin[axis]) * inv_axis
+                t2 = (half[axis] - origin[axis]) * inv_axis
+                lo, hi = np.minimum(t1, t2), np.maximum(t1, t2)
+                t_near = lo if t_near is None else np.maximum(t_near, lo)
+                t_far = hi if t_far is None else np.minimum(t_far, hi)
+            assert t_near is not None and t_far is not None
+            closer = (t_near <= t_far) & (t_near > 0) & (t_near < best[window])
+        best[window][closer] = t_near[closer]
+        hit[window][closer] = b
     depth = np.where(np.isfinite(best), best, 0.0).astype(np.float32)
-    shape = (camera.height, camera.width)
-    return Rendered(depth.reshape(shape), hit.reshape(shape))
+    return Rendered(depth, hit)
 
 
 def scene_boxes(
@@ -148,6 +159,44 @@ def scene_boxes(
         sizes.append(size)
         yaws.append(float(rng.uniform(-np.pi, np.pi)))
     return np.array(centers).reshape(-1, 3), np.array(sizes).reshape(-1, 3), np.array(yaws)
+
+
+_EDGES = np.array([(i, i | bit) for bit in (1, 2, 4) for i in range(8) if not i & bit])
+NEAR = 1e-3
+
+
+def clipped_windows(
+    camera: Camera, camera2map: FloatArray, center: FloatArray, size: FloatArray,
+    yaw: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """Image windows (B, 4) ``[u_min, v_min, u_max, v_max]`` of boxes cut by the plane
+    just in front of the camera: the projection of their corners in front of it and of
+    their edges' crossings of it (a box around or beside the camera has a window too),
+    clipped to the image; NaN for a box wholly behind the camera or outside the image.
+    Also the boxes' nearest depth (B,) in front of the camera (inf: none)."""
+    corners = box_corners(center, size, yaw)  # (B, 8, 3)
+    cam = (corners - camera2map[:3, 3]) @ camera2map[:3, :3]
+    a, b = cam[:, _EDGES[:, 0]], cam[:, _EDGES[:, 1]]  # (B, 12, 3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (NEAR - a[..., 2]) / (b[..., 2] - a[..., 2])
+    crossing = (t > 0) & (t < 1)
+    cut = a + np.where(crossing, t, 0.0)[..., None] * (b - a)
+    points = np.concatenate([cam, cut], axis=1)  # (B, 20, 3)
+    valid = np.concatenate([cam[..., 2] >= NEAR, crossing], axis=1)
+    z = np.maximum(points[..., 2], NEAR)
+    u = np.where(valid, camera.fx * points[..., 0] / z + camera.cx, np.nan)
+    v = np.where(valid, camera.fy * points[..., 1] / z + camera.cy, np.nan)
+    out = np.full((len(cam), 4), np.nan)
+    seen = valid.any(axis=1)
+    if seen.any():
+        out[seen] = np.stack([np.nanmin(u[seen], axis=1), np.nanmin(v[seen], axis=1),
+                              np.nanmax(u[seen], axis=1), np.nanmax(v[seen], axis=1)], axis=1)
+    outside = (out[:, 2] < 0) | (out[:, 3] < 0) | (out[:, 0] > camera.width) | (
+        out[:, 1] > camera.height)
+    out = np.clip(out, 0, [camera.width, camera.height, camera.width, camera.height])
+    out[outside] = np.nan
+    nearest = np.where(valid, points[..., 2], np.inf).min(axis=1)
+    return out, nearest
 
 
 def box_bboxes(

@@ -238,10 +238,15 @@ def visibility(
 
 @dataclass
 class SessionObservation:
-    """What the detector reported in one session, and how often each instance was visible."""
+    """What the detector reported in one session, and how often each instance was visible.
+
+    ``sources[f][k]`` is the gt_id of the instance that detection k of frame f saw, -1
+    for a false positive or a ghost (the rendered RGB-D sessions take their 2D boxes from
+    the instance's pixels)."""
 
     detections: list[list[dict[str, object]]]
     visible_frames: dict[int, int]
+    sources: list[list[int]] | None = None
 
     @property
     def n_detections(self) -> int:
@@ -363,6 +368,7 @@ def observe(
     yaws = np.array([present[n].yaw for n in ni], dtype=float)
     parts = [_noisy(config, fi, labels, conf, points[ni], sizes, yaws, rng),
              _false_positives(world, patrol, camera, config, occluders, rng)]
+    owner_of = [owners[ni], np.full(len(parts[1].frame), -1)]
     if world.ghosts:
         g_points = np.array([g.center for g in world.ghosts])
         g_vis, _ = visibility(patrol, g_points, np.full(len(world.ghosts), -1), camera,
@@ -373,12 +379,15 @@ def observe(
         g_sizes = np.array([world.ghosts[i].size for i in gi], dtype=float).reshape(-1, 3)
         parts.append(_noisy(config, gf, [world.ghosts[i].label for i in gi], g_conf,
                             g_points[gi], g_sizes, np.zeros(len(gf)), rng))
+        owner_of.append(np.full(len(gf), -1))
     frames: list[list[dict[str, object]]] = [[] for _ in range(patrol.n_frames)]
-    for raw in parts:
+    sources: list[list[int]] = [[] for _ in range(patrol.n_frames)]
+    for raw, source in zip(parts, owner_of, strict=True):
         boxes = _bboxes(raw, patrol, camera)
         centers = misalignment.apply_points(raw.center) if len(raw.frame) else raw.center
         yaws_out = np.asarray(wrap_angle(raw.yaw + misalignment.yaw))
         for j in range(len(raw.frame)):
+            sources[int(raw.frame[j])].append(int(source[j]))
             frames[int(raw.frame[j])].append({
                 "label": raw.label[j],
                 "confidence": round(float(raw.confidence[j]), 3),
@@ -392,4 +401,4 @@ def observe(
     counts = vis.sum(axis=0)
     visible_frames = {i.gt_id: 0 for i in instances}
     visible_frames.update({int(g): int(c) for g, c in zip(owners, counts, strict=True)})
-    return SessionObservation(frames, visible_frames)
+    return SessionObservation(frames, visible_frames, sources)

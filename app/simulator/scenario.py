@@ -146,7 +146,9 @@ class Scenario:
     """A scenario as the JSON documents of its folder, plus the generator's own objects.
 
     `index` is index.json; `manifests[i]` is sessions/NNN.json; the `gt_*` fields are
-    the files of gt/. `config` and `world` are None for a scenario read from files.
+    the files of gt/. `config` and `world` are None for a scenario read from files, and
+    so is `sources` (per session, frame and detection: the gt_id the detector saw, -1
+    for a false positive; see `rgbd`).
     """
 
     name: str
@@ -159,6 +161,7 @@ class Scenario:
     gt_world: dict[str, Any]
     config: SimConfig | None = None
     world: World | None = None
+    sources: list[list[list[int]]] | None = None
 
     @property
     def sessions(self) -> list[dict[str, Any]]:
@@ -435,6 +438,7 @@ def simulate(config: SimConfig, rng: np.random.Generator) -> Scenario:
         gt_world=world.to_json(),
         config=config,
         world=world,
+        sources=[s.observation.sources or [] for s in sessions],
     )
 
 
