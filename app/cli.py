@@ -173,7 +173,10 @@ def demo(
     console.print(f"curl -s {auth} '{base}/api/v1/sites/demo/changes?since=yesterday'",
                   soft_wrap=True)
     console.print("# the objects of the map")
-    console.print(f"curl -s {auth} '{base}/api/v1/sites/demo/objects'\n", soft_wrap=True)
+    console.print(f"curl -s {auth} '{base}/api/v1/sites/demo/objects'", soft_wrap=True)
+    console.print("# the same changes as a picture (open it in a browser)")
+    console.print(f"curl -s {auth} '{base}/api/v1/sites/demo/changes.svg?since=yesterday' "
+                  "-o changes.svg\n", soft_wrap=True)
     if serve_after:
         _run_server(settings, host, port)
 
