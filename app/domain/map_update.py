@@ -21,7 +21,9 @@
    co-visibility, occlusion by boxes that arrived this session; where the frame has a
    depth image, ``depth_visibility``'s test of what stands in front) and that the detector,
    calibrated on the objects it did find this session, would most probably have seen
-   (``detection_rate``). Objects labelled ``unknown`` are left to the geometric step
+   (``detection_rate``), and where no session object of its label that claimed nothing
+   lies within its place gate: a few weak detections of a remote 15 cm off its box, too
+   few to pass permanence, say it is still there, not that it left. Objects labelled ``unknown`` are left to the geometric step
    (``geometric_objects``): the detector cannot see them.
 5. Re-identify moves (seed 001, cases 2 and 3): an unmatched accepted session object and
    an unmatched map object of the same label and similar box extents are one object that
@@ -408,6 +410,13 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
     observed = (views >= params.min_expected_frames - 1e-9) & (
         miss <= params.max_miss_probability
     )
+    # a sighting of its label at its place that claimed nothing (too weak to be an object
+    # of its own) is no proof that the object left
+    free_t = np.ones(n_trk, bool)
+    free_t[t_match] = False
+    si, sm = _near_candidates(tracks.center, state.position, place_reach)
+    sighted = free_t[si] & (tracks.label[si] == state.label[sm])
+    observed[sm[sighted]] = False
     # class-agnostic objects are expected by geometry, not by the detector
     # (``geometric_objects``): the labelled update leaves them unknown
     observed &= state.label != UNKNOWN_LABEL
