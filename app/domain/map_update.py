@@ -23,8 +23,9 @@
    calibrated on the objects it did find this session, would most probably have seen
    (``detection_rate``), and where no session object of its label that claimed nothing
    lies within its place gate: a few weak detections of a remote 15 cm off its box, too
-   few to pass permanence, say it is still there, not that it left. Objects labelled ``unknown`` are left to the geometric step
-   (``geometric_objects``): the detector cannot see them.
+   few to pass permanence, say it is still there, not that it left. Objects labelled
+   ``unknown`` are left to the geometric step (``geometric_objects``): the detector
+   cannot see them.
 5. Re-identify moves (seed 001, cases 2 and 3): an unmatched accepted session object and
    an unmatched map object of the same label and similar box extents are one object that
    moved. Candidates are the objects whose place this session observed empty and the
