@@ -10,7 +10,7 @@ from sqlalchemy import delete, insert, select
 from sqlalchemy.orm import Session
 
 from app.db.models import ObjectSighting
-from app.domain.appearance import AppearanceModels, Sighting
+from app.domain.appearance import MAX_VIEWS, AppearanceModels, Sighting
 
 
 def replace(db: Session, site_id: str, session_id: str, seq: int,
@@ -30,23 +30,24 @@ def replace(db: Session, site_id: str, session_id: str, seq: int,
 
 
 def models(db: Session, seqs: dict[str, int]) -> AppearanceModels:
-    """The appearance models after the sessions ``seqs`` (id → place in the order)."""
+    """The appearance models after the sessions ``seqs`` (id → place in the order): one
+    pass over their sightings, in session order (``AppearanceModels.with_sightings``)."""
     if not seqs:
         return AppearanceModels()
     found = db.execute(
         select(ObjectSighting.session_id, ObjectSighting.object_number,
                ObjectSighting.view_count, ObjectSighting.views)
         .where(ObjectSighting.session_id.in_(list(seqs))))
-    by_seq: dict[int, list[Sighting]] = {}
-    for session_id, number, count, views in found:
-        rows = (np.frombuffer(views, "<f4").astype(np.float64).reshape(count, -1)
-                if views and count else np.zeros((0, 0)))
-        by_seq.setdefault(seqs[session_id], []).append(Sighting(
-            int(number), "", np.zeros(3), np.zeros(3), 0.0, 0, tuple(rows)))
-    out = AppearanceModels()
-    for seq in sorted(by_seq):
-        out = out.with_sightings(seq, sorted(by_seq[seq], key=lambda s: s.number))
-    return out
+    rows = sorted(((seqs[sid], int(number), count, views)
+                   for sid, number, count, views in found), key=lambda r: r[:2])
+    last_seen = {number: seq for seq, number, _, _ in rows}
+    views: dict[int, list[np.ndarray]] = {}
+    for _, number, count, blob in rows:
+        if blob and count:
+            views.setdefault(number, []).extend(
+                np.frombuffer(blob, "<f4").astype(np.float64).reshape(count, -1))
+    return AppearanceModels(
+        {n: np.stack(v[-MAX_VIEWS:]) for n, v in views.items()}, last_seen)
 
 
 def of_object(db: Session, site_id: str, number: int) -> list[ObjectSighting]:
