@@ -7,13 +7,19 @@ For session i of a scenario, every frame of its box3d manifest gets
   pose (the manifest's pose with the session's misalignment undone: the robot believes
   the misaligned pose, the depth is what its camera saw) of the floor, the walls, the
   structures, the furniture and the items of that session, with Kinect-like noise
-  (``depth.kinect_noise``). Tables and desks are a top and four legs, chairs a seat, a
-  back and four legs, everything else its box: the shapes of the detector's occluders
-  (``detector.Occluders``) plus what a real chair and table have around them;
-* the box3d session's detections with only their 2D ``bbox``: a detection of an
-  instance takes the tight box of that instance's pixels in the render, jittered; when
-  fewer than ``min_pixels`` of it are in sight (its centre was, its body is hidden) the
-  detector misses it. False positives and ghosts keep their projected box.
+  (``depth.kinect_noise``). Tables and desks are a top and four legs, chairs a seat and
+  four legs, everything else its box: the shapes of the detector's occluders
+  (``detector.Occluders``: chairs block with their seat only) plus legs, so that what
+  the depth hides is what the ground truth calls unobserved (a chair's back would hide
+  places the ground truth sees);
+* the box3d session's detections with only their 2D ``bbox``: by default the box3d
+  detection's own ``bbox`` (the projection of its noisy 3D box, as in sim-public's L2
+  bundle: a detector's box of the whole object, which the lifting's prior boxes assume),
+  or with ``boxes="mask"`` the tight box of the instance's pixels in the render,
+  jittered (what is visible of it only). When fewer than ``min_pixels`` of the instance
+  are in sight, or less than ``min_visible`` of what it would show with nothing in front
+  (its centre was in sight, its body is mostly hidden), the detector misses it. False
+  positives and ghosts keep their projected box.
 
 Labels, confidences, misses and false positives are the box3d session's, so the two
 sessions differ only in what the server has to measure. Everything comes from the
@@ -27,7 +33,7 @@ from __future__ import annotations
 import copy
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,7 +53,6 @@ from app.simulator.world import TOP_ONLY_STRUCTURES
 
 TABLE_LIKE = frozenset({"dining table"})
 LEG = 0.05
-BACK = 0.05
 
 
 @dataclass(frozen=True)
@@ -55,12 +60,17 @@ class RgbdConfig:
     """How the RGB-D sessions are rendered: the depth camera is the scenario's scaled by
     ``scale`` (sim-public's bundle: 320 × 240); readings beyond ``max_depth`` metres and a
     share ``dropout`` of the others are missing; a detection needs ``min_pixels`` of its
-    instance in sight; its 2D box sides move by ``jitter`` × the box's size (σ)."""
+    instance in sight, and ``min_visible`` of the pixels it would cover with nothing in
+    front (a detector misses what is mostly hidden); ``boxes`` is where the 2D boxes
+    come from (``"projected"``: the box3d detection's; ``"mask"``: the instance's
+    pixels, whose sides then move by ``jitter`` × the box's size, σ)."""
 
+    boxes: Literal["projected", "mask"] = "projected"
     scale: float = 0.5
     max_depth: float = 8.0
     dropout: float = 0.02
     min_pixels: int = 20
+    min_visible: float = 0.5
     jitter: float = 0.03
     match_radius: float = 0.3
 
@@ -101,9 +111,7 @@ def _local_parts(label: str, size: Sequence[float], furniture_top: bool
         leg_h = sz / 2 - SLAB / 2
         legs = [((ex * (sx / 2 - LEG / 2), ey * (sy / 2 - LEG / 2), -sz / 2 + leg_h / 2),
                  (LEG, LEG, leg_h)) for ex in (-1, 1) for ey in (-1, 1)]
-        back_h = sz / 2 - SLAB / 2
-        back = ((0.0, -(sy / 2 - BACK / 2), SLAB / 2 + back_h / 2), (sx, BACK, back_h))
-        return [((0.0, 0.0, seat_z), (sx, sy, SLAB)), back, *legs]
+        return [((0.0, 0.0, seat_z), (sx, sy, SLAB)), *legs]
     if furniture_top:
         leg_h = sz - SLAB
         legs = [((ex * (sx / 2 - LEG), ey * (sy / 2 - LEG), -sz / 2 + leg_h / 2),
@@ -236,6 +244,14 @@ def _mask_boxes(instance: NDArray[np.int32], owner: IntArray) -> dict[int, tuple
     return out
 
 
+def _alone(scene: _Scene, gt_id: int, camera: Camera, pose: FloatArray) -> int:
+    """The pixels instance ``gt_id`` would cover with nothing in front of it."""
+    mine = scene.owner == gt_id
+    alone = render_boxes(camera, pose, scene.center[mine], scene.size[mine], scene.yaw[mine],
+                         floor_z=None)
+    return int(np.count_nonzero(alone.instance >= 0))
+
+
 def _centres_in_view(camera: Camera, pose: FloatArray, centers: FloatArray) -> NDArray[np.bool_]:
     """Whether each centre (N, 3) projects into the image within the camera's range."""
     rel = (centers - pose[:3, 3]) @ pose[:3, :3]
@@ -292,15 +308,16 @@ def render_session(scenario: Scenario, index: int, seed: int = 0,
                     hidden[gt_id] += 1
         detections: list[dict[str, Any]] = []
         for det, source in zip(frame.get("detections", []), sources[k], strict=True):
+            bbox = np.asarray(det["bbox"], float) * ratio
             if source >= 0:
                 count, tight = masks.get(source, (0, np.zeros(4)))
-                if count < config.min_pixels:
+                if count < config.min_pixels or count < config.min_visible * _alone(
+                        scene, source, camera, pose):
                     dropped += 1
                     continue
-                side = np.array([tight[2] - tight[0], tight[3] - tight[1]] * 2)
-                bbox = tight + rng.normal(0.0, config.jitter, 4) * side
-            else:
-                bbox = np.asarray(det["bbox"], float) * ratio
+                if config.boxes == "mask":
+                    side = np.array([tight[2] - tight[0], tight[3] - tight[1]] * 2)
+                    bbox = tight + rng.normal(0.0, config.jitter, 4) * side
             bbox = np.clip(bbox, 0.0, [camera.width, camera.height] * 2)
             bbox[2:] = np.maximum(bbox[2:], bbox[:2] + 1.0)
             detections.append({"label": det["label"], "confidence": det["confidence"],

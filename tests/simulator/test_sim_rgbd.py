@@ -95,7 +95,7 @@ def test_lifted_boxes_find_the_instances(short: Scenario) -> None:
                 d["label"], d["confidence"]))
             if source >= 0 and lifted.lifted[j] and lifted.usable[j]:
                 errors.append(float(np.linalg.norm(lifted.center[j] - where[source])))
-    assert len(errors) >= 15
+    assert len(errors) >= 10, len(errors)
     assert np.median(errors) < 0.1, np.percentile(errors, [50, 90])
 
 
