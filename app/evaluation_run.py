@@ -104,6 +104,7 @@ def _evaluate(folder: Path, index: dict[str, Any], settings: Settings, database:
         "ingest_and_processing_s": round(elapsed, 3),
         "change_f1": round(score.f1, 4),
         "false_missing": score.false_missing,
+        "false_missing_gt_ids": [g for p in score.pairs for g in p.false_missing_gt_ids],
         "per_type": {k: v.as_dict() for k, v in score.per_type.items()},
         "pairs": [p.summary() for p in score.pairs],
         "static_accuracy": round(static.accuracy, 4),
