@@ -9,7 +9,7 @@ the points of cloud C with no point of cloud S within ``d``. Applied both ways, 
 the geometry that appeared (session minus reference) and the geometry that disappeared
 (reference minus session). A point only counts where the *other* session observed its
 place (free or occupied): an absent neighbour in space the other session never saw is
-no evidence of a change. "Object Persistence in 3D for Home Robots" (Herbst et al.,
+no evidence of a change. "Object Persistence in 3D for Home Robots" (seed 001,
 section III-A) differences the occupied voxels of two days the same way.
 
 Both clouds are in the same (map) frame, metres, z up; registration happens before.
