@@ -5,6 +5,8 @@ with the boxes lifted, and the server's RSS peaks are there by phase."""
 from __future__ import annotations
 
 import io
+import subprocess
+import sys
 import zipfile
 from pathlib import Path
 
@@ -30,6 +32,18 @@ def test_write_bundle_reaches_its_size_with_distinct_frames(tmp_path: Path) -> N
     assert all(f["rgb"] in names and f["depth"] in names for f in doc["frames"])
     assert all("bbox" in d and "box3d" not in d for f in doc["frames"] for d in f["detections"])
     assert first != second  # the blob store would share identical frames
+
+
+def test_the_idle_server_loads_neither_onnxruntime_nor_open3d() -> None:
+    """What ``objmap serve`` imports at start (the API and the in-process worker) leaves
+    the detector's onnxruntime and the geometric step's open3d until they are used: about
+    20 and 36 MB that a server without a model, or between RGB-D sessions, does not hold."""
+    code = ("import sys, app.cli, app.api.app, app.worker; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in "
+            "('onnxruntime', 'open3d', 'dash', 'plotly')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, check=True).stdout
+    assert out.strip() == "[]", out
 
 
 @pytest.mark.slow

@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import onnxruntime as ort
 
 from app.perception.classes import COCO80
 from app.perception.decoders import (
@@ -132,6 +131,8 @@ class Detector:
         path = Path(model_path)
         if not path.is_file():
             raise ModelError(f"detector model {path} does not exist or is not a file")
+        import onnxruntime as ort  # here, not at the top: a server without a model never loads it
+
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
