@@ -34,6 +34,7 @@ _BITS = 21
 _OFFSET = 1 << (_BITS - 1)
 _MASK = (1 << _BITS) - 1
 _FORMAT = 2
+_RAY_CHUNK = 1024
 
 
 @dataclass(frozen=True)
@@ -213,15 +214,20 @@ def ray_cells(frame: DepthFrame, params: ReconstructionParams) -> tuple[KeyArray
     # axis), one cell wider on every side than their bounds so that rounding stays inside
     low = np.floor(np.minimum(origin, end.min(axis=0)) / cell).astype(np.int64) - 1
     shape = np.floor(np.maximum(origin, end.max(axis=0)) / cell).astype(np.int64) - low + 2
-    # ray r samples k = 0 .. n_r - 1 cells along it, stopping a cell short of its reading
+    # ray r samples k = 0 .. n_r - 1 cells along it, stopping a cell short of its reading;
+    # _RAY_CHUNK rays at a time into one box, so the samples' arrays stay a few MB
     count = np.maximum(np.ceil(length / cell).astype(np.int64) - 1, 0)
-    ray = np.repeat(np.arange(z.size), count)
-    k = np.arange(ray.size) - np.repeat(np.cumsum(count) - count, count)
     start = (origin / cell - low).astype(np.float32)
-    local = start + unit.astype(np.float32)[ray] * k.astype(np.float32)[:, None]
-    free = _mark(local.astype(np.int32), shape, low)
+    unit32 = unit.astype(np.float32)
+    free_box = np.zeros(int(np.prod(shape)), bool)
+    for first in range(0, z.size, _RAY_CHUNK):
+        n = count[first:first + _RAY_CHUNK]
+        ray = np.repeat(np.arange(n.size), n)
+        k = np.arange(ray.size) - np.repeat(np.cumsum(n) - n, n)
+        local = start + unit32[first:first + _RAY_CHUNK][ray] * k.astype(np.float32)[:, None]
+        _set(free_box, local.astype(np.int32), shape)
     occupied = _mark((np.floor(end / cell).astype(np.int64) - low).astype(np.int32), shape, low)
-    return free, occupied
+    return _keys(free_box, shape, low), occupied
 
 
 def _mark(local: NDArray[np.int32], shape: NDArray[np.int64], low: NDArray[np.int64]
@@ -229,11 +235,21 @@ def _mark(local: NDArray[np.int32], shape: NDArray[np.int64], low: NDArray[np.in
     """Sorted unique keys of cells given by indices (N, 3) local to a box of ``shape``
     cells starting at cell ``low`` (all inside it): marked in a dense boolean box (no
     sort); row-major order over (x, y, z) is the key order."""
-    sx, sy, sz = (int(n) for n in shape)
-    mark = np.zeros(sx * sy * sz, bool)
-    index = local[:, 0].astype(np.int64) * (sy * sz) + local[:, 1] * sz + local[:, 2]
-    mark[index] = True
-    flat = np.flatnonzero(mark)
+    box = np.zeros(int(np.prod(shape)), bool)
+    _set(box, local, shape)
+    return _keys(box, shape, low)
+
+
+def _set(box: NDArray[np.bool_], local: NDArray[np.int32], shape: NDArray[np.int64]) -> None:
+    """Mark the cells of indices (N, 3) local to the dense, flattened ``box``."""
+    sy, sz = int(shape[1]), int(shape[2])
+    box[local[:, 0].astype(np.int64) * (sy * sz) + local[:, 1] * sz + local[:, 2]] = True
+
+
+def _keys(box: NDArray[np.bool_], shape: NDArray[np.int64], low: NDArray[np.int64]
+          ) -> KeyArray:
+    """The sorted keys of the cells marked in ``box`` (row-major over x, y, z: key order)."""
+    flat = np.flatnonzero(box)
     yz = shape[1] * shape[2]
     cells = np.stack([flat // yz, (flat // shape[2]) % shape[1], flat % shape[2]], axis=1)
     shifted = cells + low + _OFFSET
@@ -294,8 +310,13 @@ def reconstruct(
             integrated += 1
         if progress is not None and total:
             progress(min(1.0, (index + 1) / total))
-    points, normals = _surface(o3d, grid, params) if integrated else (
-        np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32))
+    # the grid goes before the cloud is thinned out: the down-sampling's hash map costs
+    # about as much as the grid itself (70 MB for 355 k points), and both at once were the
+    # step's peak memory (issue 3 item 8)
+    cloud = _zero_crossings(grid, params) if integrated else None
+    del grid
+    points, normals = _thinned(cloud, params)
+    del cloud
     occupied_keys = occupied.keys
     if progress is not None:
         progress(1.0)
@@ -325,19 +346,25 @@ def _integrate(o3d: Any, grid: Any, frame: DepthFrame, params: ReconstructionPar
                    params.trunc_voxel_multiplier)
 
 
-def _surface(o3d: Any, grid: Any, params: ReconstructionParams
-             ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-    """The TSDF's zero-crossing points and unit normals, one per ``point_spacing``."""
+def _zero_crossings(grid: Any, params: ReconstructionParams) -> Any:
+    """The TSDF's zero-crossing points with normals (an open3d tensor point cloud), or
+    None when no voxel is seen often enough."""
     if grid.hashmap().size() == 0:
-        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
+        return None
     try:
         cloud = grid.extract_point_cloud(params.weight_threshold)
     except RuntimeError as error:
         # open3d 0.20 fails instead of returning an empty cloud when no voxel passes
         if "shape {0}" not in str(error):
             raise
-        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
-    if cloud.is_empty():
+        return None
+    return None if cloud.is_empty() else cloud
+
+
+def _thinned(cloud: Any, params: ReconstructionParams
+             ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """``cloud``'s points and unit normals, one per ``point_spacing`` (none for None)."""
+    if cloud is None:
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
     cloud = cloud.voxel_down_sample(params.point_spacing or params.voxel_size)
     points = cloud.point.positions.numpy().astype(np.float32)

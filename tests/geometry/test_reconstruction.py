@@ -216,18 +216,13 @@ def test_surfaces_seen_too_few_times_give_no_points(scene: Scene) -> None:
 def test_a_missing_open3d_says_what_to_install(
     monkeypatch: pytest.MonkeyPatch, error: Exception, names: tuple[str, ...],
 ) -> None:
-    import builtins
-
+    from app.geometry import open3d_import
     from app.geometry.open3d_import import GeometryUnavailable, open3d
 
-    real_import = builtins.__import__
+    def failing() -> object:
+        raise error
 
-    def failing(name: str, *args: object, **kwargs: object) -> object:
-        if name == "open3d":
-            raise error
-        return real_import(name, *args, **kwargs)  # type: ignore[arg-type]
-
-    monkeypatch.setattr(builtins, "__import__", failing)
+    monkeypatch.setattr(open3d_import, "_load", failing)
     with pytest.raises(GeometryUnavailable) as raised:
         open3d.__wrapped__()
     assert all(name in str(raised.value) for name in names)
