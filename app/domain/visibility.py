@@ -34,6 +34,7 @@ from app.domain.observations import Camera, Frames
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
+_PAIR_CHUNK = 8192
 
 
 @dataclass(frozen=True)
@@ -169,9 +170,21 @@ def keep_covisible(
     """
     if not params.use_covisibility or len(sightings.frame) == 0:
         return sightings
-    cams = frames.positions[sightings.frame][:, None, :]
-    target = points[sightings.point][:, None, :]
-    seen_from = observers[sightings.point]
+    # in chunks of pairs: the (pairs, K, 3) temporaries of a long session's thousands of
+    # frames were the map update's peak memory (125 MB for 3 309 frames)
+    keep = np.concatenate([
+        _covisible(sightings.frame[i:i + _PAIR_CHUNK], sightings.point[i:i + _PAIR_CHUNK],
+                   points, observers, frames, params)
+        for i in range(0, len(sightings.frame), _PAIR_CHUNK)])
+    return Sightings(sightings.frame[keep], sightings.point[keep])
+
+
+def _covisible(frame: IntArray, point: IntArray, points: FloatArray, observers: FloatArray,
+               frames: Frames, params: VisibilityParams) -> BoolArray:
+    """``keep_covisible``'s test for the pairs (``frame``, ``point``)."""
+    cams = frames.positions[frame][:, None, :]
+    target = points[point][:, None, :]
+    seen_from = observers[point]
     valid = ~np.isnan(seen_from[..., 0])
     ray = seen_from - target
     length2 = np.sum(ray * ray, axis=2)
@@ -179,8 +192,8 @@ def keep_covisible(
         along = np.clip(np.sum((cams - target) * ray, axis=2) / length2, 0.0, 1.0)
     closest = target + np.nan_to_num(along)[..., None] * ray
     off_ray = np.linalg.norm(cams - closest, axis=2)
-    keep = np.any(valid & (off_ray <= params.sight_radius), axis=1)
-    return Sightings(sightings.frame[keep], sightings.point[keep])
+    keep: BoolArray = np.any(valid & (off_ray <= params.sight_radius), axis=1)
+    return keep
 
 
 def observe(
