@@ -10,6 +10,7 @@ starts from the first session that is not stored.
 
 from __future__ import annotations
 
+import ctypes
 import fcntl
 import logging
 import os
@@ -87,6 +88,25 @@ def job_result(perceived: dict[str, dict[str, Any]], shaped: dict[str, dict[str,
     return result
 
 
+def release_memory() -> None:
+    """Return the heap's free pages to the OS (glibc's ``malloc_trim``; nothing elsewhere).
+
+    The steps of a big RGB-D session free hundreds of MB of numpy and open3d buffers, and
+    glibc keeps much of it mapped: trimmed between the steps and after a job, the next
+    step starts from the live data, and an idle server does not hold a past session's
+    peak (issue 3 item 8). Costs a few milliseconds.
+    """
+    trim = getattr(_LIBC, "malloc_trim", None)
+    if trim is not None:
+        trim(0)
+
+
+try:
+    _LIBC: ctypes.CDLL | None = ctypes.CDLL(None)
+except OSError:  # no C library to ask
+    _LIBC = None
+
+
 def worker_name() -> str:
     return f"{socket.gethostname()}:{os.getpid()}:{new_id()[:6]}"
 
@@ -162,6 +182,12 @@ class Worker:
                 return True
 
     def _process(self, job_id: str, site_id: str) -> None:
+        try:
+            self._run_job(job_id, site_id)
+        finally:
+            release_memory()
+
+    def _run_job(self, job_id: str, site_id: str) -> None:
         with self.database.writing() as db:
             jobs.adopt(db, site_id, self.name)
 
@@ -171,7 +197,9 @@ class Worker:
 
         try:
             perceived = self._perceive(site_id, progress)
+            release_memory()
             shaped = self._reconstruct(site_id, progress)
+            release_memory()
             runner = (GeometryRunner(self.database, self.blobs, self._geometry_settings())
                       if self.settings.geometry else None)
             outcome = process_site(self.database, site_id, self.params, progress,
