@@ -129,7 +129,9 @@ def test_a_box_taken_and_put_back_elsewhere_two_sessions_later_is_one_move(
     r = client.get(f"/api/v1/sites/room/objects/{change['object_id']}", headers=ADMIN_HEADERS)
     kinds = {h["session"]["id"]: h.get("geometry", {}).get("kind") for h in r.json()["history"]}
     assert (kinds[ids[1]], kinds[ids[2]], kinds[ids[4]]) == ("new", "gone", "moved"), kinds
-    assert "reference" not in " ".join(jobs[4]["result"].get("warnings", []))
+    # the first session is the site's reference: a note of its step, not a warning
+    assert "reference" in steps[ids[0]]["note"] and not steps[ids[0]]["warnings"]
+    assert not any("reference" in w for job in jobs for w in job["result"].get("warnings", []))
 
     # the same log, with session 3 uploaded last: sessions 3 and 4 are replayed from the
     # models stored with sessions 0-2, and the map is the same
