@@ -1,9 +1,12 @@
 """Appearance models of geometric objects, kept across sessions (seed 001 section III-B).
 
-"Object Persistence in 3D for Home Robots" (Herbst et al.), section III-B: each view of a
-changed region is described by a global shape descriptor; new views are matched by
-nearest neighbour to *all* stored views of the known objects, and the views of an object
-are merged over time, so that its model grows as it is seen from new sides. Here a model
+"Object Persistence in 3D for Home Robots", section III-B: each view of a changed region
+is described by a global shape descriptor (VFH there); new views are matched by nearest
+neighbour to *all* stored views of the known objects, with a threshold on the distance,
+and the model of an object recognised again is updated, so that it grows as the object is
+seen from new sides. We match a new cluster only against objects believed gone: one
+that is still in its place cannot have moved, and our descriptor does not tell one small
+box from another of similar size. Here a model
 is the set of view descriptors (``app.geometry.descriptors``: mean FPFH, D2 histogram,
 box extents) of one map object, by its number, and the session (its place in the site's
 order) in which geometry last re-observed it.

@@ -1,8 +1,9 @@
 """Class-agnostic objects from geometry, in the object map (DESIGN.md step 9, issue 4).
 
 A detector only knows its classes. The geometric step (``app.geometry``) compares the
-session's reconstruction with the previous one (seed 004, "Object-based change detection
-using ...", eq. 1 and section III-B) and gives verified clusters: ``new`` (in the session,
+session's reconstruction with the previous one (seed 004, "Robust and Efficient Object
+Change Detection by Combining Global Semantic Information and Local Geometric
+Verification", eq. 1 and section III-B) and gives verified clusters: ``new`` (in the session,
 not before) and ``missing`` (before, not in the session, inside the space the session
 observed), ``moves`` (a missing and a new cluster of the same shape, seed 001 "Object
 Persistence in 3D for Home Robots", cases 2 and 3) and ``segments``, the compact things
@@ -16,7 +17,8 @@ puts them in the map, with the label ``unknown`` of the contract, after
   moved when that cluster's shape was found elsewhere, else ``unknown``;
 * a new cluster whose shape matches the appearance model of an ``unknown`` object that
   is gone (this session or any earlier one) is that object, moved (seed 001 III-B: new
-  views are matched against all stored views of the known objects; ``appearance``);
+  views are matched against the stored views of the known objects, ``appearance``; its
+  III-C case 2: "a previously unoccupied region now contains a known object");
 * a new cluster that is a labelled object the session saw (on it, of its size) confirms
   it (its confidence is raised, seed 003 eq. 1 for a new one, and the cluster's box and
   point count are kept as a ``confirmed`` sighting); elsewhere it is a new ``unknown``

@@ -2,7 +2,7 @@
 
 Orchestrates seed 004 ("Robust and Efficient Object Change Detection by Combining Global
 Semantic Information and Local Geometric Verification", Langer et al.) and seed 001
-("Object Persistence in 3D for Home Robots", Herbst et al.) for one pair of clouds
+("Object Persistence in 3D for Home Robots") for one pair of clouds
 already in the same frame:
 
 1. global differencing both ways (seed 004 eq. 1), each restricted to the space the other

@@ -6,7 +6,7 @@ seed 004):
 
 - Euclidean clustering of the points that global differencing (eq. 1) left, with small and
   planar clusters removed, as the Metaroom baseline does (section V-B) and as "Object
-  Persistence in 3D for Home Robots" (Herbst et al., seed 001, section III-A) does with
+  Persistence in 3D for Home Robots" (seed 001, section III-A) does with
   its voxel differences;
 - protrusions on horizontal supporting planes (section III-A): horizontal planes found by
   RANSAC (Table II: 0.01 m distance, 5° angle), the points above them within a height

@@ -1,6 +1,6 @@
 """Shape descriptors for re-identifying a moved object (seed 001 section III-B).
 
-"Object Persistence in 3D for Home Robots" (Herbst et al.), section III-B, describes each
+"Object Persistence in 3D for Home Robots" (seed 001), section III-B, describes each
 view of each changed region by a global 3D histogram descriptor (VFH, 308 bins), matches
 new views to all stored views of the known objects by nearest neighbour with a distance
 threshold, and merges the views of an object over time, so that its appearance model
