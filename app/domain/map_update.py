@@ -297,6 +297,7 @@ class _SessionView:
     m_other: IntArray
     expected: IntArray
     observed: BoolArray
+    sighted: BoolArray
 
 
 def _view(state: MapState, session: SessionObservations, params: MapParams) -> _SessionView:
@@ -411,19 +412,19 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
     observed = (views >= params.min_expected_frames - 1e-9) & (
         miss <= params.max_miss_probability
     )
-    # a sighting of its label at its place that claimed nothing (too weak to be an object
-    # of its own) is no proof that the object left
-    free_t = np.ones(n_trk, bool)
-    free_t[t_match] = False
-    si, sm = _near_candidates(tracks.center, state.position, place_reach)
-    sighted = free_t[si] & (tracks.label[si] == state.label[sm])
-    observed[sm[sighted]] = False
     # class-agnostic objects are expected by geometry, not by the detector
     # (``geometric_objects``): the labelled update leaves them unknown
     observed &= state.label != UNKNOWN_LABEL
+    # a sighting of its label at its place that claimed nothing (too weak to be an object
+    # of its own) is no proof that the object left
+    free_t = ~placing
+    free_t[t_match] = False
+    si, sm = _near_candidates(tracks.center, state.position, place_reach)
+    sighted = np.zeros(n_map, bool)
+    sighted[sm[free_t[si] & (tracks.label[si] == state.label[sm])]] = True
     return _SessionView(
         session, tracks, alignment, accepted, t_match, m_match, t_other, m_other,
-        expected, observed,
+        expected, observed & ~sighted, sighted & observed,
     )
 
 
@@ -452,6 +453,9 @@ def apply_session(
     session, tracks, accepted = view.session, view.tracks, view.accepted
     t_match, m_match, t_other, m_other = view.t_match, view.m_match, view.t_other, view.m_other
     expected, observed = view.expected, view.observed
+    # a weak sighting keeps an object from being called missing, not from being found
+    # elsewhere: an accepted object of its label and size there outweighs it
+    in_view = observed | view.sighted
     frames, det = session.frames, session.detections
     n_map, n_trk = len(state), len(tracks)
     has_track = tracks.detection_track >= 0
@@ -462,10 +466,10 @@ def apply_session(
     map_free = np.ones(n_map, bool)
     map_free[m_match] = False
     # gone from its place: seen missing now, or missed before and not found since
-    gone = map_free & ((state.present & observed) | ~state.present)
+    gone = map_free & ((state.present & in_view) | ~state.present)
     labels_present, label_counts = np.unique(state.label[state.present], return_counts=True)
     single = np.isin(state.label, labels_present[label_counts == 1])
-    unseen_single = map_free & state.present & ~observed & single
+    unseen_single = map_free & state.present & ~in_view & single
     tier = np.select([gone, unseen_single], [0.0, 1.0], default=-1.0)
     placing = accepted & ~tracks.partial
     cand_t = np.flatnonzero(track_free & placing)
