@@ -1,8 +1,9 @@
 """How the home changes between two sessions.
 
-Per class and per transition, a present instance is shifted a little (< 0.2 m), moved
-within its room or to another room (>= 0.35 m), removed for good, or left alone; and a
-new instance of a class may appear. Shifts stay within SHIFT_RADIUS of the place the
+Per class, with rates per day scaled by the time between two sessions (``scenario``
+passes the scale), a present instance is shifted a little (< 0.2 m), moved within its
+room or to another room (>= 0.35 m), removed for good, or left alone; and a new instance
+of a class may appear. Shifts stay within SHIFT_RADIUS of the place the
 object was last put down (its anchor) and each move picks a new anchor at least
 MOVE_CLEARANCE from all previous ones, so that no two ground-truth positions of one object
 are ever near the 0.3 m move threshold, whichever two sessions are compared.
@@ -27,7 +28,7 @@ LEFT_BEHIND = ("backpack", "handbag")
 
 @dataclass(frozen=True)
 class ClassDynamics:
-    """Per-transition probabilities for one class (`appear` is per class, not instance)."""
+    """Probabilities per day for one class (`appear` is per class, not instance)."""
 
     shift: float = 0.0
     move_room: float = 0.0

@@ -338,11 +338,11 @@ def _run_sessions(config: SimConfig, world: World, state: list[Instance], plans:
             alarms.append({"id": f"alarm-{i - 1}-{i}", "fired_at": rfc3339(fired_at),
                            "reference_session": i - 1, "answer_session": i,
                            "taken": taken, "added": added, "kind": "intrusion"})
-        elif i > 0:
-            state, _ = step(world, state, config.dynamics, rng, session=i,
-                            scale=config.dynamics_scale)
         if plan.start is None:
             raise ValueError(f"session {i} has no start time")
+        if i > 0 and not (plan.kind == "alarm_response" and plan.alarm is not None):
+            state, _ = step(world, state, config.dynamics, rng, session=i,
+                            scale=config.dynamics_scale * _days(sessions[-1], plan.start))
         if sessions and plan.start <= sessions[-1].ended_at:
             raise ValueError(f"session {i} would start before session {i - 1} ends")
         patrol = plan_patrol(world, config.robot, rng, plan.skip)
@@ -354,6 +354,18 @@ def _run_sessions(config: SimConfig, world: World, state: list[Instance], plans:
         ended = plan.start + timedelta(seconds=math.ceil(patrol.duration))
         sessions.append(_Session(i, plan, name, plan.start, ended, list(state), patrol, mis, obs))
     return sessions, alarms
+
+
+def _days(previous: _Session, start: datetime) -> float:
+    """Days from the start of ``previous`` to ``start``: the dynamics' rates are per day.
+
+    sim-public's own ground truth says so: with its configurations' rates per
+    transition, public-a and public-b would have had 23.5 and 41.8 moves or removals
+    between consecutive patrols; they had 10 and 17, against 11.3 and 20.2 expected of
+    per-day rates scaled by the time between the patrols (public-b's 15-hour nights also
+    see three times the moves of its 9-hour days).
+    """
+    return (start - previous.started_at).total_seconds() / 86400.0
 
 
 def _gt_session(session: _Session) -> dict[str, Any]:

@@ -19,7 +19,11 @@ def test_partial_patrol_leaves_objects_unobserved() -> None:
     assert meta["n_frames"] < scenario.sessions[0]["n_frames"]
     bedroom = [i for i in scenario.gt_sessions[1]["instances"]
                if i["room"] == "bedroom" and i["present"]]
-    hidden = [i for i in bedroom if i["visible_frames"] == 0]
+    # an item carried into the skipped bedroom from a place the patrol saw is `missing`
+    # by sim-public's rules: only what was in the bedroom before is hidden by skipping it
+    before = {i["gt_id"]: i["room"] for i in scenario.gt_sessions[0]["instances"]}
+    hidden = [i for i in bedroom if i["visible_frames"] == 0
+              and before.get(i["gt_id"]) == "bedroom"]
     assert bedroom and len(hidden) >= len(bedroom) / 2
     pair = scenario.pair(0, 1)
     types = {e["gt_id"]: e["type"] for e in pair["entries"]}
