@@ -29,9 +29,11 @@ class Settings(BaseSettings):
     # lifting 2D boxes with depth keeps detections above this confidence (seed 003's
     # 0.7; on sim-public's L2 bundle it gives a better change F1 than lifting them all)
     lift_min_confidence: float = Field(0.7, ge=0, lt=1)
-    # the map update's occlusion test from the depth grids of RGB-D sessions: a place
-    # behind a wall or furniture is not observed (unknown, never missing); see the README
-    depth_visibility: bool = True
+    # the map update's occlusion test from the depth grids of RGB-D sessions (a place
+    # behind a wall or furniture is not observed: unknown, never missing). Off by default:
+    # its grids cost about 74 kB a 640 x 480 frame at peak (+245 MB for a 2 GB bundle,
+    # against issue 3's 300 MB), for no F1 gained on the rendered bundles (see the README)
+    depth_visibility: bool = False
     # the geometric step of RGB-D sessions (issue 4: open3d TSDF, ICP, seed 004 change
     # detection): class-agnostic `unknown` changes; skipped with a warning without open3d
     geometry: bool = True

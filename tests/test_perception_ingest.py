@@ -44,8 +44,8 @@ def test_l2_bundle_is_lifted_once_and_processed(client: TestClient) -> None:
             DetectionRecord.partial.is_not(None)))
         perception = db.get(SessionPerception, session_id)
     assert sum(f.kind == "depth" for f in stored.values()) == 169
-    # the depth grids are kept for OBJMAP_DEPTH_VISIBILITY (on by default)
-    assert perception is not None and perception.depth_grids_sha256 is not None
+    # the depth grids are kept only for OBJMAP_DEPTH_VISIBILITY (off by default)
+    assert perception is not None and perception.depth_grids_sha256 is None
     assert perception.summary["lifted"] == lifted and lifted > 50
     # boxes cut by the image border or implausible for their label are stored partial
     assert perception.summary["partial"] == partial and 0 < partial < lifted // 2
