@@ -294,13 +294,24 @@ def _reasons(
         readings = np.count_nonzero(~np.isnan(values), axis=1)
         # where a cell's line of sight passes through the box, the object's own surface
         # cannot be nearer than where that line enters it; elsewhere (the window's edge
-        # beside a small object) the box's nearest point bounds it
-        entry = box.entry(mine, (cu + 0.5) * cell - 0.5, (cv + 0.5) * cell - 0.5)
-        limit = np.where(np.isnan(entry), threshold[mine, None],
-                         entry - tolerance[mine, None])
+        # beside a small object) the box's nearest point bounds it. Entries lie between
+        # the box's nearest and farthest depth, so only windows with readings between
+        # those bounds, and a verdict they could change, need the ray-box test
+        need = params.hidden_fraction * cells
         with np.errstate(invalid="ignore"):
-            nearer = np.count_nonzero(values < limit, axis=1)
-        hidden = (nearer >= params.hidden_fraction * cells) & (nearer > 0)
+            surely = values < threshold[mine, None]
+            maybe = ~surely & (values < (zt + reach - tolerance)[mine, None])
+        nearer = np.count_nonzero(surely, axis=1)
+        open_ = np.flatnonzero((nearer < need) & (nearer + maybe.sum(axis=1) >= need))
+        if open_.size:
+            rows = mine[open_]
+            entry = box.entry(rows, (cu[open_] + 0.5) * cell - 0.5,
+                              (cv[open_] + 0.5) * cell - 0.5)
+            limit = np.where(np.isnan(entry), threshold[rows, None],
+                             entry - tolerance[rows, None])
+            with np.errstate(invalid="ignore"):
+                nearer[open_] = np.count_nonzero(values[open_] < limit, axis=1)
+        hidden = (nearer >= need) & (nearer > 0)
         silent = readings < params.min_evidence * cells
         verdict[mine] = np.where(hidden, HIDDEN, np.where(silent, NO_DEPTH, IN_VIEW))
     reason[test] = verdict
