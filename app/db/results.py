@@ -17,6 +17,7 @@ from app.db.models import (
     MovabilityRecord,
     ObjectEvidence,
     ObjectRecord,
+    ObjectSighting,
     ObjectStateRecord,
     SessionRecord,
     SessionResult,
@@ -140,7 +141,8 @@ def delete_from(db: Session, site_id: str, session_ids: list[str]) -> None:
     """Forget everything derived from these sessions (they are about to be replayed)."""
     if not session_ids:
         return
-    for table in (ObjectStateRecord, MovabilityRecord, ObjectEvidence, SessionResult):
+    for table in (ObjectStateRecord, MovabilityRecord, ObjectEvidence, ObjectSighting,
+                  SessionResult):
         db.execute(delete(table).where(table.session_id.in_(session_ids)))
     db.execute(delete(ObjectRecord).where(
         ObjectRecord.site_id == site_id, ObjectRecord.first_session_id.in_(session_ids)
