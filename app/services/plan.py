@@ -140,6 +140,8 @@ def plan_svg(r: ChangeRows, *, title: str, path: FloatArray | None = None) -> st
     shown = np.flatnonzero(after.present & ~is_latent(after))
     changed = np.zeros(len(after), bool)
     changed[r.new] = changed[r.moved_to] = True
+    # a missing or unobserved object may still be in the map after `to`: drawn once, as such
+    changed |= np.isin(after.number, before.number[np.concatenate([r.missing, r.unobserved])])
     unchanged = shown[~changed[shown]]
     gone = np.concatenate([r.missing, r.unobserved, r.moved])
     corners = [after.position[shown, :2] + s * after.size[shown, :2] / 2 for s in (-1, 1)]

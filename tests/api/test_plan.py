@@ -47,8 +47,9 @@ def _changes(doc: dict[str, Any]) -> dict[str, set[tuple[str, str]]]:
 
 def test_the_picture_marks_exactly_the_changes(client: TestClient) -> None:
     assert client.put(API, json={"name": "Home"}, headers=ADMIN_HEADERS).status_code == 201
+    # the tv stands far to the side: the second patrol never looks at its place
     first = _upload(client, [("cup", [2.0, 0.0, 0.8]), ("laptop", [2.5, 0.6, 0.8]),
-                             ("couch", [3.5, -1.2, 0.4])], 0)
+                             ("couch", [3.5, -1.2, 0.4]), ("tv", [2.0, 6.0, 1.0])], 0)
     second = _upload(client, [("cup", [2.0, -0.8, 0.8]), ("couch", [3.5, -1.2, 0.4]),
                               ("bottle", [2.6, 0.9, 0.8])], 1)
     params = {"from": first, "to": second}
@@ -58,12 +59,15 @@ def test_the_picture_marks_exactly_the_changes(client: TestClient) -> None:
     assert r.headers["content-type"].startswith("image/svg+xml")
     marked = _marked(r.text)
     changes = _changes(doc)
-    assert {k for k, v in changes.items() if v} >= {"missing", "new", "moved"}, doc
+    assert {k for k, v in changes.items() if v} >= {"missing", "new", "moved", "unobserved"}, doc
     for kind in ("missing", "new", "moved", "unobserved"):
         assert marked.get(kind, set()) == changes.get(kind, set()), kind
     # the moved objects are drawn at both places, every unchanged object in grey
     assert {i for i, _ in marked["moved-from"]} == {i for i, _ in changes["moved"]}
     assert ("couch" in {label for _, label in marked["unchanged"]})
+    drawn = [i for kind, groups in marked.items() if kind != "moved-from" for i, _ in groups]
+    assert len(drawn) == len(set(drawn)), marked  # each object once, as what it is
+    assert len(marked["unchanged"]) == doc["counts"]["unchanged"], (marked, doc["counts"])
     assert "day 0 → day 1" in r.text
 
     since = client.get(f"{API}/changes.svg", params={"since": "2026-12-01T12:00:00Z"},
