@@ -71,8 +71,10 @@ _local_guard = threading.Lock()
 
 def job_result(perceived: dict[str, dict[str, Any]], shaped: dict[str, dict[str, Any]],
                outcome: Outcome) -> dict[str, Any]:
-    """What a finished job reports: the run's replay, perception, reconstruction and
-    geometric step per session, and every warning of them in one list."""
+    """What a finished job reports, as the run stood when the job's session was stored
+    (a run stores sessions in chunks): how many sessions it had recomputed by then and
+    from which, the perception and reconstruction of the run's sessions, the geometric
+    step of those stored so far, and all their warnings in one list."""
     result: dict[str, Any] = {"replayed_sessions": outcome.replayed,
                               "from_seq": outcome.from_seq}
     if perceived:

@@ -1,6 +1,7 @@
-"""The README's first command: ``objmap demo`` fills a demo site, prints the admin token
-and copy-paste ``curl`` commands, and serves. Each printed command is run as printed (with
-the real curl, against the real server on loopback) and must answer what it says."""
+"""What the README's first command runs (after installing): ``objmap demo`` fills a demo
+site, prints the admin token and copy-paste ``curl`` commands, and serves. Each printed
+command is run as printed (with the real curl, against the real server on loopback) and
+must answer what it says."""
 
 from __future__ import annotations
 

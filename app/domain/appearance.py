@@ -118,7 +118,7 @@ def match_to_models(
     """One-to-one pairs (descriptor row, object row) of new clusters and the objects whose
     model they match within ``max_distance``: the assignment of least total distance
     (scipy ``linear_sum_assignment``), as ``descriptors.match`` does for one session
-    pair; a cluster like no model stays new (seed 001 III-C, cases 1 and 4)."""
+    pair; a cluster like no model stays new (seed 001 III-C, case 4)."""
     if not len(descriptors) or not len(numbers):
         return []
     cost = models.distances(descriptors, numbers)

@@ -262,6 +262,10 @@ class _Sightings:
         old = self.by_number.get(number)
         views = old.views if old is not None else ()
         view = boxes.view(k)
+        if view is not None:
+            # views are stored as float32 (app.db.sightings): the model this run grows must
+            # be the one a replay rebuilds from them, to the bit
+            view = view.astype(np.float32).astype(np.float64)
         if view is not None and self.models.with_views(number, views).novel(number, view):
             views = (*views, view)
         if old is not None and kind == "seen":
