@@ -11,11 +11,11 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import select, update
+from sqlalchemy import or_, select, update
 from sqlalchemy.orm import Session
 
 from app.db.ids import new_id, utcnow
-from app.db.models import Alarm
+from app.db.models import Alarm, SessionRecord
 
 WAITING, UNANSWERED, ANSWERED = "waiting", "unanswered", "answered"
 OPEN = (WAITING, UNANSWERED)
@@ -53,10 +53,15 @@ def for_site(db: Session, site_id: str) -> list[Alarm]:
     ))
 
 
-def answered_for_site(db: Session, site_id: str) -> list[Alarm]:
-    return list(db.scalars(select(Alarm).where(Alarm.site_id == site_id,
-                                               Alarm.status == ANSWERED)
-                           .order_by(Alarm.fired_at, Alarm.id)))
+def answered_since(db: Session, site_id: str, since: datetime) -> list[Alarm]:
+    """The site's answered alarms whose patrol started at or after ``since``, or whose
+    patrol is gone (deleted: ``answer_session_id`` set to NULL), oldest first."""
+    return list(db.scalars(
+        select(Alarm).outerjoin(SessionRecord, SessionRecord.id == Alarm.answer_session_id)
+        .where(Alarm.site_id == site_id, Alarm.status == ANSWERED,
+               or_(Alarm.answer_session_id.is_(None), SessionRecord.started_at >= since))
+        .order_by(Alarm.fired_at, Alarm.id)
+    ))
 
 
 def open_for_site(db: Session, site_id: str) -> list[Alarm]:

@@ -104,23 +104,25 @@ def answer_waiting(db: Session, site_id: str, notify: EventSettings | None = Non
 
 def revise_answered(db: Session, site_id: str, since: datetime,
                     notify: EventSettings | None = None) -> int:
-    """Answer again the answered alarms whose patrol started at or after ``since``, where
-    the maps were just (re)computed: a late upload may have changed their reference,
-    their patrol or the maps between (the answer is a function of the session log, like
-    the map). Those whose answer changed get it, marked ``revised``, and a new
-    ``alarm.answered``; how many."""
+    """Answer again the answered alarms whose patrol started at or after ``since`` (the
+    maps from there on were just (re)computed) or was deleted: a late upload may have
+    changed their reference, their patrol or the maps between (the answer is a function
+    of the session log, like the map). Those whose answer changed get it, marked
+    ``revised``, and a new ``alarm.answered``; one left without any patrol after it waits
+    again. How many changed."""
     notify = notify or EventSettings()
     site = sites.get(db, site_id)
     if site is None:
         return 0
     revised = 0
-    for alarm in alarms.answered_for_site(db, site_id):
-        patrol = sessions.get(db, site_id, alarm.answer_session_id or "")
-        if patrol is not None and patrol.started_at < since:
-            continue
+    for alarm in alarms.answered_since(db, site_id, since):
         found = _answer(db, site, alarm, notify)
-        if found is None:  # its patrol's map is being recomputed: a later write answers
-            continue
+        if found is None:
+            if not _patrol_to_come(db, site_id, alarm.fired_at):
+                alarm.status, alarm.answer, alarm.answered_at = alarms.WAITING, None, None
+                alarm.answer_session_id = None
+                revised += 1
+            continue  # otherwise its patrol's map is being recomputed: a later write answers
         reference, patrol, answer = found
         if (patrol.id == alarm.answer_session_id
                 and (reference.id if reference else None) == alarm.reference_session_id
@@ -131,6 +133,12 @@ def revise_answered(db: Session, site_id: str, since: datetime,
         revised += 1
     db.flush()
     return revised
+
+
+def _patrol_to_come(db: Session, site_id: str, fired_at: datetime) -> bool:
+    """Whether a session that started after ``fired_at`` is stored, finished or not."""
+    return any(s.started_at > fired_at for s in
+               sessions.in_time_order(db, site_id, statuses=("queued", "processed")))
 
 
 def _same(answer: dict[str, Any], stored: dict[str, Any] | None) -> bool:

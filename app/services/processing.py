@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from typing import Any
 
 import numpy as np
@@ -159,6 +160,10 @@ def process_site(
             progress((n + 1) / len(todo))
     if pending:
         write()
+    if not todo:  # nothing recomputed, but a deleted session may have answered an alarm
+        with database.writing() as db:
+            sites.serialise_writes(db, site_id)
+            alarms.revise_answered(db, site_id, datetime.max.replace(tzinfo=UTC), notify)
     return so_far()
 
 

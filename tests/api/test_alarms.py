@@ -484,3 +484,37 @@ def test_a_late_upload_revises_the_answer(server: TestClient, site: str,
                                 EVENING - timedelta(days=3), "days before",
                                 other_room=False))
     assert len(events_of(url, site, "alarm.answered")) == 3
+
+
+def test_deleting_the_answering_patrol_answers_again(server: TestClient, site: str) -> None:
+    """The answer of an alarm whose patrol is deleted: the next patrol after the alarm,
+    or none (the alarm waits again, and the next patrol to come answers it)."""
+    upload(server, site, patrol([("cup", CUP), ("laptop", LAPTOP)], EVENING, "evening",
+                                other_room=False))
+    alarm_id = server.post(f"{site}/alarms", json={"fired_at": rfc3339(FIRED)},
+                           headers=H).json()["alarm"]["id"]
+    check = upload(server, site, patrol([("cup", CUP)], FIRED + timedelta(minutes=10),
+                                        "alarm check", other_room=False))
+    morning = upload(server, site, patrol([], FIRED + timedelta(hours=12), "morning",
+                                          other_room=False))
+
+    def shown() -> dict[str, Any]:
+        return server.get(f"{site}/alarms/{alarm_id}", headers=H).json()
+
+    def delete(session: dict[str, Any]) -> None:
+        r = server.delete(f"{site}/sessions/{session['id']}", headers=H)
+        assert r.status_code == 202, r.text
+        assert wait_for_job(server, r.json()["id"])["status"] == "succeeded"
+
+    assert shown()["answer_session"]["id"] == check["id"]
+    delete(check)  # the morning patrol is the first after the alarm now
+    alarm = shown()
+    assert alarm["status"] == "answered" and alarm["answer_session"]["id"] == morning["id"]
+    assert alarm["answer"]["revised"] is True
+    delete(morning)  # no patrol after the alarm is left: it waits again
+    alarm = shown()
+    assert (alarm["status"], alarm["answer"], alarm["answer_session"]) == ("waiting", None, None)
+    again = upload(server, site, patrol([("cup", CUP)], FIRED + timedelta(hours=20), "again",
+                                        other_room=False))
+    alarm = shown()
+    assert alarm["status"] == "answered" and alarm["answer_session"]["id"] == again["id"]
