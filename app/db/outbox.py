@@ -10,7 +10,7 @@ expire and the delivery is sent again with the same event id (at least once).
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any
@@ -106,8 +106,9 @@ def emit(db: Session, site_id: str, event_type: str, data: dict[str, Any], *,
 
 
 def claim_due(db: Session, channel: str, worker: str, lease: timedelta,
-              limit: int = 20) -> list[Due]:
-    """Lease up to ``limit`` due deliveries of a channel, oldest first.
+              limit: int = 20, skip_webhooks: Collection[str] = ()) -> list[Due]:
+    """Lease up to ``limit`` due deliveries of a channel, oldest first, leaving those of
+    the subscriptions in ``skip_webhooks`` (being sent to already).
 
     Deliveries of a disabled subscription are not due. On PostgreSQL ``SKIP LOCKED`` lets
     several dispatchers share the table; the lease keeps them apart after the commit.
@@ -126,6 +127,9 @@ def claim_due(db: Session, channel: str, worker: str, lease: timedelta,
         .order_by(Delivery.next_attempt_at, Delivery.created_at, Delivery.id)
         .limit(limit)
     )
+    if skip_webhooks:
+        query = query.where(or_(Delivery.webhook_id.is_(None),
+                                Delivery.webhook_id.notin_(list(skip_webhooks))))
     if db.get_bind().dialect.name == "postgresql":
         query = query.with_for_update(skip_locked=True, of=Delivery)
     due: list[Due] = []

@@ -9,12 +9,11 @@ schedule (``app.notify.retry``), so a restart resumes exactly where the outbox s
 
 from __future__ import annotations
 
-import itertools
 import logging
 import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from datetime import timedelta
 
 from app.db import outbox
@@ -45,9 +44,19 @@ class Dispatcher:
         self.wake = threading.Event()
         self.stopping = threading.Event()
         self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+        self._pool: ThreadPoolExecutor | None = None
+        self._sending: dict[str | None, Future[int]] = {}  # subscription → its queue
 
-    def run_once(self) -> int:
-        """Run the periodic tasks, then send every due delivery of every channel once."""
+    def run_once(self, wait: bool = True) -> int:
+        """Run the periodic tasks, then send every due delivery of every channel once.
+
+        A concurrent channel's deliveries go one queue per subscription, in claim order,
+        to a pool of ``OBJMAP_WEBHOOK_CONCURRENCY`` threads. With ``wait`` the pass
+        returns when they are sent (how many); without (``run_forever``) it returns how
+        many it handed to the pool, and the next pass claims the other subscriptions'
+        deliveries while a slow receiver is still being sent to.
+        """
         for task in self.periodic:
             try:
                 task(self.database)
@@ -55,21 +64,43 @@ class Dispatcher:
                 log.exception("periodic notification task failed")
         sent = 0
         for channel in self.channels:
+            concurrent = channel.concurrent and self.settings.webhook_concurrency > 1
             with self.database.writing() as db:
-                due = outbox.claim_due(db, channel.name, self.name, self.lease)
+                due = outbox.claim_due(db, channel.name, self.name, self.lease,
+                                       skip_webhooks=self._in_flight() if concurrent else ())
             claimed = time.monotonic()
-            if not channel.concurrent or self.settings.webhook_concurrency == 1:
+            if not concurrent:
                 sent += self._send_in_order(channel, due, claimed)
                 continue
-            # one queue per subscription, in claim order; subscriptions in parallel
             queues: dict[str | None, list[outbox.Due]] = {}
             for item in due:
                 queues.setdefault(item.webhook_id, []).append(item)
-            with ThreadPoolExecutor(self.settings.webhook_concurrency,
-                                    thread_name_prefix="objmap-webhook") as pool:
-                sent += sum(pool.map(self._send_in_order, itertools.repeat(channel),
-                                     queues.values(), itertools.repeat(claimed)))
+            futures = [self._submit(channel, hook, items, claimed)
+                       for hook, items in queues.items()]
+            sent += sum(f.result() for f in futures) if wait else len(due)
         return sent
+
+    def _in_flight(self) -> set[str]:
+        with self._lock:
+            return {hook for hook in self._sending if hook is not None}
+
+    def _submit(self, channel: Channel, hook: str | None, items: list[outbox.Due],
+                claimed: float) -> Future[int]:
+        with self._lock:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(self.settings.webhook_concurrency,
+                                                thread_name_prefix="objmap-webhook")
+            future = self._pool.submit(self._send_in_order, channel, items, claimed)
+            self._sending[hook] = future
+
+        def done(_: Future[int]) -> None:
+            with self._lock:
+                if self._sending.get(hook) is future:
+                    del self._sending[hook]
+            self.wake.set()  # its subscription's next deliveries may be claimed now
+
+        future.add_done_callback(done)
+        return future
 
     def _send_in_order(self, channel: Channel, due: list[outbox.Due], claimed: float) -> int:
         """Send ``due`` one after another while the lease allows; how many were sent."""
@@ -121,7 +152,7 @@ class Dispatcher:
         try:
             while not self.stopping.is_set():
                 try:
-                    busy = self.run_once() > 0
+                    busy = self.run_once(wait=False) > 0
                 except Exception:
                     log.exception("dispatcher loop error")
                     busy = False
@@ -129,6 +160,10 @@ class Dispatcher:
                     self.wake.wait(self.settings.notify_poll_seconds)
                     self.wake.clear()
         finally:
+            with self._lock:
+                pool, self._pool = self._pool, None
+            if pool is not None:
+                pool.shutdown(wait=True)  # sends in flight end and are settled
             for channel in self.channels:
                 channel.stop()
 

@@ -383,3 +383,29 @@ def test_a_hanging_receiver_delays_only_its_own_deliveries(env: Env, concurrency
     slow = env.receiver.to("/slow")
     assert [r.headers["webhook-id"] for r in slow] == emitted
     assert [r.headers["webhook-id"] for r in env.receiver.to("/fast")] == emitted
+
+
+def test_a_hanging_receiver_does_not_hold_later_events_of_others(env: Env) -> None:
+    """The running dispatcher claims again while a subscription is still being sent to:
+    an event emitted while one receiver hangs reaches the others at once."""
+    hang = threading.Event()
+    settings = env.configured(webhook_timeout_seconds=5.0, notify_poll_seconds=0.05)
+    env.subscribe(env.receiver.url("/slow"), settings=settings)
+    env.subscribe(env.receiver.url("/fast"), settings=settings)
+    env.receiver.script("/slow", Reply(200, hang=hang))
+    first = env.emit()
+    dispatcher = env.dispatcher(settings=settings)
+    dispatcher.start_thread()
+    try:
+        env.receiver.wait_for(1, "/slow", timeout=3.0)
+        env.receiver.wait_for(1, "/fast", timeout=3.0)
+        later = env.emit()  # emitted while /slow still hangs on the first
+        fast = env.receiver.wait_for(2, "/fast", timeout=3.0)
+        assert [r.headers["webhook-id"] for r in fast] == [first, later]
+        assert len(env.receiver.to("/slow")) == 1
+        hang.set()  # then the slow one gets its events, in order
+        slow = env.receiver.wait_for(2, "/slow", timeout=10.0)
+        assert [r.headers["webhook-id"] for r in slow] == [first, later]
+    finally:
+        hang.set()
+        dispatcher.stop(timeout=20)
