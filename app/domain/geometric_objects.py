@@ -30,7 +30,7 @@ puts them in the map, with the label ``unknown`` of the contract, after
   or its shape turns up elsewhere (``moved``). Latent objects are the ``unknown`` objects
   with no hit (``total_hits == 0``). A new cluster on a latent object of its size
   replaces it (the place's geometry is now the new object's), and latent geometry that
-  the surface has not shown for ``latent_sessions`` sessions is retired silently
+  the surface has not shown for ``latent_sessions`` sessions with depth is retired silently
   (``present`` false), so that latent rows do not pile up.
 
 Every object geometry saw gives a ``Sighting`` (its box, and its view when it adds to
@@ -131,7 +131,8 @@ class GeometryParams:
     confirms a labelled object when it lies on it with extents within ``size_ratio``;
     ``match_distance`` is the descriptor distance under which a new cluster is a gone
     object (``candidates.ChangeParams.match_distance``); latent geometry not shown by the
-    surface for ``latent_sessions`` sessions is retired."""
+    surface for ``latent_sessions`` reconstructed sessions is retired (``seq`` of
+    ``apply_geometry`` counts those sessions only)."""
 
     confidence: float = 0.8
     margin: float = 0.05
@@ -299,7 +300,8 @@ def apply_geometry(
 
     ``before`` is the map before the session: objects numbered from its ``next_number``
     on were added by this session. ``models`` are the appearance models before the
-    session and ``seq`` its place in the site's order (for the latent bound). Pure and
+    session and ``seq`` its place among the reconstructed sessions (for the latent bound:
+    patrols without depth do not age latent geometry). Pure and
     deterministic.
     """
     params = params or GeometryParams()

@@ -155,18 +155,25 @@ class GeometryRunner:
         self.summaries: dict[str, dict[str, Any]] = {}
         self.models = AppearanceModels()
         self._sightings: dict[str, tuple[Sighting, ...]] = {}
+        self._geo_seq: dict[str, int] = {}
 
     def load(self, order: list[SessionRecord], kept: int = 0) -> None:
         """Read the records of the sessions about to be applied (once per run), and the
         appearance models after the first ``kept`` sessions (whose results stay)."""
         with self.database.reading() as db:
-            self.models = sightings.models(db, {r.id: i for i, r in enumerate(order[:kept])})
             self._rows = {
                 sid: _Row(row.reconstruction_sha256, row.reference_id, row.previous_id,
                           row.changes_sha256, int(row.summary.get("points", 0)))
                 for sid, row in geometry.of_sessions(db, [r.id for r in order]).items()
                 if row.reconstruction_sha256
                 and row.summary.get("voxel_size") == self.settings.voxel_size}
+            # the geometric step's own count of sessions: only reconstructed ones, so that
+            # patrols without depth in between do not age the appearance models and
+            # latent geometry (GeometryParams.latent_sessions)
+            self._geo_seq = {sid: n for n, sid in enumerate(
+                r.id for r in order if r.id in self._rows)}
+            self.models = sightings.models(db, {r.id: self._geo_seq[r.id]
+                                                for r in order[:kept] if r.id in self._geo_seq})
 
     def _reconstruction(self, session_id: str) -> Reconstruction:
         """A session's reconstruction; the last three used stay in memory."""
@@ -192,13 +199,15 @@ class GeometryRunner:
     def apply(self, order: list[SessionRecord], i: int, seq: int, before: MapState,
               after: MapState) -> MapState:
         """The map ``after`` the labelled update of ``order[i]`` with its geometric
-        evidence (unchanged without any); the models grow by its sightings. ``seq`` is
-        the session's place among the sessions applied (its result's ``seq``)."""
+        evidence (unchanged without any); the models grow by its sightings, counted in
+        reconstructed sessions (``seq``, the session's place among all applied ones, is
+        what its stored sightings carry)."""
         found = self.evidence(order, i)
         if found is None:
             return after
-        update = apply_geometry(before, after, found, models=self.models, seq=seq)
-        self.models = self.models.with_sightings(seq, update.sightings)
+        geo_seq = self._geo_seq[order[i].id]
+        update = apply_geometry(before, after, found, models=self.models, seq=geo_seq)
+        self.models = self.models.with_sightings(geo_seq, update.sightings)
         self._sightings[order[i].id] = update.sightings
         summary = self.summaries.get(order[i].id)
         if summary is not None and len(update.reidentified):
