@@ -206,9 +206,9 @@ def test_rotation_over_http(app_client: TestClient, site: str, receiver: Receive
         verify("whsec_" + "A" * 43, request)
 
 
-def test_a_disabled_subscription_is_not_replayed(app_client: TestClient, site: str,
-                                                 receiver: Receiver) -> None:
-    client = app_client
+def disabled_by_gone(client: TestClient, site: str,
+                     receiver: Receiver) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A subscription its receiver disabled with 410 Gone, and the delivery that failed."""
     receiver.script("/hook", Reply(410))
     hook = client.post(f"{API}/sites/{site}/webhooks", json={"url": receiver.url()}).json()
     alarm(client, site)
@@ -216,6 +216,13 @@ def test_a_disabled_subscription_is_not_replayed(app_client: TestClient, site: s
                                  lambda ds: ds and ds[0]["status"] == "failed")
     shown = client.get(f"{API}/sites/{site}/webhooks/{hook['id']}").json()
     assert shown["enabled"] is False and "410" in shown["disabled_reason"]
+    return hook, delivery
+
+
+def test_a_disabled_subscription_is_not_replayed(app_client: TestClient, site: str,
+                                                 receiver: Receiver) -> None:
+    client = app_client
+    hook, delivery = disabled_by_gone(client, site, receiver)
     r = client.post(f"{API}/sites/{site}/webhooks/{hook['id']}/deliveries/"
                     f"{delivery['id']}/replay")
     assert r.status_code == 409, r.text
@@ -225,12 +232,7 @@ def test_a_disabled_subscription_is_not_replayed(app_client: TestClient, site: s
 def test_a_disabled_subscription_is_enabled_again(app_client: TestClient, site: str,
                                                   receiver: Receiver) -> None:
     client = app_client
-    receiver.script("/hook", Reply(410))
-    hook = client.post(f"{API}/sites/{site}/webhooks", json={"url": receiver.url()}).json()
-    alarm(client, site)
-    [delivery] = wait_deliveries(client, site, hook["id"],
-                                 lambda ds: ds and ds[0]["status"] == "failed")
-    assert client.get(f"{API}/sites/{site}/webhooks/{hook['id']}").json()["enabled"] is False
+    hook, delivery = disabled_by_gone(client, site, receiver)
 
     receiver.script("/hook", Reply(200))  # the receiver has been fixed
     r = client.post(f"{API}/sites/{site}/webhooks/{hook['id']}/enable")
