@@ -154,6 +154,14 @@ def _executemany(connection: Connection, table: Table, columns: dict[str, list[A
     connection.exec_driver_sql(sql, list(zip(*columns.values(), strict=True)))
 
 
+def frame_positions(db: Session, session_id: str) -> np.ndarray:
+    """(F, 3) camera positions of a session's frames in time order (its path)."""
+    rows = db.execute(select(FrameRecord.px, FrameRecord.py, FrameRecord.pz)
+                      .where(FrameRecord.session_id == session_id)
+                      .order_by(FrameRecord.idx)).all()
+    return np.array(rows, dtype=np.float64).reshape(len(rows), 3)
+
+
 def load_arrays(db: Session, record: SessionRecord) -> SessionArrays:
     """The stored session back as columns, for the worker."""
     names = tuple(record.cameras)

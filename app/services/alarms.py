@@ -32,7 +32,7 @@ from app.domain.map_state import MapState
 from app.errors import FieldError, Problem
 from app.notify.events import EventSettings
 from app.services import answers, events
-from app.services.diffs import first_after, reference_before
+from app.services.diffs import PROCESSED, last_before, next_after, reference_before
 from app.services.documents import alarm_doc, diff_doc
 from app.settings import Settings
 
@@ -92,8 +92,9 @@ def answer_waiting(db: Session, site_id: str, notify: EventSettings | None = Non
     if site is None:
         return 0
     answered = 0
+    finished = sessions.in_time_order(db, site_id, PROCESSED)
     for alarm in alarms.open_for_site(db, site_id):
-        found = _answer(db, site, alarm, notify)
+        found = _answer(db, site, alarm, finished, notify)
         if found is None:
             continue
         _settle(db, alarm, *found, notify)
@@ -115,10 +116,12 @@ def revise_answered(db: Session, site_id: str, since: datetime,
     if site is None:
         return 0
     revised = 0
+    finished = sessions.in_time_order(db, site_id, PROCESSED)
+    stored = sessions.in_time_order(db, site_id, ("queued", "processed"))
     for alarm in alarms.answered_since(db, site_id, since):
-        found = _answer(db, site, alarm, notify)
+        found = _answer(db, site, alarm, finished, notify)
         if found is None:
-            if not _patrol_to_come(db, site_id, alarm.fired_at):
+            if next_after(stored, alarm.fired_at) is None:  # no patrol to come either
                 alarm.status, alarm.answer, alarm.answered_at = alarms.WAITING, None, None
                 alarm.answer_session_id = None
                 revised += 1
@@ -135,12 +138,6 @@ def revise_answered(db: Session, site_id: str, since: datetime,
     return revised
 
 
-def _patrol_to_come(db: Session, site_id: str, fired_at: datetime) -> bool:
-    """Whether a session that started after ``fired_at`` is stored, finished or not."""
-    return any(s.started_at > fired_at for s in
-               sessions.in_time_order(db, site_id, statuses=("queued", "processed")))
-
-
 def _same(answer: dict[str, Any], stored: dict[str, Any] | None) -> bool:
     """Whether two answers say the same (key order aside: PostgreSQL's JSONB sorts keys)."""
     if stored is None:
@@ -151,14 +148,16 @@ def _same(answer: dict[str, Any], stored: dict[str, Any] | None) -> bool:
                 == orjson.dumps(theirs, option=orjson.OPT_SORT_KEYS))
 
 
-def _answer(db: Session, site: Site, alarm: Alarm, notify: EventSettings
+def _answer(db: Session, site: Site, alarm: Alarm, finished: list[SessionRecord],
+            notify: EventSettings
             ) -> tuple[SessionRecord | None, SessionRecord, dict[str, Any]] | None:
-    """The alarm's reference, patrol and answer as the session log says now; None while
-    no patrol after it has finished."""
-    patrol = first_after(db, site.id, alarm.fired_at)
+    """The alarm's reference and patrol among the ``finished`` sessions (in time order)
+    and its answer, as the session log says now; None while no patrol after it has
+    finished."""
+    patrol = next_after(finished, alarm.fired_at)
     if patrol is None:
         return None
-    reference = reference_before(db, site.id, alarm.fired_at)
+    reference = last_before(finished, alarm.fired_at)
     after = results.snapshot(db, patrol.id)
     if after is None:
         return None

@@ -71,7 +71,7 @@ def plan_between(db: Session, site: Site, before: SessionRecord, after: SessionR
                  versions: dict[str, datetime | None] | None = None) -> str:
     """``diff_between`` as a picture (``app.services.plan``), with ``after``'s path."""
     d = _diff(db, site, before, after, versions)
-    path = sessions.load_arrays(db, after).frame_position
+    path = sessions.frame_positions(db, after.id)
     return plan_svg(d.rows, title=title_of(site.id, before.name, after.name), path=path)
 
 
@@ -96,14 +96,18 @@ def _diff(db: Session, site: Site, before: SessionRecord, after: SessionRecord,
 
 def reference_before(db: Session, site_id: str, when: datetime) -> SessionRecord | None:
     """The last finished session that started before ``when``."""
-    earlier = [s for s in sessions.in_time_order(db, site_id, PROCESSED) if s.started_at < when]
+    return last_before(sessions.in_time_order(db, site_id, PROCESSED), when)
+
+
+def last_before(ordered: list[SessionRecord], when: datetime) -> SessionRecord | None:
+    """Of sessions in time order, the last that started before ``when``."""
+    earlier = [s for s in ordered if s.started_at < when]
     return earlier[-1] if earlier else None
 
 
-def first_after(db: Session, site_id: str, when: datetime) -> SessionRecord | None:
-    """The first finished session that started after ``when``."""
-    later = [s for s in sessions.in_time_order(db, site_id, PROCESSED) if s.started_at > when]
-    return later[0] if later else None
+def next_after(ordered: list[SessionRecord], when: datetime) -> SessionRecord | None:
+    """Of sessions in time order, the first that started after ``when``."""
+    return next((s for s in ordered if s.started_at > when), None)
 
 
 def since_pair(db: Session, site: Site, when: datetime) -> tuple[SessionRecord, SessionRecord]:
@@ -113,7 +117,7 @@ def since_pair(db: Session, site: Site, when: datetime) -> tuple[SessionRecord, 
     if not finished:
         raise Problem(409, "no-sessions", "No finished session",
                       f"site {site.id!r} has no finished session yet")
-    return reference_before(db, site.id, when) or finished[0], finished[-1]
+    return last_before(finished, when) or finished[0], finished[-1]
 
 
 def changes_since(db: Session, site: Site, when: datetime, *,
