@@ -196,12 +196,11 @@ class GeometryRunner:
                 self.blobs.path(digest).read_bytes())
         return self._changes[session_id]
 
-    def apply(self, order: list[SessionRecord], i: int, seq: int, before: MapState,
+    def apply(self, order: list[SessionRecord], i: int, before: MapState,
               after: MapState) -> MapState:
         """The map ``after`` the labelled update of ``order[i]`` with its geometric
-        evidence (unchanged without any); the models grow by its sightings, counted in
-        reconstructed sessions (``seq``, the session's place among all applied ones, is
-        what its stored sightings carry)."""
+        evidence (unchanged without any); the models grow by its sightings, their age
+        counted in reconstructed sessions only."""
         found = self.evidence(order, i)
         if found is None:
             return after

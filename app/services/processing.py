@@ -135,7 +135,7 @@ def process_site(
         try:
             grids = load_grids(database, blobs, record.id) if blobs is not None else None
             update = apply_session(state, arrays.observations(grids), params)
-            after = _with_geometry(geometry, order, k + n, seq, state, update.state)
+            after = _with_geometry(geometry, order, k + n, state, update.state)
         except Exception as exc:  # a bad session must not block its site forever
             log.exception("session %s failed", record.id)
             if geometry is not None:
@@ -168,13 +168,13 @@ def process_site(
 
 
 def _with_geometry(geometry: GeometryRunner | None, order: list[SessionRecord], i: int,
-                   seq: int, before: MapState, after: MapState) -> MapState:
+                   before: MapState, after: MapState) -> MapState:
     """``after`` with the geometric evidence of ``order[i]``, when it has some. A failure
     of the geometric step is a warning of the session, not a failure of it."""
     if geometry is None:
         return after
     try:
-        return geometry.apply(order, i, seq, before, after)
+        return geometry.apply(order, i, before, after)
     except Exception as exc:
         log.exception("geometric step of session %s failed", order[i].id)
         geometry.failed(order[i].id)
