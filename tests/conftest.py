@@ -7,6 +7,7 @@ skip with a message, unless OBJMAP_REQUIRE_POSTGRES=1 (set by .ci/run), where th
 
 from __future__ import annotations
 
+import hashlib
 import os
 import time
 import uuid
@@ -15,12 +16,15 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import orjson
 import pytest
 from fastapi.testclient import TestClient
 
 from app.api.app import create_app
 from app.db.database import Database
 from app.db.migrate import upgrade
+from app.db.models import Job, SessionRecord, Site
+from app.services import ingest
 from app.settings import Settings
 
 REPO = Path(__file__).resolve().parent.parent
@@ -153,3 +157,16 @@ def wait_for_job(client: TestClient, job_id: str, timeout: float = 60.0) -> dict
         if time.monotonic() > deadline:
             pytest.fail(f"job {job_id} still {job['status']} after {timeout} s")
         time.sleep(0.05)
+
+
+def store_manifest(database: Database, site: Site, doc: dict[str, Any],
+                   settings: Settings) -> tuple[SessionRecord, Job, bool]:
+    """Upload a JSON manifest through the service's ingest path (no HTTP): the session,
+    its job, and whether it was new."""
+    raw = orjson.dumps(doc)
+    digest = hashlib.sha256(raw).hexdigest()
+    settings.upload_dir.mkdir(parents=True, exist_ok=True)
+    path = settings.upload_dir / f"test-{digest}.json"
+    path.write_bytes(raw)
+    return ingest.store(database, site, ingest.stage(path, "application/json", settings),
+                        sha256=digest, idempotency_key=None, settings=settings)

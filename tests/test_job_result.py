@@ -3,20 +3,18 @@ the session is stored finds it succeeded *with* its result, never succeeded with
 
 from __future__ import annotations
 
-import hashlib
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
-import orjson
 import pytest
 
 from app.db import jobs, sessions, sites
 from app.db.database import Database
 from app.db.migrate import upgrade
-from app.services import ingest, processing
+from app.services import processing
 from app.worker import Worker
-from tests.conftest import make_settings
+from tests.conftest import make_settings, store_manifest
 from tests.factories import manifest
 
 START = datetime(2026, 12, 1, 8, tzinfo=UTC)
@@ -30,17 +28,9 @@ def test_job_succeeds_with_its_result_in_the_session_transaction(
     try:
         with database.writing() as db:
             site = sites.create(db, "home", "Home", 0.3)
-        job_ids = []
-        for i in range(2):
-            raw = orjson.dumps(manifest(objects=[("cup", [2.0, 0.0, 0.8])], name=f"p{i}",
-                                        start=START + timedelta(days=i)))
-            path = tmp_path / f"s{i}.json"
-            path.write_bytes(raw)
-            _, job, _ = ingest.store(
-                database, site, ingest.stage(path, "application/json", settings),
-                sha256=hashlib.sha256(raw).hexdigest(), idempotency_key=None,
-                settings=settings)
-            job_ids.append(job.id)
+        job_ids = [store_manifest(database, site, manifest(
+            objects=[("cup", [2.0, 0.0, 0.8])], name=f"p{i}", start=START + timedelta(days=i)),
+            settings)[1].id for i in range(2)]
 
         seen: list[tuple[str, str, Any]] = []
         real_write = processing._write

@@ -3,20 +3,17 @@ run out, so no session is left queued without a job."""
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 from typing import Any
 
-import orjson
 import pytest
 
 from app import worker as app_worker
 from app.db import jobs, sites
 from app.db.database import Database
 from app.db.migrate import upgrade
-from app.services import ingest
 from app.worker import Worker
-from tests.conftest import make_settings
+from tests.conftest import make_settings, store_manifest
 from tests.factories import manifest
 
 
@@ -28,12 +25,8 @@ def test_failed_run_is_retried_then_fails(tmp_path: Path, sqlite_url: str,
     try:
         with database.writing() as db:
             site = sites.create(db, "home", "Home", 0.3)
-        path = tmp_path / "s.json"
-        raw = orjson.dumps(manifest(objects=[("cup", [2.0, 0.0, 0.8])]))
-        path.write_bytes(raw)
-        _, job, _ = ingest.store(database, site, ingest.stage(path, "application/json", settings),
-                                 sha256=hashlib.sha256(raw).hexdigest(), idempotency_key=None,
-                                 settings=settings)
+        _, job, _ = store_manifest(database, site, manifest(objects=[("cup", [2.0, 0.0, 0.8])]),
+                                   settings)
         real = app_worker.process_site
 
         def flaky(*args: Any, **kwargs: Any) -> Any:
@@ -54,12 +47,8 @@ def test_failed_run_is_retried_then_fails(tmp_path: Path, sqlite_url: str,
             assert record is not None and record.status == "succeeded"
 
         monkeypatch.setattr(app_worker, "process_site", flaky)
-        raw2 = orjson.dumps(manifest(objects=[("cup", [2.0, 0.0, 0.8])], name="second"))
-        path.write_bytes(raw2)
-        _, job2, _ = ingest.store(database, site, ingest.stage(path, "application/json",
-                                                               settings),
-                                  sha256=hashlib.sha256(raw2).hexdigest(), idempotency_key=None,
-                                  settings=settings)
+        _, job2, _ = store_manifest(database, site, manifest(
+            objects=[("cup", [2.0, 0.0, 0.8])], name="second"), settings)
         worker = Worker(database, settings)
         while worker.run_once():
             pass

@@ -7,13 +7,11 @@ its own; the real webhook and MQTT channels have their own tests beside this one
 
 from __future__ import annotations
 
-import hashlib
 import threading
 from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
-import orjson
 import pytest
 from sqlalchemy import select, update
 
@@ -25,10 +23,9 @@ from app.db.models import Delivery, Event, Webhook
 from app.notify.channel import Outcome
 from app.notify.dispatcher import Dispatcher
 from app.notify.events import EventSettings
-from app.services import ingest
 from app.settings import Settings
 from app.worker import Worker
-from tests.conftest import make_settings
+from tests.conftest import make_settings, store_manifest
 from tests.factories import manifest
 
 DAY = timedelta(days=1)
@@ -76,18 +73,12 @@ def env(tmp_path: Path, database_url: str) -> Iterator[tuple[Database, Settings]
         database.dispose()
 
 
-def _upload(database: Database, settings: Settings, tmp_path: Path, doc: dict[str, object]
+def _upload(database: Database, settings: Settings, doc: dict[str, object]
             ) -> str:
-    raw = orjson.dumps(doc)
-    path = tmp_path / f"{hashlib.sha256(raw).hexdigest()}.json"
-    path.write_bytes(raw)
     with database.reading() as db:
         site = sites.get(db, "home")
     assert site is not None
-    record, _, _ = ingest.store(database, site, ingest.stage(path, "application/json", settings),
-                                sha256=hashlib.sha256(raw).hexdigest(), idempotency_key=None,
-                                settings=settings)
-    return record.id
+    return store_manifest(database, site, dict(doc), settings)[0].id
 
 
 def _events(database: Database) -> list[Event]:
@@ -102,12 +93,12 @@ def _process(database: Database, settings: Settings) -> None:
 
 
 def test_processing_emits_once_per_uploaded_session_not_per_replay(
-    env: tuple[Database, Settings], tmp_path: Path,
+    env: tuple[Database, Settings],
 ) -> None:
     database, settings = env
     cup, tv = ("cup", [2.0, 0.0, 0.8]), ("tv", [2.5, 0.5, 1.0])
-    first = _upload(database, settings, tmp_path, manifest(objects=[cup, tv], start=T0))
-    third = _upload(database, settings, tmp_path,
+    first = _upload(database, settings, manifest(objects=[cup, tv], start=T0))
+    third = _upload(database, settings,
                     manifest(objects=[tv], start=T0 + 2 * DAY, name="third"))
     _process(database, settings)
     kinds = [(e.type, e.payload["data"]["session"]["id"]) for e in _events(database)]
@@ -120,7 +111,7 @@ def test_processing_emits_once_per_uploaded_session_not_per_replay(
 
     # a late session belongs in the middle: everything after it is recomputed, but only
     # the late session is newly processed, so only it is announced
-    late = _upload(database, settings, tmp_path,
+    late = _upload(database, settings,
                    manifest(objects=[cup, tv], start=T0 + DAY, name="late"))
     _process(database, settings)
     new = _events(database)[3:]

@@ -3,21 +3,18 @@ patrols do not age the appearance models or latent geometry (``latent_sessions``
 
 from __future__ import annotations
 
-import hashlib
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import numpy as np
-import orjson
 
 from app.blobs import BlobStore
 from app.db import geometry, sessions, sightings, sites
 from app.db.database import Database
 from app.db.migrate import upgrade
 from app.domain.appearance import Sighting
-from app.services import ingest
 from app.services.geometry import GeometryRunner, GeometrySettings
-from tests.conftest import make_settings
+from tests.conftest import make_settings, store_manifest
 from tests.factories import manifest
 
 START = datetime(2026, 12, 1, 8, tzinfo=UTC)
@@ -31,13 +28,9 @@ def test_sessions_without_depth_do_not_age_geometry(tmp_path: Path, sqlite_url: 
         with database.writing() as db:
             site = sites.create(db, "home", "Home", 0.3)
         for day in range(5):  # RGB-D, three JSON-only patrols, RGB-D
-            raw = orjson.dumps(manifest(objects=[("cup", [2.0, 0.0, 0.8])],
-                                        start=START + timedelta(days=day), name=f"d{day}"))
-            path = tmp_path / f"{day}.json"
-            path.write_bytes(raw)
-            ingest.store(database, site, ingest.stage(path, "application/json", settings),
-                         sha256=hashlib.sha256(raw).hexdigest(), idempotency_key=None,
-                         settings=settings)
+            store_manifest(database, site, manifest(objects=[("cup", [2.0, 0.0, 0.8])],
+                                                    start=START + timedelta(days=day),
+                                                    name=f"d{day}"), settings)
         with database.writing() as db:
             order = sessions.in_time_order(db, "home")
             for record in (order[0], order[4]):
