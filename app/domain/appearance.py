@@ -72,23 +72,19 @@ class AppearanceModels:
             out[:, n] = np.where(np.isnan(near), np.inf, near)
         return out
 
-    def novel(self, number: int, view: FloatArray | None) -> bool:
-        """Whether ``view`` shows the object from a side its model lacks."""
+    def novel(self, number: int, view: FloatArray | None,
+              pending: tuple[FloatArray, ...] = ()) -> bool:
+        """Whether ``view`` shows the object from a side its model lacks, the model with
+        the ``pending`` views of this session added (not stored yet)."""
         if view is None or not np.all(np.isfinite(view)):
             return False
         stored = self.views.get(number)
+        if pending:
+            stored = _stacked(stored, pending)
         if stored is None or not len(stored):
             return True
         dist = float(np.sqrt(np.sum((stored - view) ** 2, axis=1)).min())
         return dist > NOVEL_DISTANCE
-
-    def with_views(self, number: int, views: tuple[FloatArray, ...]) -> AppearanceModels:
-        """These models with ``views`` added to object ``number``'s (last seen unchanged)."""
-        if not views:
-            return self
-        out = dict(self.views)
-        out[number] = _stacked(out.get(number), views)
-        return AppearanceModels(out, self.last_seen)
 
     def with_sightings(self, seq: int, sightings: Iterable[Sighting]) -> AppearanceModels:
         """The models after session ``seq`` saw ``sightings`` (views appended, the

@@ -267,7 +267,7 @@ class _Sightings:
             # views are stored as float32 (app.db.sightings): the model this run grows must
             # be the one a replay rebuilds from them, to the bit
             view = view.astype(np.float32).astype(np.float64)
-        if view is not None and self.models.with_views(number, views).novel(number, view):
+        if view is not None and self.models.novel(number, view, views):
             views = (*views, view)
         if old is not None and kind == "seen":
             self.by_number[number] = replace(old, views=views)
@@ -377,8 +377,9 @@ def apply_geometry(
     present[gone] = False
     # latent geometry reported gone is an object now (listed, in movability)
     total_hits[gone] = np.maximum(total_hits[gone], 1)
+    reported_gone = set(gone.tolist())
     for k, row in owner_of.items():
-        if row in gone.tolist():
+        if row in reported_gone:
             sightings.add(int(s.number[row]), "gone", ev.missing, k)
     silent = np.array(sorted(set(silent_rows) - set(gone_set) - set(moved_rows)), np.int64)
     present[silent] = False

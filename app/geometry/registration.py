@@ -130,6 +130,14 @@ def register(session: Reconstruction, reference: Reconstruction,
     return Registration(transform, fitness, rmse, True, None)
 
 
+def moved_points(points: NDArray[np.float32], transform: FloatArray) -> NDArray[np.float32]:
+    """(N, 3) points moved by ``transform`` (4, 4), computed in float64, kept float32."""
+    t = np.asarray(transform, np.float64)
+    moved: NDArray[np.float32] = (np.asarray(points, np.float64) @ t[:3, :3].T
+                                  + t[:3, 3]).astype(np.float32)
+    return moved
+
+
 def transformed(rec: Reconstruction, transform: FloatArray) -> Reconstruction:
     """``rec`` moved by ``transform`` (4, 4): points and normals exactly; the observed and
     occupied cells approximately, by moving each cell's centre and keying the cell it
@@ -137,7 +145,7 @@ def transformed(rec: Reconstruction, transform: FloatArray) -> Reconstruction:
     a few per cent of cells at the rotations registration accepts)."""
     t = np.asarray(transform, np.float64)
     rotation, shift = t[:3, :3], t[:3, 3]
-    points = (np.asarray(rec.points, np.float64) @ rotation.T + shift).astype(np.float32)
+    points = moved_points(rec.points, t)
     normals = (np.asarray(rec.normals, np.float64) @ rotation.T).astype(np.float32)
 
     def moved(keys: NDArray[np.int64]) -> NDArray[np.int64]:

@@ -32,7 +32,7 @@ from app.geometry.clustering import Cluster, ClusterParams, PlaneParams, support
 from app.geometry.descriptors import describe_all
 from app.geometry.line_of_sight import SightParams, clear_share, surface_tree
 from app.geometry.reconstruction import Reconstruction
-from app.geometry.registration import RegistrationParams, register, transformed
+from app.geometry.registration import RegistrationParams, moved_points, register, transformed
 from app.geometry.segments import SegmentParams, segments
 
 FloatArray = NDArray[np.float64]
@@ -196,8 +196,7 @@ class _MovedPoints:
 
     @property
     def points(self) -> NDArray[np.float32]:
-        t = np.asarray(self.transform, np.float64)
-        return (np.asarray(self.raw, np.float64) @ t[:3, :3].T + t[:3, 3]).astype(np.float32)
+        return moved_points(self.raw, self.transform)
 
 
 def _boxes(clusters: list[Cluster], views: FloatArray | None = None) -> GeometricBoxes:

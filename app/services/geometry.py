@@ -148,7 +148,7 @@ class GeometryRunner:
                  settings: GeometrySettings | None = None) -> None:
         self.database, self.blobs = database, blobs
         self.settings = settings or GeometrySettings()
-        self.min_points = StepParams().min_points
+        self.step = StepParams(voxel=self.settings.voxel_size)
         self._rows: dict[str, _Row] = {}
         self._recs: OrderedDict[str, Reconstruction] = OrderedDict()
         self._changes: dict[str, SessionChanges] = {}
@@ -226,7 +226,7 @@ class GeometryRunner:
             return None
         # the reference and the previous session: applied ones with enough surface
         earlier = [r.id for r in order[:i] if r.id in self._rows
-                   and self._rows[r.id].points >= self.min_points]
+                   and self._rows[r.id].points >= self.step.min_points]
         reference_id = earlier[0] if earlier else None
         previous_id = None
         for sid in reversed(earlier):
@@ -243,7 +243,7 @@ class GeometryRunner:
             previous = self._reconstruction(previous_id) if previous_id else None
             transform = self._stored_changes(previous_id).transform if previous_id else None
             changes = session_changes(self._reconstruction(record.id), reference, previous,
-                                      transform, StepParams(voxel=self.settings.voxel_size))
+                                      transform, self.step)
             digest = self.blobs.put_bytes(changes.to_bytes())
             with self.database.writing() as db:
                 geometry.set_changes(db, record.id, reference_id, previous_id, digest,

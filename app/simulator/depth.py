@@ -9,6 +9,7 @@ names what it hit: the box index, -1 for the floor, -2 for nothing.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,13 +66,17 @@ def kinect_noise(depth: NDArray[np.float32], rng: np.random.Generator,
     return np.clip(np.rint(noisy * depth_scale), 0, 65535).astype(np.uint16)
 
 
+@functools.cache
 def pixel_rays(camera: Camera) -> FloatArray:
-    """Ray directions (H·W, 3) in the optical frame with z = 1, row-major over (v, u)."""
+    """Ray directions (H·W, 3) in the optical frame with z = 1, row-major over (v, u);
+    made once per camera (read-only: every render of a session shares them)."""
     v, u = np.mgrid[0:camera.height, 0:camera.width]
-    return np.stack(
+    rays = np.stack(
         [(u.ravel() - camera.cx) / camera.fx, (v.ravel() - camera.cy) / camera.fy,
          np.ones(u.size)], axis=1,
     )
+    rays.flags.writeable = False
+    return rays
 
 
 def render_boxes(
@@ -198,20 +203,3 @@ def clipped_windows(
     nearest = np.where(valid, points[..., 2], np.inf).min(axis=1)
     return out, nearest
 
-
-def box_bboxes(
-    camera: Camera, camera2map: FloatArray, center: FloatArray, size: FloatArray,
-    yaw: FloatArray,
-) -> FloatArray:
-    """2D boxes (B, 4) of the projected corners of boxes (amodal, clipped to the image;
-    NaN for a box with a corner behind the camera)."""
-    corners = box_corners(center, size, yaw)  # (B, 8, 3)
-    in_camera = (corners - camera2map[:3, 3]) @ camera2map[:3, :3]
-    z = in_camera[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = camera.fx * in_camera[..., 0] / z + camera.cx
-        v = camera.fy * in_camera[..., 1] / z + camera.cy
-    out = np.stack([u.min(1), v.min(1), u.max(1), v.max(1)], axis=1)
-    out = np.clip(out, 0, [camera.width, camera.height, camera.width, camera.height])
-    out[(z <= 0).any(axis=1)] = np.nan
-    return out
