@@ -21,7 +21,6 @@ from scipy.spatial.transform import Rotation
 from app.geometry.room import Room, default_room, patrol_poses, render_depth
 from tests.conftest import ADMIN_HEADERS, wait_for_job
 from tests.geometry.test_registration import CAMERA
-from tests.test_kitchen_geometry import with_result
 from tests.test_kitchen_sessions import png16
 
 pytest.importorskip("open3d", reason="open3d (pip: open3d-cpu; apt: libusb-1.0-0)")
@@ -78,7 +77,7 @@ def upload(client: TestClient, site: str, data: bytes) -> tuple[str, dict[str, A
     r = client.post(f"/api/v1/sites/{site}/sessions", content=data,
                     headers={**ADMIN_HEADERS, "Content-Type": "application/zip"})
     assert r.status_code == 202, r.text
-    job = with_result(client, wait_for_job(client, r.json()["job"]["id"], timeout=600))
+    job = wait_for_job(client, r.json()["job"]["id"], timeout=600)
     assert job["status"] == "succeeded", job
     return r.json()["session"]["id"], job
 

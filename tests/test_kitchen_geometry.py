@@ -11,7 +11,6 @@ detection for it.
 from __future__ import annotations
 
 import json
-import time
 from typing import Any
 
 import numpy as np
@@ -67,17 +66,6 @@ def mustard(place: str) -> tuple[DepthEdit, np.ndarray]:
     return edit, centre
 
 
-def with_result(client: TestClient, job: dict[str, Any]) -> dict[str, Any]:
-    """The job once its result is written (the worker writes it just after the session
-    is stored and the job marked succeeded)."""
-    for _ in range(100):
-        if job.get("result") is not None:
-            return job
-        time.sleep(0.1)
-        job = client.get(f"/api/v1/jobs/{job['id']}", headers=ADMIN_HEADERS).json()
-    return job
-
-
 def pair(client: TestClient, site: str, first: DepthEdit | None,
          second: DepthEdit | None) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """Upload the even half (``first`` edit) then the odd half (``second``); the diff
@@ -91,7 +79,7 @@ def pair(client: TestClient, site: str, first: DepthEdit | None,
                         content=kitchen_bundle(root, parity, 8 + parity, False, edit),
                         headers={**ADMIN_HEADERS, "Content-Type": "application/zip"})
         assert r.status_code == 202, r.text
-        job = with_result(client, wait_for_job(client, r.json()["job"]["id"], timeout=600))
+        job = wait_for_job(client, r.json()["job"]["id"], timeout=600)
         assert job["status"] == "succeeded", job
         ids.append(r.json()["session"]["id"])
         jobs.append(job)

@@ -5,7 +5,6 @@ box put on a table is one new cluster, taking it away one missing cluster, and p
 from __future__ import annotations
 
 import io
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -19,20 +18,13 @@ from app.geometry.reconstruction import (
     reconstruct,
 )
 from app.geometry.registration import transformed
-from app.geometry.room import Room, default_room, patrol_poses, render_depth
+from app.geometry.room import Room, default_room
 from app.geometry.session_changes import SessionChanges, StepParams, session_changes
-from tests.geometry.test_registration import CAMERA, drift
+from tests.geometry.test_registration import CAMERA, drift, patrol
 
 VOXEL = 0.02
 PARAMS = StepParams(voxel=VOXEL)
 BOX = ((0.85, 1.5, 0.87), (0.16, 0.12, 0.24))  # on the default room's first table
-
-
-def patrol(room: Room, n: int, phase: float) -> Iterator[DepthFrame]:
-    scene = room.scene()
-    for pose in patrol_poses(n, room, phase=phase):
-        yield DepthFrame(render_depth(scene, CAMERA, pose), CAMERA.fx, CAMERA.fy, CAMERA.cx,
-                         CAMERA.cy, pose)
 
 
 def room_with_box(box: bool) -> Room:
