@@ -246,6 +246,7 @@ def _added(
         moved=np.zeros(n, bool),
         total_hits=np.full(n, hits, np.int64),
         departures=np.zeros(n, np.int64),
+        absences=np.zeros(n, np.int64),
         next_number=first + n,
     )
 

@@ -38,7 +38,9 @@ class MapState:
     that place (NaN-padded); ``expected`` and ``hits`` (N,) frames that observed its place
     and frames that detected it in this session; ``confidence`` (N,) its mean detection
     confidence when last seen; ``moved`` (N,) whether this session re-identified it at
-    another place.
+    another place; ``total_hits`` (N,) its detections in all sessions; ``departures``
+    (N,) how often it was found away from its place; ``absences`` (N,) the sessions in a
+    row that looked at its place without finding it (``inactive``) since it was last seen.
     """
 
     number: IntArray
@@ -56,6 +58,7 @@ class MapState:
     moved: BoolArray
     total_hits: IntArray
     departures: IntArray
+    absences: IntArray
     next_number: int = 1
 
     def __len__(self) -> int:
@@ -82,6 +85,7 @@ class MapState:
             moved=np.zeros(0, bool),
             total_hits=np.zeros(0, np.int64),
             departures=np.zeros(0, np.int64),
+            absences=np.zeros(0, np.int64),
         )
 
     def select(self, mask: BoolArray | IntArray) -> MapState:
@@ -103,6 +107,7 @@ class MapState:
             moved=self.moved[mask],
             total_hits=self.total_hits[mask],
             departures=self.departures[mask],
+            absences=self.absences[mask],
         )
 
     def concat(self, other: MapState) -> MapState:
@@ -123,6 +128,7 @@ class MapState:
             moved=np.concatenate([self.moved, other.moved]),
             total_hits=np.concatenate([self.total_hits, other.total_hits]),
             departures=np.concatenate([self.departures, other.departures]),
+            absences=np.concatenate([self.absences, other.absences]),
             next_number=max(self.next_number, other.next_number),
         )
 

@@ -98,6 +98,7 @@ def map_state(
         moved=np.zeros(n, bool),
         total_hits=np.full(n, 10, np.int64),
         departures=np.zeros(n, np.int64),
+        absences=np.zeros(n, np.int64),
         next_number=int(number.max()) + 1 if n else 1,
     )
 

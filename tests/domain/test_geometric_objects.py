@@ -56,7 +56,8 @@ def one_object(label: str, center: list[float], size: list[float], hits: int = 3
         state=np.array([state], np.int8), present=np.array([True]),
         observers=np.full((1, MAX_OBSERVERS, 3), np.nan), expected=np.zeros(1, np.int64),
         hits=np.array([hits]), confidence=np.array([0.9]), moved=np.zeros(1, bool),
-        total_hits=np.array([hits]), departures=np.zeros(1, np.int64), next_number=2)
+        total_hits=np.array([hits]), departures=np.zeros(1, np.int64),
+        absences=np.zeros(1, np.int64), next_number=2)
 
 
 def test_a_new_cluster_on_nothing_is_a_new_unknown_object() -> None:

@@ -99,3 +99,29 @@ def test_tracks_come_back_in_the_map_frame() -> None:
         update.tracks.center[order], state.position[np.argsort(state.label)], atol=0.01
     )
     assert np.all(update.detection_object > 0)
+
+
+def test_a_gone_object_is_re_identified_after_one_vain_look_but_not_after_two() -> None:
+    """``max_absences``: the book missed once and found elsewhere is the book, moved; missed
+    twice, it has left the home, and a book that turns up later is a new one."""
+    without = [o for o in WORLD if o[0] != "book"]
+    elsewhere = [*without, ("book", (3.0, 3.0, 0.5), (0.15, 0.21, 0.03))]
+
+    once = _run(WORLD, without, elsewhere)
+    book = np.flatnonzero(once[2].label == "book")
+    assert book.size == 1 and once[2].moved[book[0]]
+    assert once[1].absences[book[0]] == 1 and once[2].absences[book[0]] == 0
+    # it was not in the map between: new since then, moved since the first session
+    assert [(c.type, c.label) for c in diff(once[1], once[2]).changes] == [("new", "book")]
+    assert [(c.type, c.label) for c in diff(once[0], once[2]).changes] == [("moved", "book")]
+
+    twice = _run(WORLD, without, without, elsewhere)
+    books = np.flatnonzero(twice[3].label == "book")
+    assert books.size == 2
+    old, new = books
+    assert twice[2].absences[old] == 2
+    assert not twice[3].present[old] and twice[3].departures[old] == 0
+    assert twice[3].present[new] and not twice[3].moved[new]
+    assert [(c.type, c.label) for c in diff(twice[2], twice[3]).changes] == [("new", "book")]
+    assert {(c.type, c.label) for c in diff(twice[0], twice[3]).changes} == {
+        ("new", "book"), ("missing", "book")}
