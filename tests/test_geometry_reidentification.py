@@ -18,6 +18,8 @@ import pytest
 from fastapi.testclient import TestClient
 from scipy.spatial.transform import Rotation
 
+from app.domain.geometry import points_in_boxes
+from app.geometry.clustering import MAX_SAMPLE
 from app.geometry.room import Room, default_room, patrol_poses, render_depth
 from tests.conftest import ADMIN_HEADERS, wait_for_job
 from tests.geometry.test_registration import CAMERA
@@ -98,6 +100,19 @@ def unknown_objects(client: TestClient, site: str) -> list[tuple[str, list[float
                   for o in items if o["label"] == "unknown")
 
 
+def assert_sample_in_box(seen: dict[str, Any]) -> None:
+    """A history entry's geometry has a bounded sample of its cluster's points, each
+    within 1 cm of the cluster's box (box and sample are rounded when stored)."""
+    sample = np.asarray(seen["sample"], np.float64)
+    assert sample.ndim == 2 and sample.shape[1] == 3, seen
+    assert 0 < len(sample) <= min(MAX_SAMPLE, seen["points"]), len(sample)
+    n = len(sample)
+    inside = points_in_boxes(sample, np.tile(seen["position"], (n, 1)),
+                             np.tile(np.asarray(seen["size"]) + 0.02, (n, 1)),
+                             np.full(n, seen["yaw"]))
+    assert inside.all(), sample[~inside]
+
+
 def near(position: list[float], at: tuple[float, float]) -> bool:
     return bool(np.linalg.norm(np.asarray(position[:2]) - np.asarray(at)) < 0.1)
 
@@ -128,6 +143,10 @@ def test_a_box_taken_and_put_back_elsewhere_two_sessions_later_is_one_move(
     r = client.get(f"/api/v1/sites/room/objects/{change['object_id']}", headers=ADMIN_HEADERS)
     kinds = {h["session"]["id"]: h.get("geometry", {}).get("kind") for h in r.json()["history"]}
     assert (kinds[ids[1]], kinds[ids[2]], kinds[ids[4]]) == ("new", "gone", "moved"), kinds
+    # each of its clusters with a sample of its points, in its box
+    for h in r.json()["history"]:
+        if "geometry" in h:
+            assert_sample_in_box(h["geometry"])
     # the first session is the site's reference: a note of its step, not a warning
     assert "reference" in steps[ids[0]]["note"] and not steps[ids[0]]["warnings"]
     assert not any("reference" in w for job in jobs for w in job["result"].get("warnings", []))
@@ -140,6 +159,14 @@ def test_a_box_taken_and_put_back_elsewhere_two_sessions_later_is_one_move(
     again = diff(client, "late", late[1], late[4])
     assert [(c["type"], c["label"]) for c in again["changes"]] == [("moved", "unknown")]
     assert unknown_objects(client, "late") == unknown_objects(client, "room")
+    # the replayed sessions' clusters: the same boxes and samples, to the bit
+    r_late = client.get(f"/api/v1/sites/late/objects/{change['object_id']}",
+                        headers=ADMIN_HEADERS)
+    assert r_late.status_code == 200, r_late.text
+    by_name = {h["session"]["name"]: h.get("geometry") for h in r.json()["history"]}
+    replayed = {h["session"]["name"]: h.get("geometry") for h in r_late.json()["history"]}
+    assert replayed["patrol 4"] is not None and replayed["patrol 4"]["kind"] == "moved"
+    assert replayed == by_name
 
 
 def test_a_cluster_that_is_a_detected_object_confirms_it_with_its_size(
@@ -159,5 +186,7 @@ def test_a_cluster_that_is_a_detected_object_confirms_it_with_its_size(
     (entry,) = [h for h in r.json()["history"] if h["session"]["id"] == second]
     seen = entry["geometry"]
     assert seen["kind"] == "confirmed" and seen["points"] > 50, seen
+    assert_sample_in_box(seen)
+    assert len(seen["sample"]) >= min(seen["points"], MAX_SAMPLE) // 2, len(seen["sample"])
     assert np.allclose(sorted(seen["size"]), sorted(SIZE), atol=0.05), seen
     assert near(seen["position"], FIRST), seen

@@ -1,9 +1,13 @@
 """Geometric sightings (``ObjectSighting``): per session, the objects the geometric step
-saw and the views they added to their appearance models (app.domain.appearance)."""
+saw and the views they added to their appearance models (app.domain.appearance). The
+JSON ``box`` holds the cluster's box and, for a change's cluster, a sample of its points
+(``sample``, [[x, y, z], ...] in metres to the millimetre, at most
+``clustering.MAX_SAMPLE``), served in the object's history."""
 
 from __future__ import annotations
 
 from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 from sqlalchemy import delete, insert, select
@@ -19,14 +23,22 @@ def replace(db: Session, site_id: str, session_id: str, seq: int,
     db.execute(delete(ObjectSighting).where(ObjectSighting.session_id == session_id))
     rows = [{
         "session_id": session_id, "object_number": s.number, "site_id": site_id, "seq": seq,
-        "kind": s.kind,
-        "box": {"position": [round(float(v), 4) for v in s.center],
-                "size": [round(float(v), 4) for v in s.size], "yaw": round(s.yaw, 4)},
-        "points": s.points, "view_count": len(s.views),
+        "kind": s.kind, "box": _box(s), "points": s.points, "view_count": len(s.views),
         "views": np.stack(s.views).astype("<f4").tobytes() if s.views else None,
     } for s in sightings]
     if rows:
         db.execute(insert(ObjectSighting), rows)
+
+
+def _box(s: Sighting) -> dict[str, Any]:
+    """The ``box`` column: the box to 0.1 mm, and the sample of points, if any, to 1 mm
+    (``point_sample`` rounded it so: stored, it reads back to the bit)."""
+    box: dict[str, Any] = {"position": [round(float(v), 4) for v in s.center],
+                           "size": [round(float(v), 4) for v in s.size],
+                           "yaw": round(s.yaw, 4)}
+    if s.sample is not None:
+        box["sample"] = [[round(float(v), 3) for v in p] for p in s.sample]
+    return box
 
 
 def models(db: Session, seqs: dict[str, int]) -> AppearanceModels:

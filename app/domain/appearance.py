@@ -38,9 +38,11 @@ object lie within 0.1-0.7 of each other, ``candidates.ChangeParams.match_distanc
 @dataclass(frozen=True)
 class Sighting:
     """Geometry saw object ``number`` in one session: ``kind`` (``new``, ``moved``,
-    ``seen``, ``latent``, ``gone``, ``confirmed`` — a labelled object a cluster
-    coincides with), the cluster's box (``center``/``size`` (3,), ``yaw``) and its point
-    count, and ``views``, the descriptors it added to the model (none: nothing new)."""
+    ``seen``, ``latent``, ``gone``, ``confirmed`` / ``confirmed_missing`` — a labelled
+    object a new / missing cluster coincides with), the cluster's box (``center``/``size``
+    (3,), ``yaw``) and its point count, ``views``, the descriptors it added to the model
+    (none: nothing new), and ``sample``, a bounded sample (S, 3) of the cluster's points
+    (None: none kept)."""
 
     number: int
     kind: str
@@ -49,6 +51,7 @@ class Sighting:
     yaw: float
     points: int = 0
     views: tuple[FloatArray, ...] = ()
+    sample: FloatArray | None = None
 
 
 @dataclass(frozen=True)

@@ -20,10 +20,11 @@ puts them in the map, with the label ``unknown`` of the contract, after
   views are matched against the stored views of the known objects, ``appearance``; its
   III-C case 2: "a previously unoccupied region now contains a known object");
 * a new cluster that is a labelled object the session saw (on it, of its size) confirms
-  it (its confidence is raised, seed 003 eq. 1 for a new one, and the cluster's box and
-  point count are kept as a ``confirmed`` sighting); elsewhere it is a new ``unknown``
-  object (a bottle put on a table is not the table);
-* a missing cluster that is a labelled object the session missed confirms that miss;
+  it (its confidence is raised, seed 003 eq. 1 for a new one, and the cluster's box,
+  point count and sample of points are kept as a ``confirmed`` sighting); elsewhere it is
+  a new ``unknown`` object (a bottle put on a table is not the table);
+* a missing cluster that is a labelled object the session missed confirms that miss
+  (a ``confirmed_missing`` sighting, likewise);
 * a segment where the map has nothing becomes a *latent* object: geometry that was there,
   not yet a change. It stays ``unknown`` and out of the object list and the diffs until a
   verified missing cluster lies on it (then it is ``missing``: "something here is gone")
@@ -33,9 +34,10 @@ puts them in the map, with the label ``unknown`` of the contract, after
   the surface has not shown for ``latent_sessions`` sessions with depth is retired silently
   (``present`` false), so that latent rows do not pile up.
 
-Every object geometry saw gives a ``Sighting`` (its box, and its view when it adds to
-the object's model), which the caller stores with the session's results: the models are
-a function of the session log. Probabilities follow seed 003 eqs. (1), (3)-(5) with the
+Every object geometry saw gives a ``Sighting`` (its box, a sample of the points of the
+new or missing cluster it was, and its view when it adds to the object's model), which
+the caller stores with the session's results: the models are a function of the session
+log. Probabilities follow seed 003 eqs. (1), (3)-(5) with the
 cluster's confidence ``c``.
 
 Robot-sent detections labelled ``unknown`` (the contract's word for what cannot be
@@ -79,14 +81,16 @@ class SurfacePoints(Protocol):
 @dataclass(frozen=True)
 class GeometricBoxes:
     """K clusters as gravity-aligned boxes: ``center``/``size`` (K, 3), ``yaw`` (K,);
-    ``views`` (K, D) their view descriptors (NaN rows: none; None: not computed) and
-    ``points`` (K,) their point counts (None: not known)."""
+    ``views`` (K, D) their view descriptors (NaN rows: none; None: not computed),
+    ``points`` (K,) their point counts (None: not known) and ``samples`` K bounded
+    samples (S, 3) of their points (``clustering.point_sample``; None: not kept)."""
 
     center: FloatArray
     size: FloatArray
     yaw: FloatArray
     views: FloatArray | None = None
     points: IntArray | None = None
+    samples: tuple[FloatArray, ...] | None = None
 
     def __len__(self) -> int:
         return int(self.center.shape[0])
@@ -104,6 +108,10 @@ class GeometricBoxes:
 
     def count(self, k: int) -> int:
         return 0 if self.points is None else int(self.points[k])
+
+    def sample(self, k: int) -> FloatArray | None:
+        """Cluster ``k``'s sample of points, or None when none was kept."""
+        return None if self.samples is None else self.samples[k]
 
 
 @dataclass(frozen=True)
@@ -252,9 +260,9 @@ def _added(
 
 
 class _Sightings:
-    """The session's sightings, one per object: the kind and box of the latest cluster
-    it was found as (a segment on it, ``seen``, adds only its view), and every view that
-    adds to its model."""
+    """The session's sightings, one per object: the kind, box and point sample of the
+    latest cluster it was found as (a segment on it, ``seen``, adds only its view), and
+    every view that adds to its model."""
 
     def __init__(self, models: AppearanceModels) -> None:
         self.models = models
@@ -275,7 +283,8 @@ class _Sightings:
             return
         self.by_number[number] = Sighting(number, kind, np.array(boxes.center[k], float),
                                           np.array(boxes.size[k], float),
-                                          float(boxes.yaw[k]), boxes.count(k), views)
+                                          float(boxes.yaw[k]), boxes.count(k), views,
+                                          boxes.sample(k))
 
     def seen(self, number: int, state: MapState, row: int) -> None:
         """Seen by the surface filling its box: a sighting without a cluster of its own."""

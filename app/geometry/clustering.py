@@ -172,6 +172,35 @@ def gravity_aligned_box(points: NDArray[np.floating]) -> tuple[FloatArray, Float
     return centre, np.array([length, width, z_hi - z_lo]), yaw
 
 
+MAX_SAMPLE = 256
+"""Points kept of a cluster for its map sighting (``point_sample``): enough to draw its
+shape, few enough to store with every sighting (about 6 kB of JSON)."""
+
+
+def point_sample(points: NDArray[np.floating], limit: int = MAX_SAMPLE) -> FloatArray:
+    """At most ``limit`` of ``points`` (K, 3), rounded to 1 mm, in lexicographic order.
+
+    Deterministic and independent of the points' order, so that a run and its replay
+    store the same sample to the bit: the points are rounded to whole millimetres (exact
+    integers from then on) and deduplicated; past ``limit``, one point per cell (the
+    first in order) of the finest cubic grid, grown from an estimate by a quarter at a
+    time, with at most ``limit`` occupied cells, which spreads the sample over the shape.
+    """
+    mm = np.unique(np.round(np.asarray(points, np.float64).reshape(-1, 3) * 1000.0)
+                   .astype(np.int64), axis=0)
+    if len(mm) > limit:
+        extent = int((mm.max(axis=0) - mm.min(axis=0)).max())
+        cell = max(1, int(extent / np.sqrt(limit)) // 2)  # a surface: cells grow as area
+        while True:
+            _, first = np.unique(np.floor_divide(mm, cell), axis=0, return_index=True)
+            if len(first) <= limit:
+                break
+            cell = max(cell + 1, int(cell * 1.25))
+        mm = mm[np.sort(first)]
+    out: FloatArray = mm / 1000.0
+    return out
+
+
 def euclidean_clusters(points: NDArray[np.floating], eps: float) -> list[IndexArray]:
     """Index arrays of the Euclidean clusters of ``points`` (gap ``eps``), largest first."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)

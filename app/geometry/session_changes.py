@@ -28,7 +28,13 @@ from numpy.typing import NDArray
 
 from app.domain.geometric_objects import GeometricBoxes, GeometricEvidence
 from app.geometry.candidates import ChangeParams, find_changes
-from app.geometry.clustering import Cluster, ClusterParams, PlaneParams, supporting_planes
+from app.geometry.clustering import (
+    Cluster,
+    ClusterParams,
+    PlaneParams,
+    point_sample,
+    supporting_planes,
+)
 from app.geometry.descriptors import describe_all
 from app.geometry.line_of_sight import SightParams, clear_share, surface_tree
 from app.geometry.reconstruction import Reconstruction
@@ -36,7 +42,8 @@ from app.geometry.registration import RegistrationParams, moved_points, register
 from app.geometry.segments import SegmentParams, segments
 
 FloatArray = NDArray[np.float64]
-_FORMAT = 2  # 2: clusters with view descriptors and point counts (1: boxes only)
+_FORMAT = 3  # 3: new and missing with samples of points; 2: clusters with view
+# descriptors and point counts; 1: boxes only
 _BOX_SETS = ("new", "missing", "segments")
 
 
@@ -114,8 +121,9 @@ class SessionChanges:
     """What the step found: the session's correction into the reference frame
     (``transform``, ``fitness``, ``rmse``; ``registered`` False when it was refused),
     ``compared`` whether new/missing were looked for, boxes of the ``new``, ``missing``
-    and ``segments`` clusters, ``moves`` (P, 2) rows of missing and new, ``warnings``,
-    and ``rejected`` candidates by reason."""
+    and ``segments`` clusters (those of ``new`` and ``missing`` with samples of their
+    points), ``moves`` (P, 2) rows of missing and new, ``warnings``, and ``rejected``
+    candidates by reason."""
 
     transform: FloatArray
     fitness: float
@@ -156,6 +164,11 @@ class SessionChanges:
             arrays[f"{name}_yaw"] = boxes.yaw
             if boxes.views is not None and boxes.points is not None:
                 arrays[f"{name}_views"], arrays[f"{name}_points"] = boxes.views, boxes.points
+            if boxes.samples is not None:
+                arrays[f"{name}_sample"] = np.concatenate(
+                    [np.zeros((0, 3)), *boxes.samples]).reshape(-1, 3)
+                arrays[f"{name}_sample_sizes"] = np.array(
+                    [len(p) for p in boxes.samples], np.int64)
         arrays["meta"] = np.frombuffer(json.dumps({
             "fitness": self.fitness, "rmse": self.rmse, "registered": self.registered,
             "compared": self.compared, "warnings": list(self.warnings),
@@ -167,9 +180,18 @@ class SessionChanges:
     @classmethod
     def from_bytes(cls, data: bytes) -> SessionChanges:
         with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-            if int(npz["format"]) not in (1, _FORMAT):
-                raise ValueError(f"unknown session changes format {int(npz['format'])}")
+            version = int(npz["format"])
+            if version not in (1, 2, _FORMAT):
+                raise ValueError(f"unknown session changes format {version}")
             meta = json.loads(npz["meta"].tobytes().decode())
+
+            def samples(name: str) -> tuple[FloatArray, ...] | None:
+                if version < 3 or f"{name}_sample" not in npz.files:
+                    return None
+                sizes = np.asarray(npz[f"{name}_sample_sizes"], np.int64)
+                flat = np.asarray(npz[f"{name}_sample"], np.float64).reshape(-1, 3)
+                return tuple(np.split(flat, np.cumsum(sizes)[:-1])) if len(sizes) else ()
+
             boxes = {name: GeometricBoxes(
                 np.asarray(npz[f"{name}_center"]).reshape(-1, 3),
                 np.asarray(npz[f"{name}_size"]).reshape(-1, 3),
@@ -177,7 +199,7 @@ class SessionChanges:
                 np.asarray(npz[f"{name}_views"], np.float64)
                 if f"{name}_views" in npz.files else None,
                 np.asarray(npz[f"{name}_points"], np.int64)
-                if f"{name}_points" in npz.files else None)
+                if f"{name}_points" in npz.files else None, samples(name))
                 for name in _BOX_SETS}
             return cls(np.asarray(npz["transform"]), float(meta["fitness"]),
                        float(meta["rmse"]), bool(meta["registered"]), bool(meta["compared"]),
@@ -199,22 +221,27 @@ class _MovedPoints:
         return moved_points(self.raw, self.transform)
 
 
-def _boxes(clusters: list[Cluster], views: FloatArray | None = None) -> GeometricBoxes:
-    """The clusters' boxes, view descriptors (computed unless given) and point counts."""
+def _boxes(clusters: list[Cluster], views: FloatArray | None = None,
+           sampled: bool = False) -> GeometricBoxes:
+    """The clusters' boxes, view descriptors (computed unless given), point counts and,
+    when ``sampled`` (the changes; not the segments, many a session and never shown),
+    samples of their points (``point_sample``)."""
     views = describe_all(clusters) if views is None else views
     points = np.array([len(c.points) for c in clusters], np.int64)
+    samples = tuple(point_sample(c.points) for c in clusters) if sampled else None
     if not clusters:
-        return replace(GeometricBoxes.empty(), views=views, points=points)
+        return replace(GeometricBoxes.empty(), views=views, points=points, samples=samples)
     return GeometricBoxes(np.array([c.centroid for c in clusters], np.float64),
                           np.array([c.size for c in clusters], np.float64),
-                          np.array([c.yaw for c in clusters], np.float64), views, points)
+                          np.array([c.yaw for c in clusters], np.float64), views, points,
+                          samples)
 
 
 def _uncompared(warning: str, registered: bool = False, fitness: float = 0.0,
                 rmse: float = 0.0, transform: FloatArray | None = None,
                 found: list[Cluster] | None = None) -> SessionChanges:
     """No new or missing geometry looked for, and why; the segments ``found``, if any."""
-    empty = GeometricBoxes.empty()
+    empty = replace(GeometricBoxes.empty(), samples=())
     return SessionChanges(np.eye(4) if transform is None else transform, fitness, rmse,
                           registered, False, empty, empty, _boxes(found or []),
                           np.zeros((0, 2), np.int64), (warning,))
@@ -272,7 +299,7 @@ def session_changes(
                 "static": changes.rejected.static,
                 "hidden": len(changes.new) + len(changes.missing) - len(new) - len(gone)}
     return SessionChanges(reg.transform, reg.fitness, reg.rmse, True, True,
-                          _boxes([changes.new[i] for i in new], changes.new_views[new]),
+                          _boxes([changes.new[i] for i in new], changes.new_views[new], True),
                           _boxes([changes.missing[i] for i in gone],
-                                 changes.missing_views[gone]), _boxes(found), moves,
+                                 changes.missing_views[gone], True), _boxes(found), moves,
                           (), rejected)

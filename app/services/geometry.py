@@ -236,7 +236,8 @@ class GeometryRunner:
         row = self._rows[record.id]
         if (row.changes_sha256 is not None and row.reference_id == reference_id
                 and row.previous_id == previous_id
-                and self._stored_changes(record.id).segments.views is not None):
+                and self._stored_changes(record.id).segments.views is not None
+                and self._stored_changes(record.id).new.samples is not None):
             changes = self._stored_changes(record.id)  # reported when it was made
         else:
             reference = self._reconstruction(reference_id) if reference_id else None

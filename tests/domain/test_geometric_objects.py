@@ -259,11 +259,14 @@ def test_latent_geometry_not_shown_for_a_while_is_retired_silently() -> None:
 
 def test_a_confirmed_labelled_object_gets_the_clusters_box_in_its_sighting() -> None:
     cup = one_object("cup", [1.0, 1.0, 0.8], [0.08, 0.08, 0.1])
-    cluster = viewed(boxes(([1.01, 1.0, 0.8], [0.07, 0.09, 0.11])), VIEW)
+    sample = np.array([[0.99, 0.97, 0.76], [1.02, 1.03, 0.85]])
+    cluster = replace(viewed(boxes(([1.01, 1.0, 0.8], [0.07, 0.09, 0.11])), VIEW),
+                      samples=(sample,))
     out = apply_geometry(cup, cup, evidence(new=cluster))
     (seen,) = out.sightings
     assert (seen.number, seen.kind, seen.points) == (1, "confirmed", 120)
     assert seen.size.tolist() == [0.07, 0.09, 0.11] and len(seen.views) == 1
+    assert seen.sample is not None and seen.sample.tolist() == sample.tolist()
 
 
 def test_points_inside_matches_a_box_by_box_count() -> None:

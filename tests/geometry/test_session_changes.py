@@ -9,6 +9,8 @@ import io
 import numpy as np
 import pytest
 
+from app.domain.geometry import points_in_boxes
+from app.geometry.clustering import MAX_SAMPLE, point_sample
 from app.geometry.descriptors import DIMENSIONS
 from app.geometry.line_of_sight import clear_share
 from app.geometry.reconstruction import (
@@ -43,6 +45,15 @@ def sessions() -> dict[str, Reconstruction]:
         "empty again": reconstruct(patrol(room_with_box(False), 40, 0.3), params),
         "box": reconstruct(patrol(room_with_box(True), 40, 0.3), params),
     }
+
+
+def in_box(points: np.ndarray, center: np.ndarray, size: np.ndarray, yaw: float,
+           margin: float) -> bool:
+    """Whether every point lies in the box grown by ``margin``."""
+    n = len(points)
+    return bool(points_in_boxes(points, np.tile(center, (n, 1)),
+                                np.tile(np.asarray(size) + 2 * margin, (n, 1)),
+                                np.full(n, yaw)).all())
 
 
 def near_box(center: np.ndarray) -> bool:
@@ -124,6 +135,14 @@ def test_changes_round_trip(sessions: dict[str, Reconstruction]) -> None:
     assert back.new.views is not None and np.array_equal(back.new.views, out.new.views)
     assert back.segments.views is not None
     assert back.segments.views.shape == (len(out.segments), DIMENSIONS)
+    # a bounded sample of each change's points, in its box, read back to the bit; none
+    # of the segments (latent geometry, never shown)
+    assert out.new.samples is not None and back.new.samples is not None
+    (sample,) = out.new.samples
+    assert 0 < len(sample) <= MAX_SAMPLE and np.array_equal(back.new.samples[0], sample)
+    assert np.array_equal(sample, np.round(sample, 3)), "rounded to the millimetre"
+    assert in_box(sample, out.new.center[0], out.new.size[0], out.new.yaw[0], 0.002)
+    assert back.missing.samples == () and back.segments.samples is None
 
 
 def test_the_box_put_back_looks_like_the_box_taken(sessions: dict[str, Reconstruction]
@@ -158,6 +177,7 @@ def test_changes_of_the_first_format_read_without_views(
     np.savez_compressed(buffer, **arrays)
     old = SessionChanges.from_bytes(buffer.getvalue())
     assert old.new.views is None and old.segments.views is None
+    assert old.new.samples is None
     assert np.array_equal(old.new.center, out.new.center)
 
 
@@ -166,6 +186,20 @@ def test_the_step_is_deterministic(sessions: dict[str, Reconstruction]) -> None:
             for _ in range(2)]
     assert np.array_equal(runs[0].segments.center, runs[1].segments.center)
     assert np.array_equal(runs[0].new.center, runs[1].new.center)
+    assert runs[0].new.samples is not None and runs[1].new.samples is not None
+    assert np.array_equal(runs[0].new.samples[0], runs[1].new.samples[0])
+
+
+def test_a_sample_is_bounded_deterministic_and_spread() -> None:
+    rng = np.random.default_rng(2)
+    points = rng.uniform(-0.2, 0.2, (20000, 3))
+    sample = point_sample(points)
+    assert 0.5 * MAX_SAMPLE <= len(sample) <= MAX_SAMPLE
+    assert np.array_equal(point_sample(points[::-1]), sample), "independent of the order"
+    assert np.array_equal(sample, np.unique(sample, axis=0)), "sorted, no duplicates"
+    assert np.ptp(sample, axis=0).min() > 0.3, "spread over the whole cloud"
+    few = np.array([[0.00049, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0004, 0.0, 0.0]])
+    assert point_sample(few).tolist() == [[0.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
 
 
 def test_a_place_behind_a_wall_is_not_in_clear_sight(sessions: dict[str, Reconstruction]
