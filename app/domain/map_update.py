@@ -356,6 +356,7 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
     same = tracks.label[ti] == state.label[mi]
     ti, mi = ti[same], mi[same]
     dist = np.linalg.norm(tracks.center[ti] - state.position[mi], axis=1)
+    near_t, near_m = ti[dist <= place_reach[mi]], mi[dist <= place_reach[mi]]
     inside = points_in_boxes(tracks.center[ti], state.position[mi], state.size[mi], state.yaw[mi])
     tight = inside | (dist <= influence_radius(state.size[mi], params.alpha))
     # an accepted track matches within the place gate; an unaccepted one (weak evidence)
@@ -423,11 +424,11 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
     observed &= state.label != UNKNOWN_LABEL
     # a sighting of its label at its place that claimed nothing (too weak to be an object
     # of its own) is no proof that the object left
+    # (the same-label pairs within the place gate, from the one k-d tree query above)
     free_t = ~placing
     free_t[t_match] = False
-    si, sm = _near_candidates(tracks.center, state.position, place_reach)
     sighted = np.zeros(n_map, bool)
-    sighted[sm[free_t[si] & (tracks.label[si] == state.label[sm])]] = True
+    sighted[near_m[free_t[near_t]]] = True
     return _SessionView(
         session, tracks, alignment, accepted, t_match, m_match, t_other, m_other,
         expected, observed & ~sighted, sighted & observed,
