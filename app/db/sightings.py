@@ -1,8 +1,8 @@
 """Geometric sightings (``ObjectSighting``): per session, the objects the geometric step
-saw and the views they added to their appearance models (app.domain.appearance). The
-JSON ``box`` holds the cluster's box and, for a change's cluster, a sample of its points
-(``sample``, [[x, y, z], ...] in metres to the millimetre, at most
-``clustering.MAX_SAMPLE``), served in the object's history."""
+saw (or looked for and did not see: ``absent``) and the views they added to their
+appearance models (app.domain.appearance). The JSON ``box`` holds the cluster's box and,
+for a change's cluster, a sample of its points (``sample``, [[x, y, z], ...] in metres to
+the millimetre, at most ``clustering.MAX_SAMPLE``), served in the object's history."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from sqlalchemy import delete, insert, select
 from sqlalchemy.orm import Session
 
 from app.db.models import ObjectSighting
-from app.domain.appearance import MAX_VIEWS, AppearanceModels, Sighting
+from app.domain.appearance import MAX_VIEWS, AppearanceModels, Sighting, count_absent
 
 
 def replace(db: Session, site_id: str, session_id: str, seq: int,
@@ -47,19 +47,20 @@ def models(db: Session, seqs: dict[str, int]) -> AppearanceModels:
     if not seqs:
         return AppearanceModels()
     found = db.execute(
-        select(ObjectSighting.session_id, ObjectSighting.object_number,
+        select(ObjectSighting.session_id, ObjectSighting.object_number, ObjectSighting.kind,
                ObjectSighting.view_count, ObjectSighting.views)
         .where(ObjectSighting.session_id.in_(list(seqs))))
-    rows = sorted(((seqs[sid], int(number), count, views)
-                   for sid, number, count, views in found), key=lambda r: r[:2])
-    last_seen = {number: seq for seq, number, _, _ in rows}
+    rows = sorted(((seqs[sid], int(number), kind, count, views)
+                   for sid, number, kind, count, views in found), key=lambda r: r[:2])
     views: dict[int, list[np.ndarray]] = {}
-    for _, number, count, blob in rows:
+    absent: dict[int, int] = {}
+    for _, number, kind, count, blob in rows:
+        count_absent(absent, number, kind)
         if blob and count:
             views.setdefault(number, []).extend(
                 np.frombuffer(blob, "<f4").astype(np.float64).reshape(count, -1))
     return AppearanceModels(
-        {n: np.stack(v[-MAX_VIEWS:]) for n, v in views.items()}, last_seen)
+        {n: np.stack(v[-MAX_VIEWS:]) for n, v in views.items()}, absent)
 
 
 def of_object(db: Session, site_id: str, number: int) -> list[ObjectSighting]:

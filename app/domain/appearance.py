@@ -8,12 +8,14 @@ seen from new sides. We match a new cluster only against objects believed gone: 
 that is still in its place cannot have moved, and our descriptor does not tell one small
 box from another of similar size. Here a model
 is the set of view descriptors (``app.geometry.descriptors``: mean FPFH, D2 histogram,
-box extents) of one map object, by its number, and the session (its place in the site's
-order) in which geometry last re-observed it.
+box extents) of one map object, by its number; beside them, per object, how many
+sessions in a row looked at its place without seeing it (``absent``), which retires latent
+geometry (``geometric_objects``).
 
 The models are a function of the session log: each session's ``Sighting`` rows (which
 object geometry saw, where, and the view it added) are stored with the session's results,
-and the models before a session are rebuilt from the sightings of the sessions before it.
+and the models before a session are rebuilt from the sightings of the sessions before it,
+in session order.
 """
 
 from __future__ import annotations
@@ -33,16 +35,18 @@ MAX_VIEWS = 8
 NOVEL_DISTANCE = 0.2
 """A view closer than this to a stored one adds nothing (views of one side of one YCB
 object lie within 0.1-0.7 of each other, ``candidates.ChangeParams.match_distance``)."""
+ABSENT = "absent"
+"""The kind of sighting of an object whose place the session observed without seeing it."""
 
 
 @dataclass(frozen=True)
 class Sighting:
     """Geometry saw object ``number`` in one session: ``kind`` (``new``, ``moved``,
     ``seen``, ``latent``, ``gone``, ``confirmed`` / ``confirmed_missing`` — a labelled
-    object a new / missing cluster coincides with), the cluster's box (``center``/``size``
-    (3,), ``yaw``) and its point count, ``views``, the descriptors it added to the model
-    (none: nothing new), and ``sample``, a bounded sample (S, 3) of the cluster's points
-    (None: none kept)."""
+    object a new / missing cluster coincides with — or ``absent``: its place observed,
+    the object not seen), the cluster's box (``center``/``size`` (3,), ``yaw``) and its
+    point count, ``views``, the descriptors it added to the model (none: nothing new),
+    and ``sample``, a bounded sample (S, 3) of the cluster's points (None: none kept)."""
 
     number: int
     kind: str
@@ -56,10 +60,11 @@ class Sighting:
 
 @dataclass(frozen=True)
 class AppearanceModels:
-    """Per object number: its stored views (V, D) and the session it was last seen in."""
+    """Per object number: its stored views (V, D), and ``absent``, how many sessions
+    since its last other sighting had an ``absent`` one (objects with none: 0)."""
 
     views: Mapping[int, FloatArray] = field(default_factory=dict)
-    last_seen: Mapping[int, int] = field(default_factory=dict)
+    absent: Mapping[int, int] = field(default_factory=dict)
 
     def distances(self, descriptors: FloatArray, numbers: IntArray) -> FloatArray:
         """(K, N) nearest-view distance from each descriptor to each object's model;
@@ -89,16 +94,25 @@ class AppearanceModels:
         dist = float(np.sqrt(np.sum((stored - view) ** 2, axis=1)).min())
         return dist > NOVEL_DISTANCE
 
-    def with_sightings(self, seq: int, sightings: Iterable[Sighting]) -> AppearanceModels:
-        """The models after session ``seq`` saw ``sightings`` (views appended, the
-        oldest dropped past ``MAX_VIEWS``)."""
+    def with_sightings(self, sightings: Iterable[Sighting]) -> AppearanceModels:
+        """The models after the next session saw ``sightings`` (views appended, the
+        oldest dropped past ``MAX_VIEWS``; ``absent`` counted, or reset by any other)."""
         views = dict(self.views)
-        last = dict(self.last_seen)
+        absent = dict(self.absent)
         for s in sightings:
-            last[s.number] = seq
+            count_absent(absent, s.number, s.kind)
             if s.views:
                 views[s.number] = _stacked(views.get(s.number), s.views)
-        return AppearanceModels(views, last)
+        return AppearanceModels(views, absent)
+
+
+def count_absent(absent: dict[int, int], number: int, kind: str) -> None:
+    """``absent`` after one more sighting of ``number``: one more ``absent``, or none
+    since this one (the same rule for a run's models and those rebuilt from the log)."""
+    if kind == ABSENT:
+        absent[number] = absent.get(number, 0) + 1
+    else:
+        absent.pop(number, None)
 
 
 def _stacked(old: FloatArray | None, views: tuple[FloatArray, ...]) -> FloatArray:

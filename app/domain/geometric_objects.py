@@ -30,14 +30,17 @@ puts them in the map, with the label ``unknown`` of the contract, after
   verified missing cluster lies on it (then it is ``missing``: "something here is gone")
   or its shape turns up elsewhere (``moved``). Latent objects are the ``unknown`` objects
   with no hit (``total_hits == 0``). A new cluster on a latent object of its size
-  replaces it (the place's geometry is now the new object's), and latent geometry that
-  the surface has not shown for ``latent_sessions`` sessions with depth is retired silently
-  (``present`` false), so that latent rows do not pile up.
+  replaces it (the place's geometry is now the new object's). Latent geometry whose box
+  the session observed (``box_coverage``: the space its depth rays crossed or ended in)
+  without showing it gets an ``absent`` sighting; at ``latent_sessions`` of those since
+  it was last shown it is retired silently (``present`` false), so that latent rows do
+  not pile up. A patrol of another room, or one that saw the place hidden, does not age
+  it.
 
-Every object geometry saw gives a ``Sighting`` (its box, a sample of the points of the
-new or missing cluster it was, and its view when it adds to the object's model), which
-the caller stores with the session's results: the models are a function of the session
-log. Probabilities follow seed 003 eqs. (1), (3)-(5) with the
+Every object geometry saw, or looked for and did not see, gives a ``Sighting`` (its box,
+a sample of the points of the new or missing cluster it was, and its view when it adds to
+the object's model), which the caller stores with the session's results: the models are
+a function of the session log. Probabilities follow seed 003 eqs. (1), (3)-(5) with the
 cluster's confidence ``c``.
 
 Robot-sent detections labelled ``unknown`` (the contract's word for what cannot be
@@ -53,7 +56,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from app.domain.appearance import AppearanceModels, Sighting, match_to_models
+from app.domain.appearance import ABSENT, AppearanceModels, Sighting, match_to_models
 from app.domain.geometry import ball_pairs, extents_similar, points_in_boxes
 from app.domain.map_state import MAX_OBSERVERS, MapState, ObjectState
 from app.domain.probability import (
@@ -71,11 +74,16 @@ BoolArray = NDArray[np.bool_]
 UNKNOWN_LABEL = "unknown"
 
 
-class SurfacePoints(Protocol):
-    """The session's reconstructed surface, in the map frame (``app.geometry``)."""
+class SessionSurface(Protocol):
+    """The session's reconstructed surface and the space it observed, in the map frame
+    (``app.geometry``)."""
 
     @property
     def points(self) -> NDArray[np.float32]: ...
+
+    def is_observed(self, xyz: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """(M,) whether the session observed (free or occupied) each place (M, 3)."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -119,14 +127,15 @@ class GeometricEvidence:
     """What the geometric step found in one session (see the module docstring).
 
     ``moves`` (P, 2) pairs a row of ``missing`` with a row of ``new``; ``surface`` holds
-    the session's points, for the test of whether an ``unknown`` object is still there.
+    the session's points, for the test of whether an ``unknown`` object is still there,
+    and the space it observed, for whether latent geometry it did not show was looked at.
     """
 
     new: GeometricBoxes
     missing: GeometricBoxes
     segments: GeometricBoxes
     moves: IntArray
-    surface: SurfacePoints
+    surface: SessionSurface
 
 
 @dataclass(frozen=True)
@@ -138,9 +147,10 @@ class GeometryParams:
     ``xi`` is the false-negative term of eqs. (3), (5) (``MapParams.xi``); a cluster
     confirms a labelled object when it lies on it with extents within ``size_ratio``;
     ``match_distance`` is the descriptor distance under which a new cluster is a gone
-    object (``candidates.ChangeParams.match_distance``); latent geometry not shown by the
-    surface for ``latent_sessions`` reconstructed sessions is retired (``seq`` of
-    ``apply_geometry`` counts those sessions only)."""
+    object (``candidates.ChangeParams.match_distance``); latent geometry that
+    ``latent_sessions`` sessions observed (at least ``latent_coverage`` of its box in the
+    space they observed) without showing it since it was last shown is retired: a patrol
+    that did not look at its place does not age it."""
 
     confidence: float = 0.8
     margin: float = 0.05
@@ -150,6 +160,7 @@ class GeometryParams:
     size_ratio: float = 2.0
     match_distance: float = 0.8
     latent_sessions: int = 5
+    latent_coverage: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -231,6 +242,31 @@ def points_inside(
     return np.bincount(box[inside], minlength=len(center)).astype(np.int64)
 
 
+_GRID = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)],
+                 np.float64) / 3.0
+"""27 places spread through a unit box (offsets in sizes), for ``box_coverage``."""
+
+
+def box_coverage(surface: SessionSurface, center: FloatArray, size: FloatArray,
+                 yaw: FloatArray) -> FloatArray:
+    """(N,) the share of each box's space the session observed: of 27 places spread
+    through it (a 3 × 3 × 3 grid at a third of its size from the centre), those in the
+    space its rays crossed or ended in (``SessionSurface.is_observed``, the test of
+    differencing). A box behind a wall, or out of the patrol, is not covered."""
+    center = np.asarray(center, np.float64).reshape(-1, 3)
+    if not len(center):
+        return np.zeros(0)
+    local = _GRID[None, :, :] * np.asarray(size, np.float64).reshape(-1, 1, 3)
+    turn = np.asarray(yaw, np.float64).reshape(-1, 1)
+    c, s = np.cos(turn), np.sin(turn)
+    places = np.stack([c * local[..., 0] - s * local[..., 1],
+                       s * local[..., 0] + c * local[..., 1], local[..., 2]], axis=2)
+    places += center[:, None, :]
+    seen = np.asarray(surface.is_observed(places.reshape(-1, 3)), bool)
+    out: FloatArray = seen.reshape(len(center), len(_GRID)).mean(axis=1)
+    return out
+
+
 def _added(
     boxes: GeometricBoxes, rows: IntArray, first: int, state: ObjectState, hits: int,
     confidence: float,
@@ -261,8 +297,9 @@ def _added(
 
 class _Sightings:
     """The session's sightings, one per object: the kind, box and point sample of the
-    latest cluster it was found as (a segment on it, ``seen``, adds only its view), and
-    every view that adds to its model."""
+    latest cluster it was found as (a segment on it, ``seen``, adds only its view, unless
+    the object was ``absent`` so far: then it was shown after all), and every view that
+    adds to its model."""
 
     def __init__(self, models: AppearanceModels) -> None:
         self.models = models
@@ -278,7 +315,7 @@ class _Sightings:
             view = view.astype(np.float32).astype(np.float64)
         if view is not None and self.models.novel(number, view, views):
             views = (*views, view)
-        if old is not None and kind == "seen":
+        if old is not None and kind == "seen" and old.kind != ABSENT:
             self.by_number[number] = replace(old, views=views)
             return
         self.by_number[number] = Sighting(number, kind, np.array(boxes.center[k], float),
@@ -286,11 +323,12 @@ class _Sightings:
                                           float(boxes.yaw[k]), boxes.count(k), views,
                                           boxes.sample(k))
 
-    def seen(self, number: int, state: MapState, row: int) -> None:
-        """Seen by the surface filling its box: a sighting without a cluster of its own."""
+    def seen(self, number: int, state: MapState, row: int, kind: str = "seen") -> None:
+        """Seen by the surface filling its box (or, ``absent``, its box observed and not
+        filled): a sighting without a cluster of its own."""
         if number not in self.by_number:
             self.by_number[number] = Sighting(
-                number, "seen", np.array(state.position[row], float),
+                number, kind, np.array(state.position[row], float),
                 np.array(state.size[row], float), float(state.yaw[row]))
 
     def all(self) -> tuple[Sighting, ...]:
@@ -304,14 +342,12 @@ def _nearest(rows: IntArray, position: FloatArray, to: FloatArray) -> int:
 def apply_geometry(
     before: MapState, after: MapState, evidence: GeometricEvidence,
     params: GeometryParams | None = None, models: AppearanceModels | None = None,
-    seq: int = 0,
 ) -> GeometryUpdate:
     """The map ``after`` (``apply_session``'s) with the session's geometric evidence.
 
     ``before`` is the map before the session: objects numbered from its ``next_number``
     on were added by this session. ``models`` are the appearance models before the
-    session and ``seq`` its place among the reconstructed sessions (for the latent bound:
-    patrols without depth do not age latent geometry). Pure and
+    session (views, and the ``absent`` counts that age latent geometry). Pure and
     deterministic.
     """
     params = params or GeometryParams()
@@ -407,16 +443,21 @@ def apply_geometry(
     total_hits[shown] += 1
     for row in there.tolist():
         sightings.seen(int(s.number[row]), s, row)
-    # latent geometry the surface has not shown for a while: retired, silently
+    # latent geometry the session looked at and did not show (neither its surface nor a
+    # segment on it): absent once more; retired, silently, at ``latent_sessions`` such
+    # sessions since it was last shown
     waiting = np.setdiff1d(rest, there)
     waiting = waiting[total_hits[waiting] == 0]
-    stale = np.array([r for r in waiting.tolist()
-                      if seq - models.last_seen.get(int(s.number[r]), seq)
-                      >= params.latent_sessions], np.int64)
+    waiting = waiting[~lies_on(ev.segments.center, ev.segments.size, s.position[waiting],
+                               s.size[waiting], s.yaw[waiting], params.margin).any(axis=0)]
+    looked = waiting[box_coverage(ev.surface, s.position[waiting], s.size[waiting],
+                                  s.yaw[waiting]) >= params.latent_coverage]
+    for row in looked.tolist():
+        sightings.seen(int(s.number[row]), s, row, ABSENT)
+    stale = np.array([r for r in looked.tolist()
+                      if models.absent.get(int(s.number[r]), 0) + 1 >= params.latent_sessions],
+                     np.int64)
     present[stale] = False
-    for row in waiting.tolist():
-        if int(s.number[row]) not in models.last_seen:
-            sightings.seen(int(s.number[row]), s, row)  # mapped before the models: count
 
     # labelled objects: a new cluster on one the session saw confirms it, a missing
     # cluster on one it missed confirms that
@@ -449,7 +490,7 @@ def apply_geometry(
     gone_before = np.flatnonzero((s.label == UNKNOWN_LABEL) & ~present & (total_hits > 0))
     reidentified: list[int] = []
     if free.size and gone_before.size and ev.new.views is not None:
-        pairs = match_to_models(models.with_sightings(seq, sightings.all()),
+        pairs = match_to_models(models.with_sightings(sightings.all()),
                                 ev.new.views[free], s.number[gone_before],
                                 params.match_distance)
         for fi, gi in pairs:

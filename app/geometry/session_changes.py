@@ -153,7 +153,7 @@ class SessionChanges:
         if not self.registered:
             return None
         return GeometricEvidence(self.new, self.missing, self.segments, self.moves,
-                                 _MovedPoints(surface.points, self.transform))
+                                 _MovedSurface(surface, self.transform))
 
     def to_bytes(self) -> bytes:
         arrays: dict[str, Any] = {"format": np.int64(_FORMAT), "transform": self.transform,
@@ -209,16 +209,23 @@ class SessionChanges:
 
 
 @dataclass(frozen=True)
-class _MovedPoints:
-    """A session's surface points moved by its correction (what ``apply_geometry`` reads:
-    the points only, not the observed-space grids ``transformed`` would move too)."""
+class _MovedSurface:
+    """A session's reconstruction in the reference frame, as ``apply_geometry`` reads it:
+    the surface points moved by the correction, and the observed space asked at places
+    moved back by its inverse (exact, where moving the grids, as ``transformed`` does,
+    is approximate and costs a pass over every cell)."""
 
-    raw: NDArray[np.float32]
+    reconstruction: Reconstruction
     transform: FloatArray
 
     @property
     def points(self) -> NDArray[np.float32]:
-        return moved_points(self.raw, self.transform)
+        return moved_points(self.reconstruction.points, self.transform)
+
+    def is_observed(self, xyz: NDArray[np.float64]) -> NDArray[np.bool_]:
+        t = np.asarray(self.transform, np.float64)
+        back = (np.asarray(xyz, np.float64).reshape(-1, 3) - t[:3, 3]) @ t[:3, :3]
+        return self.reconstruction.is_observed(back)
 
 
 def _boxes(clusters: list[Cluster], views: FloatArray | None = None,

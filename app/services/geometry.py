@@ -155,7 +155,6 @@ class GeometryRunner:
         self.summaries: dict[str, dict[str, Any]] = {}
         self.models = AppearanceModels()
         self._sightings: dict[str, tuple[Sighting, ...]] = {}
-        self._geo_seq: dict[str, int] = {}
 
     def load(self, order: list[SessionRecord], kept: int = 0) -> None:
         """Read the records of the sessions about to be applied (once per run), and the
@@ -167,13 +166,10 @@ class GeometryRunner:
                 for sid, row in geometry.of_sessions(db, [r.id for r in order]).items()
                 if row.reconstruction_sha256
                 and row.summary.get("voxel_size") == self.settings.voxel_size}
-            # the geometric step's own count of sessions: only reconstructed ones, so that
-            # patrols without depth in between do not age the appearance models and
-            # latent geometry (GeometryParams.latent_sessions)
-            self._geo_seq = {sid: n for n, sid in enumerate(
-                r.id for r in order if r.id in self._rows)}
-            self.models = sightings.models(db, {r.id: self._geo_seq[r.id]
-                                                for r in order[:kept] if r.id in self._geo_seq})
+            # the models are rebuilt from the sightings of the kept sessions this run
+            # has geometry for, in session order
+            self.models = sightings.models(db, {r.id: n for n, r in enumerate(order[:kept])
+                                                if r.id in self._rows})
 
     def _reconstruction(self, session_id: str) -> Reconstruction:
         """A session's reconstruction; the last three used stay in memory."""
@@ -199,14 +195,13 @@ class GeometryRunner:
     def apply(self, order: list[SessionRecord], i: int, before: MapState,
               after: MapState) -> MapState:
         """The map ``after`` the labelled update of ``order[i]`` with its geometric
-        evidence (unchanged without any); the models grow by its sightings, their age
-        counted in reconstructed sessions only."""
+        evidence (unchanged without any); the models grow by its sightings (latent
+        geometry ages only by the ``absent`` ones of sessions that observed its place)."""
         found = self.evidence(order, i)
         if found is None:
             return after
-        geo_seq = self._geo_seq[order[i].id]
-        update = apply_geometry(before, after, found, models=self.models, seq=geo_seq)
-        self.models = self.models.with_sightings(geo_seq, update.sightings)
+        update = apply_geometry(before, after, found, models=self.models)
+        self.models = self.models.with_sightings(update.sightings)
         self._sightings[order[i].id] = update.sightings
         summary = self.summaries.get(order[i].id)
         if summary is not None and len(update.reidentified):

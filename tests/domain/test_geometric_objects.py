@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -13,7 +14,9 @@ from app.domain.geometric_objects import (
     UNKNOWN_LABEL,
     GeometricBoxes,
     GeometricEvidence,
+    GeometryParams,
     apply_geometry,
+    box_coverage,
     is_latent,
     lies_on,
     points_inside,
@@ -23,7 +26,17 @@ from app.domain.map_state import MAX_OBSERVERS, MapState, ObjectState
 
 @dataclass(frozen=True)
 class Surface:
+    """The session's points, and the space it observed: the axis-aligned boxes
+    ``observed`` as (low corner, high corner) (none: it observed nothing)."""
+
     points: np.ndarray
+    observed: tuple[tuple[list[float], list[float]], ...] = ()
+
+    def is_observed(self, xyz: np.ndarray) -> np.ndarray:
+        out = np.zeros(len(xyz), bool)
+        for low, high in self.observed:
+            out |= np.all((xyz >= low) & (xyz <= high), axis=1)
+        return out
 
 
 def boxes(*rows: tuple[list[float], list[float]]) -> GeometricBoxes:
@@ -40,12 +53,14 @@ def cube_points(center: list[float], size: float, n: int = 400) -> np.ndarray:
 
 def evidence(new: GeometricBoxes | None = None, missing: GeometricBoxes | None = None,
              segments: GeometricBoxes | None = None, moves: list[tuple[int, int]] = (),
-             points: np.ndarray | None = None) -> GeometricEvidence:
+             points: np.ndarray | None = None,
+             observed: tuple[tuple[list[float], list[float]], ...] = ()) -> GeometricEvidence:
     return GeometricEvidence(
         new=new or GeometricBoxes.empty(), missing=missing or GeometricBoxes.empty(),
         segments=segments or GeometricBoxes.empty(),
         moves=np.array(moves, np.int64).reshape(-1, 2),
-        surface=Surface(points if points is not None else np.zeros((0, 3), np.float32)))
+        surface=Surface(points if points is not None else np.zeros((0, 3), np.float32),
+                        observed))
 
 
 def one_object(label: str, center: list[float], size: list[float], hits: int = 3,
@@ -203,17 +218,17 @@ def test_a_gone_object_found_elsewhere_sessions_later_is_one_move() -> None:
     models = AppearanceModels()
     empty = MapState.empty()
     put = apply_geometry(empty, empty, evidence(
-        new=viewed(boxes(([1.0, 0.0, 0.15], [0.3, 0.2, 0.3])), VIEW)), models=models, seq=1)
-    models = models.with_sightings(1, put.sightings)
+        new=viewed(boxes(([1.0, 0.0, 0.15], [0.3, 0.2, 0.3])), VIEW)), models=models)
+    models = models.with_sightings(put.sightings)
     assert [s.kind for s in put.sightings] == ["new"] and len(models.views[1]) == 1
     taken = apply_geometry(put.state, put.state, evidence(
         missing=viewed(boxes(([1.0, 0.0, 0.15], [0.3, 0.2, 0.3])), VIEW + 0.05)),
-        models=models, seq=2)
-    models = models.with_sightings(2, taken.sightings)
+        models=models)
+    models = models.with_sightings(taken.sightings)
     assert taken.gone.tolist() == [1] and not taken.state.present[0]
-    away = apply_geometry(taken.state, taken.state, evidence(), models=models, seq=3)
+    away = apply_geometry(taken.state, taken.state, evidence(), models=models)
     far = viewed(boxes(([-1.0, 2.0, 0.15], [0.3, 0.2, 0.3])), VIEW + 0.1)
-    back = apply_geometry(away.state, away.state, evidence(new=far), models=models, seq=4)
+    back = apply_geometry(away.state, away.state, evidence(new=far), models=models)
     assert back.reidentified.tolist() == [1] and back.new_unknown.size == 0
     d = diff(put.state, back.state)
     assert (d.counts["moved"], d.counts["new"], d.counts["missing"]) == (1, 0, 0)
@@ -222,7 +237,7 @@ def test_a_gone_object_found_elsewhere_sessions_later_is_one_move() -> None:
 
     # another shape there is another object: new, and the box stays gone
     other = viewed(boxes(([-1.0, 2.0, 0.15], [0.3, 0.2, 0.3])), VIEW[::-1] * 3)
-    not_it = apply_geometry(away.state, away.state, evidence(new=other), models=models, seq=4)
+    not_it = apply_geometry(away.state, away.state, evidence(new=other), models=models)
     assert not_it.reidentified.size == 0 and not_it.new_unknown.tolist() == [2]
     assert not not_it.state.present[0]
 
@@ -240,21 +255,60 @@ def test_a_new_cluster_on_latent_geometry_replaces_it_so_a_later_move_has_one_ow
     assert moved.moved.tolist() == [2] and moved.new_unknown.size == 0
 
 
-def test_latent_geometry_not_shown_for_a_while_is_retired_silently() -> None:
+def test_latent_geometry_ages_only_in_sessions_that_observed_its_place() -> None:
+    """Latent geometry is retired, silently, at exactly ``latent_sessions`` sessions that
+    observed its box without showing it since it was last shown; sessions that did not
+    look there (another room, the place half hidden) or that showed it (its surface, a
+    segment on it) do not age it."""
     empty = MapState.empty()
-    seg = viewed(boxes(([1.0, 2.0, 0.8], [0.1, 0.1, 0.2])), VIEW)
-    first = apply_geometry(empty, empty, evidence(segments=seg), seq=0)
-    models = AppearanceModels().with_sightings(0, first.sightings)
-    state = first.state
-    there = cube_points([1.0, 2.0, 0.8], 0.08)
-    shown = apply_geometry(state, state, evidence(points=there), models=models, seq=3)
-    assert shown.retired.size == 0 and shown.state.present[0]
-    assert [s.kind for s in shown.sightings] == ["seen"]
-    early = apply_geometry(state, state, evidence(), models=models, seq=4)
-    assert early.retired.size == 0 and early.state.present[0]
-    late = apply_geometry(state, state, evidence(), models=models, seq=5)
-    assert late.retired.tolist() == [1] and not late.state.present[0]
-    assert sum(diff(state, late.state).counts.values()) == 0
+    where = [1.0, 2.0, 0.8]
+    first = apply_geometry(empty, empty, evidence(
+        segments=viewed(boxes((where, [0.1, 0.1, 0.2])), VIEW)))
+    limit = GeometryParams().latent_sessions
+    room = (([0.5, 1.5, 0.0], [1.5, 2.5, 1.5]),)  # the box's place, observed
+    other_room = (([-4.0, -4.0, 0.0], [-1.0, -1.0, 2.5]),)
+    low_third = (([0.5, 1.5, 0.0], [1.5, 2.5, 0.75]),)  # a third of the box: < coverage
+    state, models = first.state, AppearanceModels().with_sightings(first.sightings)
+
+    def session(**kw: Any) -> tuple[str, ...]:
+        """One session applied; the kinds of its sightings."""
+        nonlocal state, models
+        out = apply_geometry(state, state, evidence(**kw), models=models)
+        assert out.retired.size == 0 and out.state.present.tolist() == [True]
+        assert sum(diff(state, out.state).counts.values()) == 0
+        state, models = out.state, models.with_sightings(out.sightings)
+        return tuple(x.kind for x in out.sightings)
+
+    for _ in range(2 * limit):  # patrols that did not observe its place: no sighting
+        assert session(observed=other_room) == ()
+        assert session(observed=low_third) == ()
+    for k in range(1, limit):  # one short of the limit, with unobserved sessions between
+        assert session(observed=room) == ("absent",) and models.absent == {1: k}
+        assert session(observed=other_room) == ()
+    # shown again, by its surface or a segment on it: the count starts anew
+    assert session(observed=room, points=cube_points(where, 0.08)) == ("seen",)
+    assert models.absent == {}
+    for _ in range(limit - 1):
+        assert session(observed=room) == ("absent",)
+    seg = viewed(boxes(([1.01, 2.0, 0.8], [0.1, 0.1, 0.2])), VIEW + 0.5)
+    assert session(observed=room, segments=seg) == ("seen",) and models.absent == {}
+    for _ in range(limit - 1):
+        assert session(observed=room) == ("absent",)
+    # the limit-th session that observed it without showing it retires it
+    last = apply_geometry(state, state, evidence(observed=room), models=models)
+    assert last.retired.tolist() == [1] and last.state.present.tolist() == [False]
+    assert [x.kind for x in last.sightings] == ["absent"]
+    assert sum(diff(state, last.state).counts.values()) == 0
+
+
+def test_box_coverage_is_the_observed_share_of_a_boxs_space() -> None:
+    # observed: y from 0.15 on. A box 0.6 long along x reaches y = 0.15 only turned by
+    # 90 degrees (a third of its places, at +0.2); centred at y = 0.2, two thirds
+    surface = Surface(np.zeros((0, 3), np.float32), (([-1.0, 0.15, -1.0], [1.0, 1.0, 1.0]),))
+    share = box_coverage(surface, np.array([[0, 0, 0], [0, 0, 0], [0, 0.2, 0]], float),
+                         np.array([[0.6, 0.3, 0.3]] * 3), np.array([0.0, np.pi / 2, 0.0]))
+    assert share.tolist() == pytest.approx([0.0, 9 / 27, 18 / 27])
+    assert box_coverage(surface, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)).size == 0
 
 
 def test_a_confirmed_labelled_object_gets_the_clusters_box_in_its_sighting() -> None:

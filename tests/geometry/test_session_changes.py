@@ -9,6 +9,7 @@ import io
 import numpy as np
 import pytest
 
+from app.domain.geometric_objects import box_coverage
 from app.domain.geometry import points_in_boxes
 from app.geometry.clustering import MAX_SAMPLE, point_sample
 from app.geometry.descriptors import DIMENSIONS
@@ -188,6 +189,25 @@ def test_the_step_is_deterministic(sessions: dict[str, Reconstruction]) -> None:
     assert np.array_equal(runs[0].new.center, runs[1].new.center)
     assert runs[0].new.samples is not None and runs[1].new.samples is not None
     assert np.array_equal(runs[0].new.samples[0], runs[1].new.samples[0])
+
+
+def test_the_evidence_tells_the_space_observed_in_the_reference_frame(
+        sessions: dict[str, Reconstruction]) -> None:
+    """The map asks the session's observed space at places of the reference frame (for
+    latent geometry it did not show): a drifted patrol answers for the place it saw, once
+    registered, as the undrifted one does."""
+    moved = transformed(sessions["empty again"], drift(0.04, -0.03, 1.5))
+    out = session_changes(moved, sessions["empty"], params=PARAMS)
+    ev = out.evidence(moved)
+    assert ev is not None
+    on_table = np.array([BOX[0], np.add(BOX[0], [0, 10.0, 0])])  # and behind a wall
+    share = box_coverage(ev.surface, on_table, np.array([BOX[1]] * 2), np.zeros(2))
+    assert share[0] >= 0.9 and share[1] == 0.0, share
+    rng = np.random.default_rng(5)
+    places = rng.uniform([-2.0, -2.0, 0.1], [2.0, 2.0, 2.0], (2000, 3))
+    want = sessions["empty again"].is_observed(places)
+    assert want.mean() > 0.3
+    assert np.mean(ev.surface.is_observed(places) == want) > 0.95
 
 
 def test_a_sample_is_bounded_deterministic_and_spread() -> None:
