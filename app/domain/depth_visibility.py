@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from app.domain.geometry import ray_box_interval, to_box_frame
 from app.domain.observations import Camera, Frames
 from app.domain.visibility import (
     Occluders,
@@ -339,24 +340,10 @@ class _BoxRays:
                         (v - self.cy[rows, None]) / self.fy[rows, None],
                         np.ones_like(u)], axis=-1)  # z = 1: t along the ray is the depth
         direction = np.einsum("kij,kcj->kci", self.rotation[rows], ray)
-        c, s = np.cos(self.yaw[rows])[:, None], np.sin(self.yaw[rows])[:, None]
-        offset = self.eye[rows] - self.center[rows]
-        origin = np.stack([c[:, 0] * offset[:, 0] + s[:, 0] * offset[:, 1],
-                           -s[:, 0] * offset[:, 0] + c[:, 0] * offset[:, 1],
-                           offset[:, 2]], axis=-1)[:, None, :]
-        local = np.stack([c * direction[..., 0] + s * direction[..., 1],
-                          -s * direction[..., 0] + c * direction[..., 1],
-                          direction[..., 2]], axis=-1)
-        half = self.half[rows, None, :]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t1 = (-half - origin) / local
-            t2 = (half - origin) / local
-        parallel = local == 0
-        inside = np.abs(origin) <= half
-        t_near = np.where(parallel, np.where(inside, -np.inf, np.inf),
-                          np.minimum(t1, t2)).max(axis=-1)
-        t_far = np.where(parallel, np.where(inside, np.inf, -np.inf),
-                         np.maximum(t1, t2)).min(axis=-1)
+        yaw = self.yaw[rows]
+        origin = to_box_frame(self.eye[rows] - self.center[rows], yaw)[:, None, :]
+        local = to_box_frame(direction, yaw[:, None])
+        t_near, t_far = ray_box_interval(origin, local, self.half[rows, None, :])
         hit = (t_near <= t_far) & (t_far > 0)
         out: FloatArray = np.where(hit, np.maximum(t_near, 0.0), np.nan)
         return out

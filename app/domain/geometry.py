@@ -97,6 +97,29 @@ def points_in_boxes(
     )
 
 
+def to_box_frame(vectors: FloatArray, yaw: FloatArray) -> FloatArray:
+    """(..., 3) vectors in the frame of boxes turned by ``yaw`` (...,) about z."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    x, y = vectors[..., 0], vectors[..., 1]
+    return np.stack([c * x + s * y, -s * x + c * y, vectors[..., 2]], axis=-1)
+
+
+def ray_box_interval(
+    origin: FloatArray, direction: FloatArray, half: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Slab test in boxes' own frames: the ray parameters (...,) at which rays
+    ``origin + t · direction`` (..., 3) enter and leave the boxes of half extents ``half``
+    (..., 3) centred at 0; t_enter > t_exit where a ray misses its box."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (-half - origin) / direction
+        t2 = (half - origin) / direction
+    parallel = direction == 0.0
+    inside_slab = np.abs(origin) <= half
+    t_low = np.where(parallel, np.where(inside_slab, -np.inf, np.inf), np.minimum(t1, t2))
+    t_high = np.where(parallel, np.where(inside_slab, np.inf, -np.inf), np.maximum(t1, t2))
+    return t_low.max(axis=-1), t_high.min(axis=-1)
+
+
 def segments_hit_boxes(
     starts: FloatArray,
     ends: FloatArray,
@@ -110,25 +133,10 @@ def segments_hit_boxes(
     Row-aligned arrays of shape (N, 3) and (N,). The fraction ``stop_before`` of the
     segment is tested so that a box touching the end point (the target) does not count.
     """
-    c, s = np.cos(yaws), np.sin(yaws)
-
-    def to_local(p: FloatArray) -> FloatArray:
-        d = p - centers
-        return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=1)
-
-    origin = to_local(np.asarray(starts, dtype=np.float64))
-    direction = to_local(np.asarray(ends, dtype=np.float64)) - origin
-    half = 0.5 * np.asarray(sizes, dtype=np.float64)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / direction
-        t1 = (-half - origin) * inv
-        t2 = (half - origin) * inv
-    parallel = direction == 0.0
-    inside_slab = np.abs(origin) <= half
-    t_low = np.where(parallel, np.where(inside_slab, -np.inf, np.inf), np.minimum(t1, t2))
-    t_high = np.where(parallel, np.where(inside_slab, np.inf, -np.inf), np.maximum(t1, t2))
-    t_enter = t_low.max(axis=1)
-    t_exit = t_high.min(axis=1)
+    centers = np.asarray(centers, dtype=np.float64)
+    origin = to_box_frame(np.asarray(starts, dtype=np.float64) - centers, yaws)
+    direction = to_box_frame(np.asarray(ends, dtype=np.float64) - centers, yaws) - origin
+    t_enter, t_exit = ray_box_interval(origin, direction, 0.5 * np.asarray(sizes, np.float64))
     hit: NDArray[np.bool_] = (t_enter <= t_exit) & (t_exit >= 0.0) & (t_enter <= stop_before)
     return hit
 
