@@ -39,7 +39,7 @@ from rich.console import Console
 from rich.table import Table
 
 from app.geometry.reconstruction import DepthFrame, ReconstructionParams, reconstruct
-from app.geometry.registration import register, rotation_angle, transformed
+from app.geometry.registration import rotation_angle, transformed
 from app.geometry.room import CAMERA, Room, default_room, patrol_poses, render_depth
 from app.simulator.depth import kinect_noise
 
@@ -146,9 +146,6 @@ def bench_geometry(frames: int = GOAL_FRAMES, voxel_size: float | None = None,
         _Patrol(room, scene, frames, phase=0.0, seed=1, reported=drift), params)
     reference, reference_seconds = _timed_reconstruct(
         _Patrol(room, scene, frames, phase=np.pi / 3, seed=2), params)
-    start = time.perf_counter()
-    result = register(session, reference)
-    registration_seconds = time.perf_counter() - start
     with _parts_timed(step, COMPARE_PARTS) as parts:
         start = time.perf_counter()
         changes = step.session_changes(session, reference,
@@ -156,8 +153,9 @@ def bench_geometry(frames: int = GOAL_FRAMES, voxel_size: float | None = None,
         compare_seconds = time.perf_counter() - start
     breakdown = {name: parts.get(name, 0.0) for name in COMPARE_PARTS}
     breakdown["other"] = compare_seconds - sum(breakdown.values())
-    residual = result.transform @ drift
-    distance = room.distance(scene, transformed(session, result.transform).points)
+    registration_seconds = breakdown["register"]  # the compare step's own registration
+    residual = changes.transform @ drift
+    distance = room.distance(scene, transformed(session, changes.transform).points)
     processed = seconds + compare_seconds
     return {
         "frames": frames,
@@ -174,8 +172,8 @@ def bench_geometry(frames: int = GOAL_FRAMES, voxel_size: float | None = None,
         "points": len(session),
         "reference_points": len(reference),
         "observed_cells": int(session.observed.size),
-        "registration_ok": result.ok,
-        "registration_fitness": result.fitness,
+        "registration_ok": changes.registered,
+        "registration_fitness": changes.fitness,
         "registration_error_m": float(np.linalg.norm(residual[:3, 3])),
         "registration_error_deg": float(np.degrees(rotation_angle(residual))),
         **_accuracy(distance),
