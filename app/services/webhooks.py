@@ -39,6 +39,8 @@ def check_events(names: list[str] | None) -> list[str] | None:
 
 
 def check_url(url: str, settings: Settings) -> str:
+    """``url`` when the SSRF guard lets it be subscribed (it resolves the host: call it
+    outside any write transaction), else a 422 naming ``body.url``."""
     try:
         Guard.from_settings(settings).check(url)
     except Refused as exc:
@@ -47,11 +49,19 @@ def check_url(url: str, settings: Settings) -> str:
     return url
 
 
-def subscribe(db: Session, site: Site, url: str, names: list[str] | None,
-              settings: Settings) -> tuple[Webhook, str]:
-    """A new subscription and its secret (in clear: the caller shows it once)."""
+def check_subscription(url: str, names: list[str] | None, settings: Settings) -> list[str]:
+    """The events a subscription to ``url`` asks for (all by default), once its event
+    names and then its URL pass (422 naming the field). The URL's host is resolved: call
+    it before the write transaction."""
     chosen = check_events(names)
     check_url(url, settings)
+    return chosen
+
+
+def subscribe(db: Session, site: Site, url: str, chosen: list[str],
+              settings: Settings) -> tuple[Webhook, str]:
+    """A new subscription and its secret (in clear: the caller shows it once); ``url``
+    and ``chosen`` come from ``check_subscription``."""
     secret = new_secret()
     hook = repo.create(db, site.id, url, chosen, SecretBox.from_settings(settings)
                        .encrypt(secret))
@@ -74,16 +84,22 @@ def rotate(db: Session, hook: Webhook, settings: Settings) -> str:
     return secret
 
 
-def enable(db: Session, hook: Webhook, settings: Settings) -> Webhook:
-    """Deliver to a subscription again after it was disabled (its receiver answered 410
-    Gone and has been fixed). Its URL passes the SSRF guard again, since the allow list
-    may have changed; deliveries that failed when it was disabled stay failed (replay
-    them). Enabling an enabled subscription changes nothing."""
+def check_enable_url(url: str, settings: Settings) -> None:
+    """A disabled subscription's URL passes the SSRF guard again before it is enabled,
+    since the allow list may have changed (409 when it does not). It resolves the host:
+    call it outside any write transaction."""
     try:
-        Guard.from_settings(settings).check(hook.url)
+        Guard.from_settings(settings).check(url)
     except Refused as exc:
         raise Problem(409, "webhook-url-refused", "Subscription URL refused",
                       f"the subscription cannot be enabled: {exc}") from None
+
+
+def enable(db: Session, hook: Webhook) -> Webhook:
+    """Deliver to a subscription again after it was disabled (its receiver answered 410
+    Gone and has been fixed); its URL has passed ``check_enable_url``. Deliveries that
+    failed when it was disabled stay failed (replay them). Enabling an enabled
+    subscription changes nothing."""
     hook.enabled, hook.disabled_reason = True, None
     db.flush()
     return hook

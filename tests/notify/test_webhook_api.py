@@ -4,6 +4,8 @@ subscription, its secret shown once, deliveries of real events verified with the
 
 from __future__ import annotations
 
+import socket
+import sqlite3
 import time
 import uuid
 from collections.abc import Iterator
@@ -31,6 +33,45 @@ def app_client(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPath
             notify_poll_seconds=0.05) as client:
         client.headers.update(ADMIN_HEADERS)
         yield client
+
+
+def test_the_ssrf_check_resolves_the_host_outside_the_write_lock(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Subscribing and enabling resolve the URL's host (the SSRF guard) with no write
+    transaction open, so a slow resolver never holds SQLite's write lock: the resolver
+    here takes that lock itself, without waiting, each time it answers."""
+    with migrated_database("sqlite", tmp_path, False) as url, \
+            serve(tmp_path, url, in_process_worker=False) as client:
+        path = url.removeprefix("sqlite:///")
+        lookups: list[tuple[str, bool]] = []
+        real = socket.getaddrinfo
+
+        def resolve(host: str, port: Any, *args: Any, **kwargs: Any) -> list[Any]:
+            if host != "hooks.home.test":  # the service's own addresses, for instance
+                return real(host, port, *args, **kwargs)
+            locked = False
+            probe = sqlite3.connect(path, timeout=0)
+            try:
+                probe.execute("BEGIN IMMEDIATE")
+                probe.rollback()
+            except sqlite3.OperationalError:
+                locked = True
+            finally:
+                probe.close()
+            lookups.append((host, locked))
+            return [(socket.AF_INET, socket.SOCK_STREAM, 6, "", ("192.168.1.20", port))]
+
+        monkeypatch.setattr(socket, "getaddrinfo", resolve)
+        client.headers.update(ADMIN_HEADERS)
+        assert client.put(f"{API}/sites/home", json={"name": "Home"}).status_code == 201
+        r = client.post(f"{API}/sites/home/webhooks",
+                        json={"url": "http://hooks.home.test:8123/objmap"})
+        assert r.status_code == 201, r.text
+        with sqlite3.connect(path) as db:
+            db.execute("UPDATE webhooks SET enabled = 0, disabled_reason = '410 Gone'")
+        r = client.post(f"{API}/sites/home/webhooks/{r.json()['id']}/enable")
+        assert r.status_code == 200 and r.json()["enabled"] is True, r.text
+        assert lookups == [("hooks.home.test", False)] * 2
 
 
 @pytest.fixture

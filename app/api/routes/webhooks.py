@@ -5,7 +5,15 @@ from __future__ import annotations
 from fastapi import APIRouter, Query
 from fastapi import Response as FastAPIResponse
 
-from app.api.deps import PrincipalDep, ReadDB, SettingsDep, SiteSlug, WriteDB, visible_site
+from app.api.deps import (
+    DatabaseDep,
+    PrincipalDep,
+    ReadDB,
+    SettingsDep,
+    SiteSlug,
+    WriteDB,
+    visible_site,
+)
 from app.api.responses import JSON
 from app.api.schemas import PROBLEMS
 from app.api.webhook_schemas import DeliveryOut, WebhookCreated, WebhookIn, WebhookOut
@@ -19,12 +27,19 @@ BASE = "/sites/{site}/webhooks"
 
 @router.post(BASE, status_code=201, response_model=WebhookCreated,
              summary="Subscribe a URL to the site's events; the secret is shown only here")
-def create_webhook(site: SiteSlug, body: WebhookIn, db: WriteDB, who: PrincipalDep,
+def create_webhook(site: SiteSlug, body: WebhookIn, database: DatabaseDep, who: PrincipalDep,
                    settings: SettingsDep) -> JSON:
-    record = visible_site(db, who, site)
-    hook, secret = webhooks.subscribe(db, record, body.url, body.events, settings)
-    return JSON(webhooks.webhook_doc(hook, secret), status_code=201,
-                headers={"Location": f"/api/v1/sites/{site}/webhooks/{hook.id}"})
+    with database.reading() as db:
+        visible_site(db, who, site)
+    # the SSRF check resolves the URL's host: before the write transaction, so a slow
+    # resolver never holds SQLite's write lock
+    chosen = webhooks.check_subscription(body.url, body.events, settings)
+    with database.writing() as db:
+        record = visible_site(db, who, site)
+        hook, secret = webhooks.subscribe(db, record, body.url, chosen, settings)
+        doc = webhooks.webhook_doc(hook, secret)
+    return JSON(doc, status_code=201,
+                headers={"Location": f"/api/v1/sites/{site}/webhooks/{doc['id']}"})
 
 
 @router.get(BASE, response_model=list[WebhookOut],
@@ -62,11 +77,15 @@ def rotate_webhook(site: SiteSlug, webhook_id: str, db: WriteDB, who: PrincipalD
 
 @router.post(BASE + "/{webhook_id}/enable", response_model=WebhookOut,
              summary="Deliver again to a subscription disabled by its receiver (410 Gone)")
-def enable_webhook(site: SiteSlug, webhook_id: str, db: WriteDB, who: PrincipalDep,
+def enable_webhook(site: SiteSlug, webhook_id: str, database: DatabaseDep, who: PrincipalDep,
                    settings: SettingsDep) -> JSON:
-    record = visible_site(db, who, site)
-    hook = webhooks.enable(db, webhooks.find(db, record, webhook_id), settings)
-    return JSON(webhooks.webhook_doc(hook))
+    with database.reading() as db:
+        url = webhooks.find(db, visible_site(db, who, site), webhook_id).url
+    webhooks.check_enable_url(url, settings)  # resolves the host: outside the write lock
+    with database.writing() as db:
+        hook = webhooks.enable(db, webhooks.find(db, visible_site(db, who, site), webhook_id))
+        doc = webhooks.webhook_doc(hook)
+    return JSON(doc)
 
 
 @router.get(BASE + "/{webhook_id}/deliveries", response_model=list[DeliveryOut],
