@@ -38,11 +38,14 @@ class SightParams:
     max_points: int = 48
 
 
-def in_view(points: FloatArray, rec: Reconstruction) -> NDArray[np.bool_]:
-    """(M, F): point m projects into frame f's image within its depth range."""
+def in_view(points: FloatArray, rec: Reconstruction,
+            world2cam: FloatArray | None = None) -> NDArray[np.bool_]:
+    """(M, F): point m projects into frame f's image within its depth range.
+    ``world2cam``: the inverses of ``rec.cameras``, when testing several point sets."""
     if not len(rec.cameras):
         return np.zeros((len(points), 0), bool)
-    world2cam = np.linalg.inv(rec.cameras)  # (F, 4, 4)
+    if world2cam is None:
+        world2cam = np.linalg.inv(rec.cameras)  # (F, 4, 4)
     local = np.einsum("fij,mj->mfi", world2cam[:, :3, :3], points) + world2cam[:, :3, 3]
     z = local[..., 2]
     fx, fy, cx, cy, w, h = (rec.intrinsics[:, k] for k in range(6))
@@ -53,22 +56,33 @@ def in_view(points: FloatArray, rec: Reconstruction) -> NDArray[np.bool_]:
     return np.asarray((z >= lo) & (z <= hi) & (u >= 0) & (u < w) & (v >= 0) & (v < h))
 
 
-def surface_tree(rec: Reconstruction) -> cKDTree:
-    """The k-d tree of ``rec``'s surface, built once for all the clusters tested."""
-    return cKDTree(np.asarray(rec.points, np.float64))
+@dataclass(frozen=True)
+class Sightlines:
+    """What every cluster's test needs of one reconstruction, built once: the k-d tree of
+    its surface and the inverses of its cameras."""
+
+    tree: cKDTree
+    world2cam: FloatArray
+
+    @classmethod
+    def of(cls, rec: Reconstruction) -> Sightlines:
+        world2cam = (np.linalg.inv(rec.cameras) if len(rec.cameras)
+                     else np.zeros((0, 4, 4)))
+        return cls(cKDTree(np.asarray(rec.points, np.float64)), world2cam)
 
 
 def clear_share(points: NDArray[np.floating], rec: Reconstruction,
-                params: SightParams = SightParams(), tree: cKDTree | None = None) -> float:
+                params: SightParams = SightParams(), sight: Sightlines | None = None) -> float:
     """The share of ``points`` (a cluster, in ``rec``'s frame) that some camera of ``rec``
     had in view with a clear line of sight; 0 for an empty cluster or no cameras.
-    ``tree``: ``surface_tree(rec)``, when testing several clusters."""
+    ``sight``: ``Sightlines.of(rec)``, when testing several clusters."""
     pts = np.asarray(points, np.float64).reshape(-1, 3)
     if not len(pts) or not len(rec.cameras):
         return 0.0
     if len(pts) > params.max_points:
         pts = pts[np.linspace(0, len(pts) - 1, params.max_points).astype(int)]
-    view = in_view(pts, rec)
+    sight = sight if sight is not None else Sightlines.of(rec)
+    view = in_view(pts, rec, sight.world2cam)
     cams = np.flatnonzero(view.any(axis=0))
     if cams.size > params.max_cameras:
         cams = cams[np.linspace(0, cams.size - 1, params.max_cameras).astype(int)]
@@ -84,8 +98,7 @@ def clear_share(points: NDArray[np.floating], rec: Reconstruction,
     valid = t[None, :] <= reach[:, None]  # (P, S)
     direction = (target - origin) / np.maximum(length, 1e-9)[:, None]
     samples = origin[:, None, :] + t[None, :, None] * direction[:, None, :]
-    tree = tree if tree is not None else surface_tree(rec)
-    hit, _ = tree.query(samples[valid], k=1, distance_upper_bound=params.clearance)
+    hit, _ = sight.tree.query(samples[valid], k=1, distance_upper_bound=params.clearance)
     blocked = np.zeros(valid.shape, bool)
     blocked[valid] = np.isfinite(hit)
     clear = ~blocked.any(axis=1)

@@ -36,7 +36,7 @@ from app.geometry.clustering import (
     supporting_planes,
 )
 from app.geometry.descriptors import describe_all
-from app.geometry.line_of_sight import SightParams, clear_share, surface_tree
+from app.geometry.line_of_sight import Sightlines, SightParams, clear_share
 from app.geometry.reconstruction import Reconstruction
 from app.geometry.registration import RegistrationParams, moved_points, register, transformed
 from app.geometry.segments import SegmentParams, segments
@@ -292,12 +292,12 @@ def session_changes(
                            planes)
     # a change is one only where the other session could see the place: new geometry
     # in the reference's view, gone geometry in the session's (``line_of_sight``)
-    before_tree = surface_tree(before) if changes.new else None
-    moved_tree = surface_tree(moved) if changes.missing else None
+    before_sight = Sightlines.of(before) if changes.new else None
+    moved_sight = Sightlines.of(moved) if changes.missing else None
     new = [i for i, c in enumerate(changes.new)
-           if clear_share(c.points, before, params.sight, before_tree) >= params.min_clear]
+           if clear_share(c.points, before, params.sight, before_sight) >= params.min_clear]
     gone = [i for i, c in enumerate(changes.missing)
-            if clear_share(c.points, moved, params.sight, moved_tree) >= params.min_clear]
+            if clear_share(c.points, moved, params.sight, moved_sight) >= params.min_clear]
     new_at = {old: k for k, old in enumerate(new)}
     gone_at = {old: k for k, old in enumerate(gone)}
     moves = np.array([(gone_at[i], new_at[j]) for i, j, _ in changes.moves
