@@ -22,12 +22,13 @@ weighted so that it spans a comparable range:
 Points are first reduced to a 5 mm voxel grid, so that density does not change the
 descriptor; normals are estimated (2 cm radius) and oriented away from the view's
 centroid, so that the FPFH angles do not depend on the sensor side. The distance between
-two descriptors is Euclidean.
+two descriptors is Euclidean. The growing per-object models of the service are
+``app.domain.appearance``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -119,28 +120,3 @@ def match(
         for i, j in zip(rows, cols, strict=True)
         if cost[i, j] <= max_distance
     ]
-
-
-@dataclass
-class AppearanceModel:
-    """The views of one object, growing as it is seen from new sides (seed 001 III-B).
-
-    ``distance`` is the nearest-neighbour distance to any stored view, so a view from a
-    side seen before matches even when the other sides look different. ``max_views``
-    bounds the model: past it, the oldest view is dropped.
-    """
-
-    views: list[FloatArray] = field(default_factory=list)
-    max_views: int = 32
-
-    def add(self, view: FloatArray) -> None:
-        """Store one more view's descriptor."""
-        self.views.append(np.asarray(view, dtype=np.float64))
-        del self.views[: max(0, len(self.views) - self.max_views)]
-
-    def distance(self, descriptor: FloatArray) -> float:
-        """The smallest distance from ``descriptor`` to a stored view (inf if none)."""
-        if not self.views:
-            return float("inf")
-        diff = np.stack(self.views) - np.asarray(descriptor, dtype=np.float64)
-        return float(np.sqrt((diff**2).sum(axis=1)).min())

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
+from app.domain.appearance import AppearanceModels, Sighting
 from app.geometry.clustering import Cluster
-from app.geometry.descriptors import DIMENSIONS, AppearanceModel, describe, match
+from app.geometry.descriptors import DIMENSIONS, describe, match
 from app.geometry.open3d_import import open3d
 from tests.conftest import shared_data
 
@@ -63,26 +64,21 @@ def test_match_pairs_each_missing_view_with_its_object(
     assert match([], new, 1.0) == [] and match(missing, [], 1.0) == []
 
 
-def test_appearance_model_grows_with_views() -> None:
-    model = AppearanceModel(max_views=3)
-    assert model.distance(np.zeros(3)) == float("inf")
-    model.add(np.array([0.0, 0.0, 0.0]))
-    assert model.distance(np.array([1.0, 0.0, 0.0])) == 1.0
-    model.add(np.array([1.0, 0.0, 0.0]))
-    assert model.distance(np.array([1.0, 0.0, 0.0])) == 0.0
-    for k in range(3):
-        model.add(np.array([5.0 + k, 0.0, 0.0]))
-    assert len(model.views) == 3
-    assert model.distance(np.array([0.0, 0.0, 0.0])) == 5.0
-
-
 def test_a_new_side_is_recognised_once_seen(
     views: dict[str, list[NDArray[np.float64]]],
 ) -> None:
-    box = AppearanceModel()
-    box.add(views["YcbCrackerBox"][0])
+    """The service's appearance model (app.domain.appearance) of a real YCB box: its back,
+    unlike the front seen so far, matches once that view has been added."""
+    number = np.array([1])
+
+    def seen(*shown: NDArray[np.float64]) -> Sighting:
+        return Sighting(1, "seen", np.zeros(3), np.zeros(3), 0.0, 0, shown)
+
+    box = AppearanceModels().with_sightings([seen(views["YcbCrackerBox"][0])])
     back = describe(ycb_view("YcbCrackerBox", 3.0))
-    before = box.distance(back)
-    box.add(back)
-    assert box.distance(back) == 0.0 < before
-    assert box.distance(views["YcbMustardBottle"][1]) > box.distance(views["YcbCrackerBox"][1])
+    before = float(box.distances(back[None], number)[0, 0])
+    box = box.with_sightings([seen(back)])
+    assert float(box.distances(back[None], number)[0, 0]) == 0.0 < before
+    mustard, cracker = box.distances(
+        np.stack([views["YcbMustardBottle"][1], views["YcbCrackerBox"][1]]), number)[:, 0]
+    assert mustard > cracker
