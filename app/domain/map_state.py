@@ -68,69 +68,45 @@ class MapState:
         return f"MapState({len(self)} objects, {int(self.present.sum())} present)"
 
     @classmethod
+    def rows(cls, n: int, next_number: int, **columns: NDArray[np.generic]) -> MapState:
+        """``n`` rows from ``columns``; a column not given is zeros (no observers: NaN),
+        so a counter the map grows needs no change where rows are made."""
+        values: dict[str, NDArray[np.generic]] = {}
+        for name, (dtype, tail) in _COLUMNS.items():
+            if name in columns:
+                values[name] = columns[name]
+            elif name == "observers":
+                values[name] = np.full((n, *tail), np.nan)
+            else:
+                values[name] = np.zeros((n, *tail), dtype)
+        return cls(next_number=next_number, **values)  # type: ignore[arg-type]
+
+    @classmethod
     def empty(cls) -> MapState:
-        return cls(
-            number=np.zeros(0, np.int64),
-            label=np.zeros(0, dtype="U1"),
-            position=np.zeros((0, 3)),
-            size=np.zeros((0, 3)),
-            yaw=np.zeros(0),
-            probability=np.zeros(0),
-            state=np.zeros(0, np.int8),
-            present=np.zeros(0, bool),
-            observers=np.full((0, MAX_OBSERVERS, 3), np.nan),
-            expected=np.zeros(0, np.int64),
-            hits=np.zeros(0, np.int64),
-            confidence=np.zeros(0),
-            moved=np.zeros(0, bool),
-            total_hits=np.zeros(0, np.int64),
-            departures=np.zeros(0, np.int64),
-            absences=np.zeros(0, np.int64),
-        )
+        return cls.rows(0, 1, label=np.zeros(0, dtype="U1"))
 
     def select(self, mask: BoolArray | IntArray) -> MapState:
         """The rows picked by a boolean mask or an index array."""
-        return replace(
-            self,
-            number=self.number[mask],
-            label=self.label[mask],
-            position=self.position[mask],
-            size=self.size[mask],
-            yaw=self.yaw[mask],
-            probability=self.probability[mask],
-            state=self.state[mask],
-            present=self.present[mask],
-            observers=self.observers[mask],
-            expected=self.expected[mask],
-            hits=self.hits[mask],
-            confidence=self.confidence[mask],
-            moved=self.moved[mask],
-            total_hits=self.total_hits[mask],
-            departures=self.departures[mask],
-            absences=self.absences[mask],
-        )
+        return replace(self, **{name: getattr(self, name)[mask] for name in _COLUMNS})
 
     def concat(self, other: MapState) -> MapState:
         """This map's rows followed by ``other``'s; the larger ``next_number`` is kept."""
-        return MapState(
-            number=np.concatenate([self.number, other.number]),
-            label=np.concatenate([self.label.astype(str), other.label.astype(str)]),
-            position=np.concatenate([self.position, other.position]),
-            size=np.concatenate([self.size, other.size]),
-            yaw=np.concatenate([self.yaw, other.yaw]),
-            probability=np.concatenate([self.probability, other.probability]),
-            state=np.concatenate([self.state, other.state]),
-            present=np.concatenate([self.present, other.present]),
-            observers=np.concatenate([self.observers, other.observers]),
-            expected=np.concatenate([self.expected, other.expected]),
-            hits=np.concatenate([self.hits, other.hits]),
-            confidence=np.concatenate([self.confidence, other.confidence]),
-            moved=np.concatenate([self.moved, other.moved]),
-            total_hits=np.concatenate([self.total_hits, other.total_hits]),
-            departures=np.concatenate([self.departures, other.departures]),
-            absences=np.concatenate([self.absences, other.absences]),
-            next_number=max(self.next_number, other.next_number),
-        )
+        columns = {name: np.concatenate([getattr(self, name), getattr(other, name)])
+                   for name in _COLUMNS if name != "label"}
+        label = np.concatenate([self.label.astype(str), other.label.astype(str)])
+        return MapState(label=label, next_number=max(self.next_number, other.next_number),
+                        **columns)
+
+
+_COLUMNS: dict[str, tuple[type, tuple[int, ...]]] = {
+    "number": (np.int64, ()), "label": (np.str_, ()), "position": (np.float64, (3,)),
+    "size": (np.float64, (3,)), "yaw": (np.float64, ()), "probability": (np.float64, ()),
+    "state": (np.int8, ()), "present": (np.bool_, ()),
+    "observers": (np.float64, (MAX_OBSERVERS, 3)), "expected": (np.int64, ()),
+    "hits": (np.int64, ()), "confidence": (np.float64, ()), "moved": (np.bool_, ()),
+    "total_hits": (np.int64, ()), "departures": (np.int64, ()), "absences": (np.int64, ()),
+}
+"""Every row-aligned column of ``MapState``: its dtype and the shape of one row."""
 
 
 def merge_observers(
