@@ -44,9 +44,8 @@ def in_view(points: FloatArray, rec: Reconstruction,
     ``world2cam``: the inverses of ``rec.cameras``, when testing several point sets."""
     if not len(rec.cameras):
         return np.zeros((len(points), 0), bool)
-    if world2cam is None:
-        world2cam = np.linalg.inv(rec.cameras)  # (F, 4, 4)
-    local = np.einsum("fij,mj->mfi", world2cam[:, :3, :3], points) + world2cam[:, :3, 3]
+    inverse = np.linalg.inv(rec.cameras) if world2cam is None else world2cam  # (F, 4, 4)
+    local = np.einsum("fij,mj->mfi", inverse[:, :3, :3], points) + inverse[:, :3, 3]
     z = local[..., 2]
     fx, fy, cx, cy, w, h = (rec.intrinsics[:, k] for k in range(6))
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -66,8 +65,8 @@ class Sightlines:
 
     @classmethod
     def of(cls, rec: Reconstruction) -> Sightlines:
-        world2cam = (np.linalg.inv(rec.cameras) if len(rec.cameras)
-                     else np.zeros((0, 4, 4)))
+        world2cam = np.asarray(np.linalg.inv(rec.cameras) if len(rec.cameras)
+                               else np.zeros((0, 4, 4)), np.float64)
         return cls(cKDTree(np.asarray(rec.points, np.float64)), world2cam)
 
 
