@@ -87,6 +87,9 @@ class ObjectHistoryEntry(Doc):
 
 class ObjectDetail(ObjectOut):
     history: list[ObjectHistoryEntry]
+    merged_into: str | None = Field(
+        None, description="The object this one turned out to be (a move found a session "
+        "late: it was mapped as new at the new place before its old place was seen empty)")
 
 
 class MovabilityOut(Doc):

@@ -18,7 +18,8 @@ asking "what changed since yesterday?" can act on, and what sim-public's ground 
 counts. A missing object and a new one of another label at the same place are a
 replacement, linked by ``replaces`` / ``replaced_by``. The comparison is a lookup over two
 stored map states: no session is replayed, so its cost does not depend on how far apart
-the sessions are.
+the sessions are. An object that one of the two maps holds as merged into another (a move
+found a session late) is read as that other object in both.
 
 The result is column-wise (``ChangeRows``: one index array per change type into the two
 map states), so the document of a diff with thousands of changes is built from a few
@@ -28,9 +29,9 @@ per-change named tuples only when someone asks for them.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -142,6 +143,7 @@ def diff_rows(
     observed_in_to: NDArray[np.bool_] | None = None,
 ) -> ChangeRows:
     """``diff`` as index arrays (see ``ChangeRows``); same arguments."""
+    before, after = _as_merged(before, after)
     nb, na = len(before), len(after)
     m = min(nb, na)
     bc, ac = _columns(before), _columns(after)
@@ -223,6 +225,57 @@ def diff_rows(
             "unchanged": int(np.count_nonzero(unchanged)),
         },
     )
+
+
+_SHOWN = ("position", "size", "yaw", "present", "state", "probability")
+
+
+def _as_merged(before: MapState, after: MapState) -> tuple[MapState, MapState]:
+    """The two maps as one of them knows the other: a row that one map says was merged
+    into an older object (a move found a session late, ``map_update``) is that object
+    in the other map too, at the row's place, so that neither is reported for it. When
+    ``after`` is the session of the merge, the old object's state there is about its old
+    place (``inactive``: found gone); against a ``before`` that held it at the young
+    row's place, the young row's state is what ``after`` saw there."""
+    young, old, young_after = _aliases(before, after)
+    if young.size:
+        before = _alias(before, young, old)
+        now = after.moved[young_after]
+        if now.any():
+            state = np.array(after.state, copy=True)
+            old_after = np.searchsorted(after.number, after.merged_into[young_after[now]])
+            state[old_after] = after.state[young_after[now]]
+            after = replace(after, state=state)
+    young, old, _ = _aliases(after, before)
+    if young.size:
+        after = _alias(after, young, old)
+    return before, after
+
+
+def _aliases(state: MapState, other: MapState) -> tuple[IntArray, IntArray, IntArray]:
+    """Rows (young, old) of ``state`` that ``other`` says are one object, and the young
+    rows in ``other``: those ``other`` merged and ``state`` holds apart."""
+    merged = np.flatnonzero(other.merged_into)
+    none = np.zeros(0, np.int64)
+    if not merged.size or not len(state):
+        return none, none, none
+    numbers, into = other.number[merged], other.merged_into[merged]
+    last = len(state) - 1
+    at = np.searchsorted(state.number, numbers).clip(0, last)
+    at_into = np.searchsorted(state.number, into).clip(0, last)
+    held = ((state.number[at] == numbers) & (state.number[at_into] == into)
+            & (state.merged_into[at] == 0))
+    return at[held], at_into[held], merged[held]
+
+
+def _alias(state: MapState, young: IntArray, old: IntArray) -> MapState:
+    """``state`` with the old objects at their young rows' places, the young rows gone."""
+    cols: dict[str, Any] = {name: np.array(getattr(state, name), copy=True) for name in _SHOWN}
+    for column in cols.values():
+        column[old] = column[young]
+    cols["present"][young] = False
+    cols["state"][young] = ObjectState.UNKNOWN
+    return replace(state, **cols)
 
 
 def _latent(state: MapState) -> BoolArray:

@@ -58,7 +58,7 @@ from scipy.spatial import cKDTree
 
 from app.domain.appearance import ABSENT, AppearanceModels, Sighting, match_to_models
 from app.domain.geometry import ball_pairs, extents_similar, points_in_boxes
-from app.domain.map_state import MAX_OBSERVERS, MapState, ObjectState
+from app.domain.map_state import MapState, ObjectState
 from app.domain.probability import (
     departure_cap,
     initial_probability,
@@ -274,7 +274,8 @@ def _added(
     """New ``unknown`` objects from the clusters ``rows`` of ``boxes``."""
     n = int(rows.size)
     c = np.full(n, confidence)
-    return MapState(
+    return MapState.rows(
+        n, first + n,
         number=first + np.arange(n, dtype=np.int64),
         label=np.full(n, UNKNOWN_LABEL),
         position=boxes.center[rows],
@@ -283,15 +284,9 @@ def _added(
         probability=initial_probability(c),
         state=np.full(n, state, dtype=np.int8),
         present=np.ones(n, bool),
-        observers=np.full((n, MAX_OBSERVERS, 3), np.nan),
-        expected=np.zeros(n, np.int64),
         hits=np.full(n, hits, np.int64),
         confidence=c,
-        moved=np.zeros(n, bool),
         total_hits=np.full(n, hits, np.int64),
-        departures=np.zeros(n, np.int64),
-        absences=np.zeros(n, np.int64),
-        next_number=first + n,
     )
 
 

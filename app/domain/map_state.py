@@ -40,7 +40,10 @@ class MapState:
     confidence when last seen; ``moved`` (N,) whether this session re-identified it at
     another place; ``total_hits`` (N,) its detections in all sessions; ``departures``
     (N,) how often it was found away from its place; ``absences`` (N,) the sessions in a
-    row that looked at its place without finding it (``inactive``) since it was last seen.
+    row that looked at its place without finding it (``inactive``) since it was last seen;
+    ``since_seen`` and ``age`` (N,) the sessions since it was last seen and since it was
+    mapped; ``merged_into`` (N,) the number of the object it turned out to be (a move
+    found a session late, ``map_update`` step 7), 0 for an object of its own.
     """
 
     number: IntArray
@@ -59,6 +62,9 @@ class MapState:
     total_hits: IntArray
     departures: IntArray
     absences: IntArray
+    since_seen: IntArray
+    age: IntArray
+    merged_into: IntArray
     next_number: int = 1
 
     def __len__(self) -> int:
@@ -105,6 +111,7 @@ _COLUMNS: dict[str, tuple[type, tuple[int, ...]]] = {
     "observers": (np.float64, (MAX_OBSERVERS, 3)), "expected": (np.int64, ()),
     "hits": (np.int64, ()), "confidence": (np.float64, ()), "moved": (np.bool_, ()),
     "total_hits": (np.int64, ()), "departures": (np.int64, ()), "absences": (np.int64, ()),
+    "since_seen": (np.int64, ()), "age": (np.int64, ()), "merged_into": (np.int64, ()),
 }
 """Every row-aligned column of ``MapState``: its dtype and the shape of one row."""
 

@@ -29,16 +29,21 @@
 5. Re-identify moves (seed 001, cases 2 and 3): an unmatched accepted session object and
    an unmatched map object of the same label and similar box extents are one object that
    moved. Candidates are the objects whose place this session observed empty and the
-   objects missed in an earlier session and not found since; after them, an object
+   objects missed in an earlier session and not found since (looked for in vain at most
+   ``max_absences`` times); after them, an object
    whose place was not observed, when it is the one present object of its label. Among
    candidates the box extents decide (a χ² on their log extents), then the distance.
 6. Update probabilities and states (seed 003 eqs. 1, 3-5, with a bound for objects that
    have left their place, ``probability.departure_cap``) and add new objects.
+7. Find moves a session late (``_merge_late_moves``): a patrol that sees an object's new
+   place before its old one maps it as new; when a later session finds the old place
+   empty, the young object and the gone one are merged into the old one, moved.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -227,6 +232,7 @@ def _match_other_label(
     free_m[m_match] = False
     # class-agnostic geometry is no labelled object seen under another name
     free_m[state.label == UNKNOWN_LABEL] = False
+    free_m[state.merged_into != 0] = False
     it = np.flatnonzero(free_t)
     im = np.flatnonzero(free_m)
     if it.size == 0 or im.size == 0:
@@ -353,7 +359,8 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
         np.zeros(0)
     )
     ti, mi = _near_candidates(tracks.center, state.position, reach)
-    same = tracks.label[ti] == state.label[mi]
+    # rows merged into another object (step 7) are that object now: never matched again
+    same = (tracks.label[ti] == state.label[mi]) & (state.merged_into[mi] == 0)
     ti, mi = ti[same], mi[same]
     dist = np.linalg.norm(tracks.center[ti] - state.position[mi], axis=1)
     near_t, near_m = ti[dist <= place_reach[mi]], mi[dist <= place_reach[mi]]
@@ -421,7 +428,7 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
     )
     # class-agnostic objects are expected by geometry, not by the detector
     # (``geometric_objects``): the labelled update leaves them unknown
-    observed &= state.label != UNKNOWN_LABEL
+    observed &= (state.label != UNKNOWN_LABEL) & (state.merged_into == 0)
     # a sighting of its label at its place that claimed nothing (too weak to be an object
     # of its own) is no proof that the object left
     # (the same-label pairs within the place gate, from the one k-d tree query above)
@@ -433,6 +440,68 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
         session, tracks, alignment, accepted, t_match, m_match, t_other, m_other,
         expected, observed & ~sighted, sighted & observed,
     )
+
+
+def _merge_late_moves(
+    before: MapState, after: MapState, gone_now: BoolArray, track_object: IntArray,
+    spread: float, params: MapParams,
+) -> tuple[MapState, IntArray]:
+    """Moves found a session late: an object that this session found gone from its place
+    (``gone_now``) and a young object of its label and size that appeared while the old
+    place went unobserved (mapped after the old one was last seen, never moved, still
+    present) are one object that moved. Seed 001's re-identification (cases 2 and 3), for
+    the order in which a patrol sees the new place before the old one: the old object
+    takes the young one's place, sightings and probability (capped for the departure),
+    and the young row is retired, ``merged_into`` the old one (``diff`` reads a map that
+    still holds it as the old object). The pairs: least χ² of the box extents, then
+    distance, one to one (as in step 5)."""
+    n = len(before)
+    cand_a = np.flatnonzero(gone_now & (before.label != UNKNOWN_LABEL))
+    cand_b = np.flatnonzero(after.present[:n] & (before.departures == 0)
+                            & (before.merged_into == 0) & (before.label != UNKNOWN_LABEL))
+    if not cand_a.size or not cand_b.size:
+        return after, track_object
+
+    def gate_cost(ia: IntArray, ib: IntArray) -> tuple[BoolArray, FloatArray]:
+        a, b = cand_a[ia], cand_b[ib]
+        gate = extents_similar(before.size[a][:, None, :], before.size[b][None, :, :],
+                               params.max_size_ratio)
+        # the young one was mapped after the old one was last seen
+        gate &= before.age[b][None, :] < before.since_seen[a][:, None]
+        chi2 = _size_chi2(before.size[a], before.total_hits[a], before.size[b],
+                          before.total_hits[b], spread)
+        gate &= chi2 <= params.size_chi2_gate
+        dist = np.linalg.norm(before.position[a][:, None] - after.position[b][None], axis=2)
+        return gate, chi2 + params.move_distance_cost * dist
+
+    r, c = assign_by_label(before.label[cand_a], before.label[cand_b], gate_cost)
+    if not r.size:
+        return after, track_object
+    old, young = cand_a[r], cand_b[c]
+    taken = ("position", "size", "yaw", "observers", "confidence", "hits", "state",
+             "expected", "since_seen")  # the state is set below
+    changed = (*taken, "present", "moved", "departures", "absences", "total_hits",
+               "probability", "merged_into")
+    cols: dict[str, Any] = {name: np.array(getattr(after, name), copy=True)
+                            for name in changed}
+    for name in taken:
+        cols[name][old] = cols[name][young]
+    cols["present"][old], cols["moved"][old], cols["absences"][old] = True, True, 0
+    # this session found it gone from its old place, and saw it at the new one or not
+    cols["state"][old] = np.where(cols["state"][young] == ObjectState.ACTIVE,
+                                  ObjectState.ACTIVE, ObjectState.INACTIVE)
+    cols["departures"][old] += 1
+    cols["total_hits"][old] += cols["total_hits"][young]
+    cols["probability"][old] = np.minimum(cols["probability"][young],
+                                          departure_cap(cols["departures"][old]))
+    # the young row keeps what this session saw of it; ``moved`` marks the session of the
+    # merge (``diff`` reads it)
+    cols["present"][young], cols["moved"][young], cols["hits"][young] = False, True, 0
+    cols["merged_into"][young] = after.number[old]
+    # this session's detections of the young one are the old one's
+    lookup = np.arange(int(after.next_number) + 1, dtype=np.int64)
+    lookup[after.number[young]] = after.number[old]
+    return replace(after, **cols), lookup[track_object]
 
 
 def observed_places(
@@ -475,7 +544,8 @@ def apply_session(
     # gone from its place: seen missing now, or missed before and not looked for in vain
     # more than ``max_absences`` times since
     gone = map_free & ((state.present & in_view)
-                       | (~state.present & (state.absences <= params.max_absences)))
+                       | (~state.present & (state.absences <= params.max_absences)
+                          & (state.merged_into == 0)))
     labels_present, label_counts = np.unique(state.label[state.present], return_counts=True)
     single = np.isin(state.label, labels_present[label_counts == 1])
     unseen_single = map_free & state.present & ~in_view & single
@@ -527,6 +597,8 @@ def apply_session(
     obj_state[m_seen] = ObjectState.ACTIVE
     present[m_seen] = True
     absences[m_seen] = 0
+    since_seen = state.since_seen + 1
+    since_seen[m_seen] = 0
     position = state.position.copy()
     size = state.size.copy()
     yaw = state.yaw.copy()
@@ -582,9 +654,13 @@ def apply_session(
         total_hits=total_hits,
         departures=departures,
         absences=absences,
+        since_seen=since_seen,
+        age=state.age + 1,
+        merged_into=state.merged_into,
         next_number=state.next_number,
     )
-    added = MapState(
+    added = MapState.rows(
+        t_new.size, state.next_number + int(t_new.size),
         number=numbers_new,
         label=tracks.label[t_new].astype(str),
         position=tracks.center[t_new],
@@ -593,17 +669,14 @@ def apply_session(
         probability=initial_probability(tracks.confidence[t_new]),
         state=np.full(t_new.size, ObjectState.ACTIVE, dtype=np.int8),
         present=np.ones(t_new.size, bool),
-        observers=np.full((t_new.size, MAX_OBSERVERS, 3), np.nan),
-        expected=np.zeros(t_new.size, np.int64),
         hits=tracks.hits[t_new],
         confidence=tracks.confidence[t_new],
-        moved=np.zeros(t_new.size, bool),
         total_hits=tracks.hits[t_new].astype(np.int64),
-        departures=np.zeros(t_new.size, np.int64),
-        absences=np.zeros(t_new.size, np.int64),
-        next_number=state.next_number + int(t_new.size),
     )
     new_state = updated.concat(added)
+    # 7. moves found late: the gone objects and the young objects of their kind
+    new_state, track_object = _merge_late_moves(state, new_state, inactive & state.present,
+                                                track_object, spread, params)
 
     detection_object = np.zeros(len(det), np.int64)
     detection_object[has_track] = track_object[tracks.detection_track[has_track]]

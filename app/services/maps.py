@@ -29,8 +29,9 @@ def _objects_after(db: Session, latest: str | None, present: bool | None,
     state = results.snapshot(db, latest) if latest else None
     if state is None:
         return []
-    # latent geometry is not an object yet (app.domain.geometric_objects)
-    mask = ~is_latent(state)
+    # latent geometry is not an object yet (app.domain.geometric_objects), and an object
+    # merged into another (a move found late, app.domain.map_update) is that one now
+    mask = ~is_latent(state) & (state.merged_into == 0)
     if present is not None:
         mask &= state.present == present
     if label is not None:
@@ -76,6 +77,8 @@ def object_detail(db: Session, site_id: str, object_id: str) -> dict[str, Any] |
     if row >= len(state) or state.number[row] != number:
         return None
     doc = objects_doc(state.select(np.array([row])))[0]
+    if state.merged_into[row]:
+        doc["merged_into"] = str(int(state.merged_into[row]))
     by_session = dict(results.object_history(db, site_id, number))
     seen_by_geometry = {g.session_id: g for g in sightings.of_object(db, site_id, number)}
     history: list[dict[str, Any]] = []

@@ -364,6 +364,54 @@ def test_reappearing_object_is_new_again(server: TestClient, site: str) -> None:
     assert diff(s2, s3) == {("new", "laptop")}
 
 
+def test_a_move_found_a_session_late_is_one_object(server: TestClient, site: str) -> None:
+    """Two books; one is moved to another room, which the next patrol sees (a new book)
+    while it does not look at the first room; the patrol after sees the book's old place
+    empty. The two rows are one book that moved: the young one is merged into the old one,
+    gone from the object list, and the diffs say so."""
+    start = NOW - timedelta(days=3)
+    other_book, away = [2.3, 0.6, 0.8], [22.2, 20.2, 0.8]
+    room = [("cup", CUP), ("book", BOOK), ("book", other_book)]
+    s1 = upload(server, manifest(objects=room, start=start, name="1"), site)
+    s2 = upload(server, manifest(objects=[("chair", CHAIR), ("book", away)],
+                                 camera_at=[20.0, 20.0, 1.1], start=start + timedelta(days=1),
+                                 name="2"), site)
+    s3 = upload(server, manifest(objects=[("cup", CUP), ("book", other_book)],
+                                 start=start + timedelta(days=2), name="3"), site)
+    s4 = upload(server, manifest(objects=[("chair", CHAIR), ("book", away)],
+                                 camera_at=[20.0, 20.0, 1.1], start=start + timedelta(days=3),
+                                 name="4"), site)
+
+    def diff(a: dict[str, Any], b: dict[str, Any]) -> set[tuple[str, str]]:
+        d = server.get(f"{site}/diff", params={"from": a["id"], "to": b["id"]},
+                       headers=H).json()
+        return {(c["type"], c["label"]) for c in d["changes"]}
+
+    assert ("new", "book") in diff(s1, s2)
+    # s3 saw the old place empty, not the new one: missing, as the contract says
+    assert diff(s1, s3) == {("missing", "book")}
+    assert diff(s1, s4) == {("moved", "book"), ("unobserved", "book"), ("unobserved", "cup"),
+                            ("new", "chair")}  # the other book and the cup: first room
+    # between sessions that both knew the book at its new place, nothing of it changed
+    # (it is only ``unobserved`` when the ``to`` session looked at the other room)
+    for a, b in [(s2, s3), (s3, s2), (s2, s4), (s4, s2), (s3, s4)]:
+        book = {kind for kind, label in diff(a, b) if label == "book"}
+        assert book <= {"unobserved"}, (a["name"], b["name"], book)
+    assert diff(s2, s4) == {("unobserved", "book"), ("unobserved", "cup")}  # first room
+    books = [o for o in server.get(f"{site}/objects", headers=H).json()
+             if o["label"] == "book"]
+    assert len(books) == 2
+    moved = next(o for o in books if o["position"][0] > 20)
+    mapped = [o["id"] for o in server.get(f"{site}/objects", headers=H).json()]
+    young = next(str(n) for n in range(1, 20) if str(n) not in mapped
+                 and server.get(f"{site}/objects/{n}", headers=H).status_code == 200
+                 and server.get(f"{site}/objects/{n}", headers=H).json()["label"] == "book")
+    detail = server.get(f"{site}/objects/{young}", headers=H).json()
+    assert detail["merged_into"] == moved["id"] and detail["present"] is False
+    assert server.get(f"{site}/objects/{moved['id']}", headers=H).json().get(
+        "merged_into") is None
+
+
 # ---------------------------------------------------------------- changes?since=
 
 

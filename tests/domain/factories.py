@@ -82,24 +82,18 @@ def map_state(
         for k, cam in enumerate(cams):
             obs[i, k] = cam
     number = np.asarray(numbers if numbers is not None else range(1, n + 1), dtype=np.int64)
-    return MapState(
+    return MapState.rows(
+        n, int(number.max()) + 1 if n else 1,
         number=number,
         label=np.asarray(labels, dtype=str) if n else np.zeros(0, "U1"),
         position=np.asarray(positions, dtype=np.float64).reshape(n, 3),
         size=np.asarray(sizes if sizes is not None else [(0.1, 0.1, 0.1)] * n).reshape(n, 3),
-        yaw=np.zeros(n),
         probability=np.asarray(probability if probability is not None else [0.5] * n),
         state=np.asarray(state if state is not None else [ObjectState.ACTIVE] * n, np.int8),
         present=np.asarray(present if present is not None else [True] * n, dtype=bool),
         observers=obs,
-        expected=np.zeros(n, np.int64),
-        hits=np.zeros(n, np.int64),
         confidence=np.full(n, 0.8),
-        moved=np.zeros(n, bool),
         total_hits=np.full(n, 10, np.int64),
-        departures=np.zeros(n, np.int64),
-        absences=np.zeros(n, np.int64),
-        next_number=int(number.max()) + 1 if n else 1,
     )
 
 

@@ -21,7 +21,7 @@ from app.domain.geometric_objects import (
     lies_on,
     points_inside,
 )
-from app.domain.map_state import MAX_OBSERVERS, MapState, ObjectState
+from app.domain.map_state import MapState, ObjectState
 
 
 @dataclass(frozen=True)
@@ -65,14 +65,11 @@ def evidence(new: GeometricBoxes | None = None, missing: GeometricBoxes | None =
 
 def one_object(label: str, center: list[float], size: list[float], hits: int = 3,
                state: ObjectState = ObjectState.ACTIVE, probability: float = 0.6) -> MapState:
-    return MapState(
-        number=np.array([1]), label=np.array([label]), position=np.array([center], float),
-        size=np.array([size], float), yaw=np.zeros(1), probability=np.array([probability]),
-        state=np.array([state], np.int8), present=np.array([True]),
-        observers=np.full((1, MAX_OBSERVERS, 3), np.nan), expected=np.zeros(1, np.int64),
-        hits=np.array([hits]), confidence=np.array([0.9]), moved=np.zeros(1, bool),
-        total_hits=np.array([hits]), departures=np.zeros(1, np.int64),
-        absences=np.zeros(1, np.int64), next_number=2)
+    return MapState.rows(
+        1, 2, number=np.array([1]), label=np.array([label]), position=np.array([center], float),
+        size=np.array([size], float), probability=np.array([probability]),
+        state=np.array([state], np.int8), present=np.array([True]), hits=np.array([hits]),
+        confidence=np.array([0.9]), total_hits=np.array([hits]))
 
 
 def test_a_new_cluster_on_nothing_is_a_new_unknown_object() -> None:

@@ -125,3 +125,33 @@ def test_a_gone_object_is_re_identified_after_one_vain_look_but_not_after_two() 
     assert [(c.type, c.label) for c in diff(twice[2], twice[3]).changes] == [("new", "book")]
     assert {(c.type, c.label) for c in diff(twice[0], twice[3]).changes} == {
         ("new", "book"), ("missing", "book")}
+
+
+def test_a_move_seen_at_its_new_place_first_is_found_when_the_old_place_is_seen_empty() -> None:
+    """The patrol after the move sees only the book's new place: a new book (there are two
+    books, so the one unseen is not the one that moved for sure). The next patrol sees its
+    old place empty: the two are one book that moved (merged into the old one)."""
+    left = loop_poses([(0.8, 0.6), (2.5, 0.6), (2.5, 3.4), (0.8, 3.4)],
+                      look_at_point=(1.2, 2.0, 0.5))
+    home = [*WORLD, ("book", (6.0, 3.2, 0.5), (0.15, 0.21, 0.03))]
+    moved = [("book", (1.6, 1.2, 0.5), o[2]) if o[1] == (6.8, 2.0, 0.5) else o for o in home]
+    first = apply_session(MapState.empty(), patrol(home, loop_poses(ROOM)), MapParams()).state
+    second = apply_session(first, patrol(moved, left), MapParams()).state
+    third = apply_session(second, patrol(moved, loop_poses(ROOM)), MapParams()).state
+
+    old = int(np.flatnonzero((first.label == "book") & (first.position[:, 0] > 6.5))[0])
+    books = np.flatnonzero(second.label == "book")
+    assert books.size == 3 and second.present[books].all()  # mapped as new, old unseen
+    young_row = int(books[-1])
+    assert third.merged_into[young_row] == first.number[old]
+    assert not third.present[young_row] and third.present[old] and third.moved[old]
+    np.testing.assert_allclose(third.position[old], (1.6, 1.2, 0.5), atol=0.05)
+    assert third.departures[old] == 1 and third.probability[old] <= 0.5
+
+    def kinds(a: MapState, b: MapState) -> set[tuple[str, str]]:
+        return {(c.type, c.label) for c in diff(a, b).changes}
+
+    assert kinds(first, third) == {("moved", "book")}
+    assert kinds(second, third) == set()  # the book was at its new place in both
+    assert kinds(third, second) == set()
+    assert ("new", "book") in kinds(first, second)  # what that patrol could tell
