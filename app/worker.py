@@ -10,7 +10,6 @@ starts from the first session that is not stored.
 
 from __future__ import annotations
 
-import ctypes
 import fcntl
 import logging
 import os
@@ -29,6 +28,7 @@ from app.db.database import Database
 from app.db.ids import new_id
 from app.domain.lifting import LiftParams
 from app.domain.map_update import MapParams
+from app.memory import release_memory, tune_allocator
 from app.notify.events import EventSettings
 from app.perception.detector import Detector, shared_detector
 from app.services import geometry, perceive
@@ -90,25 +90,6 @@ def job_result(perceived: dict[str, dict[str, Any]], shaped: dict[str, dict[str,
     return result
 
 
-def release_memory() -> None:
-    """Return the heap's free pages to the OS (glibc's ``malloc_trim``; nothing elsewhere).
-
-    The steps of a big RGB-D session free hundreds of MB of numpy and open3d buffers, and
-    glibc keeps much of it mapped: trimmed between the steps and after a job, the next
-    step starts from the live data, and an idle server does not hold a past session's
-    peak (issue 3 item 8). Costs a few milliseconds.
-    """
-    trim = getattr(_LIBC, "malloc_trim", None)
-    if trim is not None:
-        trim(0)
-
-
-try:
-    _LIBC: ctypes.CDLL | None = ctypes.CDLL(None)
-except OSError:  # no C library to ask
-    _LIBC = None
-
-
 def worker_name() -> str:
     return f"{socket.gethostname()}:{os.getpid()}:{new_id()[:6]}"
 
@@ -118,6 +99,7 @@ class Worker:
 
     def __init__(self, database: Database, settings: Settings,
                  params: MapParams | None = None) -> None:
+        tune_allocator()  # big buffers from mappings, returned when freed (app.memory)
         self.database = database
         self.settings = settings
         self.params = params or MapParams()

@@ -17,6 +17,7 @@ from app.api.body_limit import BodyLimit
 from app.api.deps import reject_nul
 from app.api.routes import alarms, diffs, health, objects, sessions, sites, webhooks
 from app.db.database import Database
+from app.memory import tune_allocator
 from app.runtime import build_dispatcher, start_dispatcher
 from app.settings import Settings
 from app.worker import Worker
@@ -39,6 +40,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         settings.upload_dir.mkdir(parents=True, exist_ok=True)
         settings.bundle_dir.mkdir(parents=True, exist_ok=True)
+        tune_allocator()  # uploads' and jobs' big buffers returned when freed (app.memory)
         # objects built at start-up live as long as the process: keep them out of the
         # collector's scans, which otherwise set the tail latency of large responses
         gc.freeze()

@@ -1,0 +1,56 @@
+"""The process's heap under big numpy and open3d buffers (issue 3 item 8: bounded memory).
+
+glibc serves an allocation of at least its mmap threshold from a fresh mapping, returned
+to the system when freed, and smaller ones from its heap, which keeps what it frees. The
+threshold starts at 128 KiB and rises, up to 32 MiB, each time a mapped block is freed;
+after the first freed depth frame, the frame-sized arrays of the next steps are carved
+from the heap and stay there. ``tune_allocator`` pins the threshold (and caps the number
+of per-thread heaps) so that big buffers keep coming from mappings, and
+``release_memory`` trims the heap between the steps of a job. On a 2 GB RGB-D bundle
+the processing peak went from 300.7 to 280.3 MB with the threshold pinned at 256 KiB
+(``python -m app.bench_memory --size-mb 2048``, README "Benchmarks"). Elsewhere than
+glibc both do nothing; a ``MALLOC_MMAP_THRESHOLD_`` or ``MALLOC_ARENA_MAX`` in the
+environment is the operator's choice and is left alone.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+
+MMAP_THRESHOLD = 256 * 1024
+"""Bytes: allocations this large or larger get their own mapping."""
+ARENAS = 2
+"""Per-thread heaps at most (the worker, the API's thread pool)."""
+_M_MMAP_THRESHOLD = -3  # mallopt parameters, glibc's malloc.h
+_M_ARENA_MAX = -8
+
+try:
+    _LIBC: ctypes.CDLL | None = ctypes.CDLL(None)
+except OSError:  # no C library to ask
+    _LIBC = None
+
+
+def tune_allocator() -> None:
+    """Pin glibc's mmap threshold at ``MMAP_THRESHOLD`` and its heaps at ``ARENAS``
+    (once per process is enough; calling again changes nothing)."""
+    mallopt = getattr(_LIBC, "mallopt", None)
+    if mallopt is None:
+        return
+    if "MALLOC_MMAP_THRESHOLD_" not in os.environ:
+        mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD)
+    if "MALLOC_ARENA_MAX" not in os.environ:
+        mallopt(_M_ARENA_MAX, ARENAS)
+
+
+def release_memory() -> None:
+    """Return the heap's free pages to the OS (glibc's ``malloc_trim``; nothing elsewhere).
+
+    The steps of a big RGB-D session free hundreds of MB of numpy and open3d buffers, and
+    glibc keeps much of it mapped: trimmed between the steps and after a job, the next
+    step starts from the live data, and an idle server does not hold a past session's
+    peak. Costs a few milliseconds.
+    """
+    trim = getattr(_LIBC, "malloc_trim", None)
+    if trim is not None:
+        trim(0)
