@@ -12,7 +12,8 @@ Here, per scene, a reference session and a later session are reconstructed
 (``reconstruction``), the later one registered to the reference (``registration``), and:
 
 - ``pipeline``: the project's ``candidates.find_changes`` (global differencing restricted
-  to the observed space, protrusions, small/planar filters, local verification);
+  to the observed space, protrusions, small/planar filters, local verification), then
+  the worker's line-of-sight test (``line_of_sight``);
 - ``baseline``: plain global differencing of the same two registered clouds both ways
   (seed 004 eq. 1), the differing points clustered and small or planar clusters dropped,
   with no observed-space test and no verification: seed 004's Meta-room baseline.
@@ -57,6 +58,7 @@ from app.geometry.insertion import (
     support_height,
     upright_pose,
 )
+from app.geometry.line_of_sight import Sightlines, clear_share
 from app.geometry.open3d_import import open3d
 from app.geometry.reconstruction import (
     DepthFrame,
@@ -67,7 +69,7 @@ from app.geometry.reconstruction import (
 from app.geometry.registration import register, transformed
 from app.geometry.room import CAMERA as ROOM_CAMERA
 from app.geometry.room import Room, patrol_poses
-from app.geometry.session_changes import SeenThrough, scaled_changes
+from app.geometry.session_changes import SeenThrough, StepParams, scaled_changes
 from app.simulator.depth import kinect_noise
 
 FloatArray = NDArray[np.float64]
@@ -351,9 +353,19 @@ def _ycb(shared: Path, name: str) -> Path:
 def run_pipeline(reference: Reconstruction, session: Reconstruction, params: ChangeParams
                  ) -> Detections:
     """The project's step as the service runs it: ``find_changes`` of the registered
-    session against the reference where the other saw through (``SeenThrough``)."""
+    session against the reference where the other saw through (``SeenThrough``), then
+    the line-of-sight test of ``session_changes``: a new cluster counts where the
+    reference could see its place, a missing one where the session could."""
     changes = find_changes(SeenThrough(session), SeenThrough(reference), params)
-    return Detections([c.points for c in changes.new], [c.points for c in changes.missing])
+    step = StepParams()
+    seen_from = {"new": Sightlines.of(reference), "missing": Sightlines.of(session)}
+    recs = {"new": reference, "missing": session}
+
+    def clear(kind: str, points: FloatArray) -> bool:
+        return clear_share(points, recs[kind], step.sight, seen_from[kind]) >= step.min_clear
+
+    return Detections([c.points for c in changes.new if clear("new", c.points)],
+                      [c.points for c in changes.missing if clear("missing", c.points)])
 
 
 def _clusters(points: FloatArray, mask: NDArray[np.bool_], params: ChangeParams
