@@ -7,8 +7,9 @@ after the first freed depth frame, the frame-sized arrays of the next steps are 
 from the heap and stay there. ``tune_allocator`` pins the threshold (and caps the number
 of per-thread heaps) so that big buffers keep coming from mappings, and
 ``release_memory`` trims the heap between the steps of a job. On a 2 GB RGB-D bundle
-the processing peak went from 300.7 to 280.3 MB with the threshold pinned at 256 KiB
-(``python -m app.bench_memory --size-mb 2048``, README "Benchmarks"). Elsewhere than
+the server's peak went from 300.7 to 281.0 MB with the threshold pinned at 256 KiB (an
+RSS trace of ``app.bench_memory``'s bundle; the README's "Benchmarks" has the bench's own
+figures). Elsewhere than
 glibc both do nothing; a ``MALLOC_MMAP_THRESHOLD_`` or ``MALLOC_ARENA_MAX`` in the
 environment is the operator's choice and is left alone.
 """
