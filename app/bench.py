@@ -1440,6 +1440,9 @@ def run_benchmarks(console: Console, quick: bool = False,
     """
     import logging
 
+    from app.memory import tune_allocator
+
+    tune_allocator()  # the allocator as the service runs it (app.memory)
     sizes = sizes or (QUICK if quick else FULL)
     began = time.perf_counter()
     info = machine()
