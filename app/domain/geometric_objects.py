@@ -186,6 +186,12 @@ def is_latent(state: MapState) -> BoolArray:
     return np.asarray((state.label == UNKNOWN_LABEL) & (state.total_hits == 0), dtype=bool)
 
 
+def is_listed(state: MapState) -> BoolArray:
+    """Rows that are objects of the map's list and its movability: not latent geometry,
+    and not merged into another object (``map_update`` step 7)."""
+    return np.asarray(~is_latent(state) & (state.merged_into == 0), dtype=bool)
+
+
 def lies_on(
     center: FloatArray, size: FloatArray, obj_center: FloatArray, obj_size: FloatArray,
     obj_yaw: FloatArray, margin: float,

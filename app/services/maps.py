@@ -13,7 +13,7 @@ from sqlalchemy.orm import Session
 
 from app.db import results, sessions, sightings
 from app.db.models import DetectionRecord, FrameRecord
-from app.domain.geometric_objects import is_latent
+from app.domain.geometric_objects import is_listed
 from app.errors import not_found
 from app.services.documents import objects_doc, parse_object_id, session_ref
 
@@ -31,7 +31,7 @@ def _objects_after(db: Session, latest: str | None, present: bool | None,
         return []
     # latent geometry is not an object yet (app.domain.geometric_objects), and an object
     # merged into another (a move found late, app.domain.map_update) is that one now
-    mask = ~is_latent(state) & (state.merged_into == 0)
+    mask = is_listed(state)
     if present is not None:
         mask &= state.present == present
     if label is not None:

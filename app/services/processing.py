@@ -24,7 +24,7 @@ from app.db.database import Database
 from app.db.models import SessionRecord
 from app.domain.appearance import Sighting
 from app.domain.diff import diff
-from app.domain.geometric_objects import is_latent
+from app.domain.geometric_objects import is_listed
 from app.domain.map_state import MapState
 from app.domain.map_update import MapParams, apply_session
 from app.domain.movability import ClassMovability, movability
@@ -185,8 +185,9 @@ def _with_geometry(geometry: GeometryRunner | None, order: list[SessionRecord], 
 
 
 def _movability(state: MapState) -> list[ClassMovability]:
-    """Seed 003 eq. 6 over the map's objects (latent geometry is not an object yet)."""
-    real = ~is_latent(state)
+    """Seed 003 eq. 6 over the map's objects (latent geometry is not an object yet, and an
+    object merged into another is that one)."""
+    real = is_listed(state)
     return movability(state.label[real], state.probability[real])
 
 

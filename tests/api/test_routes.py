@@ -410,6 +410,8 @@ def test_a_move_found_a_session_late_is_one_object(server: TestClient, site: str
     assert detail["merged_into"] == moved["id"] and detail["present"] is False
     assert server.get(f"{site}/objects/{moved['id']}", headers=H).json().get(
         "merged_into") is None
+    movability = server.get(f"{site}/movability", headers=H).json()
+    assert next(m for m in movability if m["label"] == "book")["objects"] == 2
 
 
 # ---------------------------------------------------------------- changes?since=
