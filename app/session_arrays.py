@@ -83,7 +83,7 @@ class SessionArrays:
             cameras=self.cameras,
             frames=Frames(self.frame_t[kept], self.frame_camera[kept], camera2map),
             detections=detections,
-            depth=None if depth is None else DepthGrids(depth.depth[kept], depth.cell),
+            depth=None if depth is None else _kept_grids(depth, kept),
         )
 
 
@@ -153,3 +153,11 @@ def from_manifest(manifest: SessionManifest) -> SessionArrays:
         det_size=np.array(size, dtype=np.float64).reshape(-1, 3),
         det_yaw=np.array(yaw, dtype=np.float64),
     )
+
+
+def _kept_grids(depth: DepthGrids, kept: IntArray) -> DepthGrids:
+    """The grids of the frames ``kept``: the same array when every frame is kept (no copy
+    of a large session's grids)."""
+    if kept.size == len(depth) and np.array_equal(kept, np.arange(len(depth))):
+        return depth
+    return DepthGrids(depth.depth[kept], depth.cell)
