@@ -95,6 +95,18 @@ def sessions_with_versions(
     return {record.id: (record, stamp) for record, stamp in rows}
 
 
+def resumable_snapshot(db: Session, session_id: str) -> MapState | None:
+    """The full map after the session (observer sets included) for a replay to resume
+    from; None when there is none or it was written by an older ``snapshots.VERSION``."""
+    row = db.execute(
+        select(SessionResult.snapshot, SessionResult.observers)
+        .where(SessionResult.session_id == session_id)
+    ).first()
+    if row is None or not snapshots.is_current(row[0]):
+        return None
+    return snapshots.load(row[0], row[1])
+
+
 def snapshot(db: Session, session_id: str, with_observers: bool = False) -> MapState | None:
     """The map after the session. The light form (no observer sets) is cached per process,
     keyed by the result's version, so repeated diffs and listings skip the blob."""

@@ -20,7 +20,10 @@ from app.domain.map_state import MapState
 _SKIP = ("next_number", "observers", "label")
 _LIGHT_FIELDS = tuple(f.name for f in fields(MapState) if f.name not in _SKIP)
 _HEADER = struct.Struct("<I")
-VERSION = 2
+VERSION = 3
+"""Bumped when the update's state gains columns whose values no default can stand for
+(3: the counters of ``absences``, ``since_seen``, ``age`` and ``merged_into``): a replay
+never resumes from an older snapshot (``is_current``), it starts from the first session."""
 
 
 def _dtype(state: MapState) -> np.dtype:
@@ -80,3 +83,9 @@ def dump_array(values: np.ndarray) -> bytes:
 
 def load_array(blob: bytes) -> np.ndarray:
     return np.load(io.BytesIO(blob), allow_pickle=False)
+
+
+def is_current(light: bytes) -> bool:
+    """Whether a light blob was written by this ``VERSION`` (a replay may resume from it)."""
+    (size,) = _HEADER.unpack_from(light)
+    return int(json.loads(light[_HEADER.size:_HEADER.size + size]).get("version", 0)) == VERSION

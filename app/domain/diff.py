@@ -233,23 +233,38 @@ _SHOWN = ("position", "size", "yaw", "present", "state", "probability")
 def _as_merged(before: MapState, after: MapState) -> tuple[MapState, MapState]:
     """The two maps as one of them knows the other: a row that one map says was merged
     into an older object (a move found a session late, ``map_update``) is that object
-    in the other map too, at the row's place, so that neither is reported for it. When
-    ``after`` is the session of the merge, the old object's state there is about its old
-    place (``inactive``: found gone); against a ``before`` that held it at the young
-    row's place, the young row's state is what ``after`` saw there."""
-    young, old, young_after = _aliases(before, after)
+    in the other map too, at the row's place, so that neither is reported for it. In
+    the session of the merge the old object's state is that of its new place; against a
+    ``before`` that knew neither the young row nor the merge (the object at its old
+    place), that session's look at the old place counts: not seen at the new place, the
+    object is ``inactive`` there (the contract's ``missing`` when only the old place was
+    observed). Several rows merged into one object: the last one's place is taken."""
+    young, old, _ = _aliases(before, after)
     if young.size:
         before = _alias(before, young, old)
-        now = after.moved[young_after]
-        if now.any():
-            state = np.array(after.state, copy=True)
-            old_after = np.searchsorted(after.number, after.merged_into[young_after[now]])
-            state[old_after] = after.state[young_after[now]]
-            after = replace(after, state=state)
     young, old, _ = _aliases(after, before)
     if young.size:
         after = _alias(after, young, old)
+    gone = _found_gone(before, after)
+    if gone.size:
+        state = np.array(after.state, copy=True)
+        state[gone] = np.where(state[gone] == ObjectState.UNKNOWN, ObjectState.INACTIVE,
+                               state[gone])
+        after = replace(after, state=state)
     return before, after
+
+
+def _found_gone(before: MapState, after: MapState) -> IntArray:
+    """Rows of ``after`` (the session of a merge) of old objects that ``before`` holds at
+    their old place: it has neither the young row nor the merge."""
+    young = np.flatnonzero((after.merged_into != 0) & after.moved)
+    if not young.size:
+        return np.zeros(0, np.int64)
+    if len(before):
+        at = np.searchsorted(before.number, after.number[young]).clip(0, len(before) - 1)
+        young = young[before.number[at] != after.number[young]]
+    old = np.searchsorted(after.number, after.merged_into[young])
+    return np.asarray(old[after.moved[old]], np.int64)
 
 
 def _aliases(state: MapState, other: MapState) -> tuple[IntArray, IntArray, IntArray]:

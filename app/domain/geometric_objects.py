@@ -357,7 +357,7 @@ def apply_geometry(
     s = after
     sightings = _Sightings(models)
     unknown = np.flatnonzero((s.label == UNKNOWN_LABEL) & s.present)
-    labelled = np.flatnonzero(s.label != UNKNOWN_LABEL)
+    labelled = np.flatnonzero((s.label != UNKNOWN_LABEL) & (s.merged_into == 0))
 
     probability = s.probability.copy()
     obj_state = s.state.copy()

@@ -479,7 +479,7 @@ def _merge_late_moves(
         return after, track_object
     old, young = cand_a[r], cand_b[c]
     taken = ("position", "size", "yaw", "observers", "confidence", "hits", "state",
-             "expected", "since_seen")  # the state is set below
+             "expected", "since_seen")
     changed = (*taken, "present", "moved", "departures", "absences", "total_hits",
                "probability", "merged_into")
     cols: dict[str, Any] = {name: np.array(getattr(after, name), copy=True)
@@ -487,16 +487,14 @@ def _merge_late_moves(
     for name in taken:
         cols[name][old] = cols[name][young]
     cols["present"][old], cols["moved"][old], cols["absences"][old] = True, True, 0
-    # this session found it gone from its old place, and saw it at the new one or not
-    cols["state"][old] = np.where(cols["state"][young] == ObjectState.ACTIVE,
-                                  ObjectState.ACTIVE, ObjectState.INACTIVE)
     cols["departures"][old] += 1
     cols["total_hits"][old] += cols["total_hits"][young]
     cols["probability"][old] = np.minimum(cols["probability"][young],
                                           departure_cap(cols["departures"][old]))
-    # the young row keeps what this session saw of it; ``moved`` marks the session of the
-    # merge (``diff`` reads it)
+    # the young row is retired; its ``moved`` marks the session of the merge, in which the
+    # old object's state is that of its new place (``diff`` reads both)
     cols["present"][young], cols["moved"][young], cols["hits"][young] = False, True, 0
+    cols["state"][young] = ObjectState.UNKNOWN
     cols["merged_into"][young] = after.number[old]
     # this session's detections of the young one are the old one's
     lookup = np.arange(int(after.next_number) + 1, dtype=np.int64)

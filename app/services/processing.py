@@ -102,7 +102,7 @@ def process_site(
         k = _first_stale(order, done)
         state = MapState.empty()
         if k > 0:
-            loaded = results.snapshot(db, order[k - 1].id, with_observers=True)
+            loaded = results.resumable_snapshot(db, order[k - 1].id)
             state = loaded if loaded is not None else MapState.empty()
             k = k if loaded is not None else 0
 

@@ -392,11 +392,11 @@ def test_a_move_found_a_session_late_is_one_object(server: TestClient, site: str
     assert diff(s1, s3) == {("missing", "book")}
     assert diff(s1, s4) == {("moved", "book"), ("unobserved", "book"), ("unobserved", "cup"),
                             ("new", "chair")}  # the other book and the cup: first room
-    # between sessions that both knew the book at its new place, nothing of it changed
-    # (it is only ``unobserved`` when the ``to`` session looked at the other room)
-    for a, b in [(s2, s3), (s3, s2), (s2, s4), (s4, s2), (s3, s4)]:
+    # between sessions that both knew the book at its new place, nothing of it changed:
+    # the one book ``unobserved`` is the book of the room the ``to`` session did not see
+    for a, b in [(s2, s3), (s3, s2), (s2, s4), (s4, s2), (s3, s4), (s4, s3)]:
         book = {kind for kind, label in diff(a, b) if label == "book"}
-        assert book <= {"unobserved"}, (a["name"], b["name"], book)
+        assert book == {"unobserved"}, (a["name"], b["name"], book)
     assert diff(s2, s4) == {("unobserved", "book"), ("unobserved", "cup")}  # first room
     books = [o for o in server.get(f"{site}/objects", headers=H).json()
              if o["label"] == "book"]
