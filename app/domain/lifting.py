@@ -38,6 +38,25 @@ table is not part of the object. When too few points remain, the paper's box is 
 them; ``tests/domain/test_lifting.py`` measures both against depth rendered from known
 geometry.
 
+Neighbours (chairs pushed together at a table, a chair at the table, things side by
+side on furniture) touch in depth, so seed 003's flood fill joins them, and inside the
+2D box nothing says where the object ends. The box is the detector's box of the whole
+object, though, so the object ends where the box ends: the flood fill is looked at
+beyond the box too (``_window``: the box grown by a slack of 0.1 m at the object's
+depth, then by ``spill_margin`` of its size), its regions without the support are split
+into pieces, and the object's piece is the one that fills the box most and runs on
+beyond its slack least (``_piece``). When even that piece runs on beyond the box, what
+the box shows is joined to something else (the neighbour chair, the table top, the wall
+behind): the row is not ``contained``, so ``partial``. A partial row of a label with a
+size prior gets the class's typical box behind a near surface (``prior_box``); of the
+near surfaces of the pieces in the box, the one at which that box's image matches the
+2D box best (``_prior_near``: a chair placed at the near surface of the chair in front
+of it is too large in the image, at the wall behind too small), and it places an object
+only when the match (intersection over union, ``prior_fit``) reaches ``PRIOR_FIT``.
+Rendered home sessions (``tests/test_rendered_bundles.py``: the demo's session 5 as 2D
+boxes and depth) went from change F1 0.895 and 0.923 to 1.000 and 0.938 (box3d: 1.000),
+and sim-public public-a's L2 bundle stays at its box3d score (0.951).
+
 Known limit: an object without depth readings of its own (dark, glossy, or nearer than
 the sensor's minimum range) leaves only the surface behind or under it in its 2D box;
 both estimates then measure that surface (in the real 7-Scenes kitchen, a cup seen from
@@ -77,6 +96,9 @@ LOW_CONFIDENCE = 2  # confidence at or below the threshold: not lifted
 NO_DEPTH = 3  # no valid depth reading inside the 2D box: not liftable
 PRIOR = 4  # a partial view: the class's typical box behind the visible surface
 STATUS_NAMES = ("oriented", "paper", "low_confidence", "no_depth", "prior")
+# a prior box places an object only where its image covers the 2D box this well
+# (intersection over union); below, it only confirms one (``LiftedBoxes.usable``)
+PRIOR_FIT = 0.6
 
 
 # Typical sizes of common indoor COCO classes (metres: the longer and the shorter side of
@@ -128,7 +150,14 @@ class LiftParams:
     lowest ones (the ``trim``-th percentile of their heights). ``yaw_step`` (radians) is
     the resolution of the footprint's yaw search, refined once to a fifth of it, on
     ``max_fit_points`` points spread over the set; the extents are trimmed percentiles
-    of ``max_extent_points`` of them.
+    of ``max_extent_points`` of them. ``border_margin`` (pixels) is how near the image
+    border a box is truncated; ``max_occluded`` the hidden share beyond which a box is
+    partial, as it is outside ``footprint_ratio`` and ``height_ratio`` of its class's
+    size (sizes floored at ``size_floor`` metres); ``prior_boxes`` gives partial rows
+    their class's typical box. Beyond the box (``_window``, ``_piece``): a slack of
+    ``box_slack`` metres at the object's depth, then ``spill_margin`` of the box's size,
+    read on a grid of at most ``max_window`` samples per side; a piece with more than
+    ``max_spill`` of its pixels beyond the slack is not contained.
     """
 
     min_confidence: float = 0.7
@@ -150,6 +179,10 @@ class LiftParams:
     height_ratio: float = 2.5
     size_floor: float = 0.1
     prior_boxes: bool = True
+    spill_margin: float = 0.15
+    max_window: int = 160
+    max_spill: float = 0.25
+    box_slack: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -166,9 +199,11 @@ class LiftedBoxes:
     Quality of the extent, (N,): ``truncated``, the 2D box reaches the image border;
     ``occluded``, the share of the box's valid pixels clearly nearer than the object
     (something in front of it); ``partial``, the box is not a measurement of the whole
-    object (mostly occluded, or its size is implausible for its label, see
-    ``LiftParams``): the object was seen there, but its centre and size are not to be
-    trusted.
+    object (mostly occluded, joined to something beyond the 2D box, or its size is
+    implausible for its label, see ``LiftParams``): the object was seen there, but its
+    centre and size are not to be trusted; ``contained``, the object's depth piece ends
+    within the 2D box (True where not measured); ``prior_fit``, for a ``PRIOR`` box, the
+    intersection over union of its image with the 2D box (NaN otherwise).
     """
 
     center: FloatArray
@@ -184,6 +219,8 @@ class LiftedBoxes:
     truncated: BoolArray
     occluded: FloatArray
     partial: BoolArray
+    contained: BoolArray
+    prior_fit: FloatArray
 
     def __len__(self) -> int:
         return int(self.status.shape[0])
@@ -197,15 +234,16 @@ class LiftedBoxes:
     @property
     def usable(self) -> BoolArray:
         """Rows whose box may place an object, (N,): lifted, not cut by the image border,
-        and not a partial view without a prior box (a label without a prior).
+        and not a partial view, unless its prior box matches the 2D box (``PRIOR_FIT``).
 
         A box cut by the border measures the visible part: its centre is off towards
         the image (on sim-public public-a's L2 bundle, a refrigerator cut at the top
         lifted 0.3 m low and aside, a table seen from its corner 0.6 m off). Such a row
         may confirm an object seen whole before, not place one (the worker stores it as
         ``partial``, ``tracking`` and ``map_update``)."""
-        out: BoolArray = self.lifted & ~self.truncated & (
-            ~self.partial | (self.status == PRIOR))
+        with np.errstate(invalid="ignore"):
+            fits = (self.status == PRIOR) & (self.prior_fit >= PRIOR_FIT)
+        out: BoolArray = self.lifted & ~self.truncated & (~self.partial | fits)
         return out
 
     @classmethod
@@ -218,7 +256,8 @@ class LiftedBoxes:
             depth_min=np.full(n, np.nan), depth_max=np.full(n, np.nan),
             paper_center=nan3.copy(), paper_size=nan3.copy(), paper_yaw=np.full(n, np.nan),
             truncated=np.zeros(n, bool), occluded=np.full(n, np.nan),
-            partial=np.zeros(n, bool),
+            partial=np.zeros(n, bool), contained=np.ones(n, bool),
+            prior_fit=np.full(n, np.nan),
         )
 
     @classmethod
@@ -297,6 +336,15 @@ class _Crop:
     bbox: FloatArray  # the 2D box clipped to the image, [u_min, v_min, u_max, v_max]
 
 
+def _depths(raw: DepthImage, metres: bool, scale: float, camera: Camera
+            ) -> tuple[NDArray[np.float32], BoolArray]:
+    """A depth crop in metres and its valid readings (within the camera's range)."""
+    z = raw.astype(np.float32) if metres else raw.astype(np.float32) / np.float32(scale)
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(z) & (z > 0) & (z >= camera.min_range) & (z <= camera.max_range)
+    return z, valid
+
+
 def _crop(
     depth: DepthImage, metres: bool, scale: float, bbox: FloatArray, camera: Camera,
     params: LiftParams,
@@ -309,13 +357,68 @@ def _crop(
     if u1 <= u0 or v1 <= v0:
         return None
     step = max(1, -(-max(u1 - u0, v1 - v0) // params.max_side))
-    raw = depth[v0:v1:step, u0:u1:step]
-    z = raw.astype(np.float32) if metres else raw.astype(np.float32) / np.float32(scale)
-    with np.errstate(invalid="ignore"):
-        valid = np.isfinite(z) & (z > 0) & (z >= camera.min_range) & (z <= camera.max_range)
+    z, valid = _depths(depth[v0:v1:step, u0:u1:step], metres, scale, camera)
     if not valid.any():
         return None
     return _Crop(z, valid, u0, v0, step, np.array([u_min, v_min, u_max, v_max]))
+
+
+@dataclass(frozen=True)
+class _Window:
+    """A 2D box's crop grown by a margin on every side: ``crop`` the grown crop, on the
+    box crop's pixel grid read every ``k``-th sample (a grown window of a large box
+    needs no more samples than the box); ``top`` and ``left`` the box's first row and
+    column in it; of its pixels (h·w,), ``inside`` those in the box and ``beyond`` those
+    farther from the box than the slack of ``_window``."""
+
+    crop: _Crop
+    k: int
+    top: int
+    left: int
+    inside: BoolArray
+    beyond: BoolArray
+
+    def flat(self, inner: IntArray, inner_width: int) -> IntArray:
+        """Flat indices into the grown crop of those of the flat indices ``inner`` into
+        the box's crop that lie on its grid."""
+        i, j = np.divmod(inner, inner_width)
+        on = (i % self.k == 0) & (j % self.k == 0)
+        out: IntArray = ((i[on] // self.k + self.top) * self.crop.z.shape[1]
+                         + j[on] // self.k + self.left)
+        return out
+
+
+def _window(
+    depth: DepthImage, metres: bool, scale: float, crop: _Crop, camera: Camera,
+    params: LiftParams, near: float,
+) -> _Window:
+    """``crop`` grown on each side, within the image, by a slack of ``params.box_slack``
+    metres at depth ``near`` (a detector's box is off by a few centimetres) and then by
+    ``params.spill_margin`` of its size (at least two samples)."""
+    height, width = depth.shape
+    h, w = crop.z.shape
+    slack = params.box_slack * camera.fx / max(near, 1e-3) / crop.step  # box samples
+    grow_v = slack + max(2.0, params.spill_margin * h)
+    grow_u = slack + max(2.0, params.spill_margin * w)
+    k = max(1, -(-int(np.ceil(max(h + 2 * grow_v, w + 2 * grow_u))) // params.max_window))
+    step = crop.step * k
+    h_k, w_k = -(-h // k), -(-w // k)  # the box's samples on the window's grid
+    slack_k, grow_v, grow_u = (int(np.ceil(x / k)) for x in (slack, grow_v, grow_u))
+    top = min(grow_v, crop.v0 // step)
+    left = min(grow_u, crop.u0 // step)
+    bottom = max(0, min(grow_v, (height - 1 - crop.v0 - (h_k - 1) * step) // step))
+    right = max(0, min(grow_u, (width - 1 - crop.u0 - (w_k - 1) * step) // step))
+    v0, u0 = crop.v0 - top * step, crop.u0 - left * step
+    raw = depth[v0:v0 + (top + h_k + bottom) * step:step,
+                u0:u0 + (left + w_k + right) * step:step]
+    z, valid = _depths(raw, metres, scale, camera)
+    inside = np.zeros(z.shape, bool)
+    inside[top:top + h_k, left:left + w_k] = True
+    beyond = np.ones(z.shape, bool)
+    beyond[max(0, top - slack_k):top + h_k + slack_k,
+           max(0, left - slack_k):left + w_k + slack_k] = False
+    return _Window(_Crop(z, valid, u0, v0, step, crop.bbox), k, top, left, inside.ravel(),
+                   beyond.ravel())
 
 
 _CROSS = ndimage.generate_binary_structure(2, 1)  # 4-connectivity
@@ -387,18 +490,119 @@ def _touches_border(bbox: FloatArray, shape: tuple[int, ...], margin: float) -> 
 
 
 def _occluded_share(
-    crop: _Crop, pixels: IntArray, params: LiftParams
+    crop: _Crop, depths: NDArray[np.floating[Any]], params: LiftParams
 ) -> tuple[float, float]:
     """The share of the 2D box's valid pixels that lie clearly nearer (by more than θ)
-    than the object's region (a surface in front of the object hides that part of it),
-    and the depth of the region's near surface (its 5th percentile), metres."""
+    than the object's pixels ``depths`` (a surface in front of the object hides that part
+    of it), and the depth of the object's near surface (their 5th percentile), metres."""
     valid = crop.valid.ravel()
     flat_z = crop.z.ravel()
-    if pixels.size == 0 or not valid.any():
+    if depths.size == 0 or not valid.any():
         return 1.0, float("nan")
-    near = float(np.percentile(flat_z[pixels], 5.0))
+    near = float(np.percentile(depths, 5.0))
     return (float(np.count_nonzero(valid & (flat_z < near - params.theta)) / valid.sum()),
             near)
+
+
+@dataclass(frozen=True)
+class _Piece:
+    """What the grown window says of a 2D box's object (``_piece``): the depths of the
+    object's piece inside the box, whether that piece ends within the box
+    (``contained``), and the near surfaces (metres) of every piece that fills enough of
+    the box, where a prior box may stand (``_prior_near``)."""
+
+    depths: NDArray[np.float32]
+    contained: bool
+    nears: FloatArray
+
+
+def _box_points(
+    crop: _Crop, pixels: IntArray, camera: Camera, rotation: FloatArray,
+    translation: FloatArray, params: LiftParams,
+) -> tuple[FloatArray, float]:
+    """The object region's points inside the 2D box (map frame) without their support,
+    the largest piece of what stands on it, and the support's height (NaN for none)."""
+    flat_z = crop.z.ravel()
+    i, j = np.divmod(pixels, crop.z.shape[1])
+    z = flat_z[pixels].astype(np.float64)
+    u = crop.u0 + crop.step * j
+    v = crop.v0 + crop.step * i
+    points = np.stack(
+        [(u - camera.cx) * z / camera.fx, (v - camera.cy) * z / camera.fy, z], axis=1
+    ) @ rotation.T + translation
+    on_support, bottom = _support(points[:, 2], params)
+    if on_support is None or bottom is None:
+        return points, float("nan")
+    # the support joined the object to whatever else stands on it: flood-fill again
+    # without the support's pixels, and keep the largest piece
+    above = ~on_support
+    ia, ja = i[above], j[above]
+    r0, c0 = int(ia.min()), int(ja.min())
+    nodes = np.zeros((int(ia.max()) - r0 + 1, int(ja.max()) - c0 + 1), bool)
+    nodes[ia - r0, ja - c0] = True
+    window = crop.z[r0:r0 + nodes.shape[0], c0:c0 + nodes.shape[1]]
+    mine = np.zeros(pixels.size, np.int32)
+    mine[above] = flood_labels(window, nodes, params.theta)[ia - r0, ja - c0]
+    piece = above & (mine == np.bincount(mine[above]).argmax())
+    return points[piece if piece.sum() >= params.min_points else above], bottom
+
+
+def _piece(
+    window: _Window, region: IntArray, camera: Camera, rotation: FloatArray,
+    translation: FloatArray, params: LiftParams,
+) -> _Piece:
+    """The object's piece of the grown window, and whether it ends where the 2D box
+    ends (seed 003 III's flood fill, looked at beyond the box; module docstring).
+
+    ``region`` (flat indices into the window) is the object region of the 2D box. Its
+    flood-fill regions in the window, the parts outside the box included, without the
+    support under the object (found from the points inside the box) and anything lower
+    (a floor beyond a table's edge), flood-filled again, are the pieces. The detector's
+    box is the box of the whole object, so the object's piece ends within it, give or
+    take the window's slack; a piece that runs on beyond it is something else that the
+    box cuts: the wall behind, a neighbour chair, the table a chair stands at. Each piece
+    with at least ``params.min_points`` pixels in the box scores its pixels in the box
+    less its pixels beyond the slack, scaled so that a surface filling the window scores
+    about 0; the best is the object's piece, *contained* when at most
+    ``params.max_spill`` of its pixels lie beyond the slack. Without a support the
+    object lies flat on the surface that it joins (a book on a table, seed 003's region
+    as it is): contained.
+    """
+    wide = window.crop
+    labels = flood_labels(wide.z, wide.valid, params.theta).ravel()
+    mine = np.unique(labels[region])
+    pixels = np.flatnonzero(np.isin(labels, mine[mine > 0]))
+    i, j = np.divmod(pixels, wide.z.shape[1])
+    depths = wide.z.ravel()[pixels]
+    z = depths.astype(np.float64)
+    height = (np.stack([(wide.u0 + wide.step * j - camera.cx) * z / camera.fx,
+                        (wide.v0 + wide.step * i - camera.cy) * z / camera.fy, z], axis=1)
+              @ rotation[2] + translation[2])
+    inside = window.inside[pixels]
+    level, _ = _support_level(height[inside], params)
+    if level is None:
+        pieces = labels[pixels]
+    else:
+        above = height > level
+        nodes = np.zeros(wide.z.size, bool)
+        nodes[pixels[above]] = True
+        pieces = np.zeros(pixels.size, np.int32)
+        pieces[above] = flood_labels(wide.z, nodes.reshape(wide.z.shape),
+                                     params.theta).ravel()[pixels[above]]
+    n_in = np.bincount(pieces[inside])
+    n_beyond = np.bincount(pieces[window.beyond[pixels]], minlength=n_in.size)[:n_in.size]
+    n_in[0] = 0
+    candidates = np.flatnonzero(n_in >= params.min_points)
+    if candidates.size == 0:
+        return _Piece(depths[inside], True, np.zeros(0))
+    ratio = float(np.count_nonzero(window.inside)) / max(int(np.count_nonzero(window.beyond)), 1)
+    chosen = candidates[np.argmax(n_in[candidates] - ratio * n_beyond[candidates])]
+    spill = n_beyond[chosen] / (n_in[chosen] + n_beyond[chosen])
+    in_pieces, in_depths = pieces[inside], depths[inside]
+    nears = np.array([np.percentile(in_depths[in_pieces == c], 5.0)
+                      for c in candidates.tolist()])
+    return _Piece(in_depths[in_pieces == chosen], bool(spill <= params.max_spill)
+                  or level is None, nears)
 
 
 def prior_box(
@@ -418,6 +622,56 @@ def prior_box(
     rotation, translation = camera2map[:3, :3], camera2map[:3, 3]
     yaw, size = _quarter_turn(_heading(rotation), np.array(prior, dtype=np.float64))
     return rotation @ centroid + translation, size, yaw
+
+
+def project_boxes(
+    center: FloatArray, size: FloatArray, yaw: FloatArray, camera: Camera,
+    camera2map: FloatArray,
+) -> FloatArray:
+    """The image boxes ``[u_min, v_min, u_max, v_max]`` (K, 4) of K map-frame boxes:
+    the bounds of their 8 corners' projections (corners behind the camera are put just
+    in front of it)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    local = _CORNER_SIGNS[None, :, :] * size[:, None, :]  # (K, 8, 3)
+    world = np.stack([c[:, None] * local[..., 0] - s[:, None] * local[..., 1],
+                      s[:, None] * local[..., 0] + c[:, None] * local[..., 1],
+                      local[..., 2]], axis=2) + center[:, None, :]
+    rel = (world - camera2map[:3, 3]) @ camera2map[:3, :3]
+    z = np.maximum(rel[..., 2], 1e-3)
+    u = camera.fx * rel[..., 0] / z + camera.cx
+    v = camera.fy * rel[..., 1] / z + camera.cy
+    return np.stack([u.min(axis=1), v.min(axis=1), u.max(axis=1), v.max(axis=1)], axis=1)
+
+
+def _iou(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Intersection over union of image boxes a (K, 4) and b (4,)."""
+    w = np.clip(np.minimum(a[:, 2], b[2]) - np.maximum(a[:, 0], b[0]), 0.0, None)
+    h = np.clip(np.minimum(a[:, 3], b[3]) - np.maximum(a[:, 1], b[1]), 0.0, None)
+    inter = w * h
+    area = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]) + (b[2] - b[0]) * (b[3] - b[1])
+    out: FloatArray = inter / np.maximum(area - inter, 1e-9)
+    return out
+
+
+def _prior_near(
+    bbox: FloatArray, nears: FloatArray, prior: tuple[float, float, float], camera: Camera,
+    camera2map: FloatArray,
+) -> tuple[float, float] | None:
+    """The near surface, among the candidate pieces' ``nears``, at which the prior box
+    looks most like the 2D box, and that likeness (the intersection over union of the
+    prior box's image with ``bbox``); None without a candidate. A class's typical box is
+    as large in the image as the detector's box only at the object's own distance: the
+    near surface of a neighbour in front, or of the wall behind, gives a box of the
+    wrong size."""
+    nears = nears[np.isfinite(nears)]
+    if nears.size == 0:
+        return None
+    boxes = [prior_box(bbox, float(z), prior, camera, camera2map) for z in nears.tolist()]
+    seen = project_boxes(np.array([b[0] for b in boxes]), np.array([b[1] for b in boxes]),
+                         np.array([b[2] for b in boxes]), camera, camera2map)
+    iou = _iou(seen, bbox)
+    best = int(np.argmax(iou))
+    return float(nears[best]), float(iou[best])
 
 
 def size_plausible(
@@ -511,13 +765,24 @@ def _support(z: FloatArray, params: LiftParams) -> tuple[BoolArray | None, float
     and None when there is none (fewer than ``support_fraction`` of the points within
     ``support_tolerance`` of the lowest ones) or when nothing stands on it (fewer than
     ``min_points`` above it: a flat object, a book or a magazine, is its own surface)."""
+    level, bottom = _support_level(z, params)
+    if level is None:
+        return None, None
+    return z <= level, bottom
+
+
+def _support_level(z: FloatArray, params: LiftParams) -> tuple[float | None, float]:
+    """The height at or below which points are on the support surface of ``_support``
+    and the surface's height, or None and NaN without one."""
+    if z.size == 0:
+        return None, float("nan")
     z_low = _trimmed_bounds(z, params.trim)[0]
     on_support = z <= z_low + params.support_tolerance
     n_support = int(on_support.sum())
     if (n_support < params.support_fraction * z.size
             or z.size - n_support < params.min_points):
-        return None, None
-    return on_support, _median(z[on_support])
+        return None, float("nan")
+    return float(z_low + params.support_tolerance), _median(z[on_support])
 
 
 def _fit_box(
@@ -670,6 +935,7 @@ def lift_frame(
     rotation, translation = camera2map[:3, :3], camera2map[:3, 3]
     fits: list[tuple[int, FloatArray, float]] = []  # (row, object points, support height)
     near = np.full(n, np.nan)  # depth of the object region's near surface
+    nears: dict[int, FloatArray] = {}  # the near surfaces of every candidate piece
     clipped = np.full((n, 4), np.nan)  # the 2D boxes clipped to the image
     for row in np.flatnonzero(conf > params.min_confidence).tolist():
         crop = _crop(image, metres, camera.depth_scale, boxes[row], camera, params)
@@ -689,35 +955,24 @@ def lift_frame(
         out.n_points[row] = int(region.sum())
         if params.method != "oriented":
             continue
+        out.truncated[row] = _touches_border(crop.bbox, image.shape, params.border_margin)
+        clipped[row] = crop.bbox
         pixels = np.flatnonzero(_object_region(crop_labels, crop, region, params))
         out.n_points[row] = pixels.size
-        out.truncated[row] = _touches_border(crop.bbox, image.shape, params.border_margin)
-        out.occluded[row], near[row] = _occluded_share(crop, pixels, params)
-        clipped[row] = crop.bbox
         if pixels.size < params.min_points:
+            out.occluded[row], near[row] = _occluded_share(crop, flat_z[pixels], params)
             continue
-        i, j = np.divmod(pixels, crop.z.shape[1])
-        z = flat_z[pixels].astype(np.float64)
-        u = crop.u0 + crop.step * j
-        v = crop.v0 + crop.step * i
-        points = np.stack(
-            [(u - camera.cx) * z / camera.fx, (v - camera.cy) * z / camera.fy, z], axis=1
-        ) @ rotation.T + translation
-        on_support, bottom = _support(points[:, 2], params)
-        if on_support is not None and bottom is not None:
-            # the support joined the object to whatever else stands on it: flood-fill
-            # again without the support's pixels, and keep the largest piece
-            above = ~on_support
-            ia, ja = i[above], j[above]
-            r0, c0 = int(ia.min()), int(ja.min())
-            nodes = np.zeros((int(ia.max()) - r0 + 1, int(ja.max()) - c0 + 1), bool)
-            nodes[ia - r0, ja - c0] = True
-            window = crop.z[r0:r0 + nodes.shape[0], c0:c0 + nodes.shape[1]]
-            mine = np.zeros(pixels.size, np.int32)
-            mine[above] = flood_labels(window, nodes, params.theta)[ia - r0, ja - c0]
-            piece = above & (mine == np.bincount(mine[above]).argmax())
-            points = points[piece if piece.sum() >= params.min_points else above]
-        fits.append((row, points, np.nan if bottom is None else bottom))
+        window = _window(image, metres, camera.depth_scale, crop, camera, params, z_min)
+        found = _piece(window, window.flat(pixels, crop.z.shape[1]), camera, rotation,
+                       translation, params)
+        out.contained[row] = found.contained
+        out.occluded[row], near[row] = _occluded_share(crop, found.depths, params)
+        nears[row] = found.nears
+        points, bottom = _box_points(crop, pixels, camera, rotation, translation, params)
+        out.n_points[row] = points.shape[0]
+        if points.shape[0] < params.min_points:
+            continue
+        fits.append((row, points, bottom))
     if fits:
         # the oriented boxes of all the frame's detections at once
         rows = np.array([f[0] for f in fits], dtype=np.int64)
@@ -727,7 +982,7 @@ def lift_frame(
         out.status[rows] = ORIENTED
     if n:
         lifted = out.lifted
-        partial = lifted & (out.occluded > params.max_occluded)
+        partial = lifted & ((out.occluded > params.max_occluded) | ~out.contained)
         if labels is not None:
             if len(labels) != n:
                 raise LiftingError(f"{n} boxes but {len(labels)} labels")
@@ -738,9 +993,13 @@ def lift_frame(
                 if (params.prior_boxes and partial[row] and not out.truncated[row]
                         and prior is not None
                         and np.isfinite(near[row])):
-                    out.center[row], out.size[row], out.yaw[row] = prior_box(
-                        clipped[row], float(near[row]), prior, camera, camera2map)
-                    out.status[row] = PRIOR
+                    best = _prior_near(
+                        clipped[row], np.concatenate([[near[row]], nears.get(row, [])]),
+                        prior, camera, camera2map)
+                    if best is not None:
+                        out.center[row], out.size[row], out.yaw[row] = prior_box(
+                            clipped[row], best[0], prior, camera, camera2map)
+                        out.status[row], out.prior_fit[row] = PRIOR, best[1]
         out.partial[:] = partial
     return out
 

@@ -24,6 +24,8 @@ from app.domain.lifting import (
     NO_DEPTH,
     ORIENTED,
     PAPER,
+    PRIOR,
+    PRIOR_FIT,
     LiftedBoxes,
     LiftingError,
     LiftParams,
@@ -32,6 +34,7 @@ from app.domain.lifting import (
     lift_frame,
     lift_frames,
     oriented_box,
+    project_boxes,
     to_detections,
 )
 from app.domain.observations import Camera
@@ -167,6 +170,28 @@ def test_a_box_cut_by_the_image_border_confirms_but_does_not_place() -> None:
     assert lifted.lifted.tolist() == [True, True]
     assert lifted.truncated.tolist() == [False, True]
     assert lifted.usable.tolist() == [True, False]
+
+
+@pytest.mark.parametrize("aside", [0.15, 0.25])
+def test_a_chair_behind_another_is_placed_at_its_own_distance(aside: float) -> None:
+    """Two chairs (0.45 × 0.45 × 0.9 m boxes) one behind the other, the front one
+    0.6 m nearer and ``aside`` metres to the side, each with the detector's box of the
+    whole chair. The back chair's box shows mostly the front chair: its depth region is
+    the front chair's, which runs on beyond the box (seed 003 III's flood fill joins
+    them). The back chair's box is placed at its own distance (before this check, at
+    the front chair's, 0.65 m off); the front chair's is not disturbed."""
+    size = np.tile([0.45, 0.45, 0.9], (2, 1))
+    center = np.array([[3.0, 0.0, 0.45], [2.4, aside, 0.45]])
+    yaw = np.zeros(2)
+    camera2map = _level_camera((0.0, 0.0, 1.3), (2.7, 0.0, 0.3))
+    rendered = render_boxes(CAMERA, camera2map, center, size, yaw)
+    boxes = project_boxes(center, size, yaw, CAMERA, camera2map)
+    lifted = lift_frame(boxes, np.full(2, 0.9), rendered.depth_u16(), CAMERA, camera2map,
+                        labels=["chair", "chair"])
+    assert lifted.usable.tolist() == [True, True]
+    assert lifted.status[0] == PRIOR and lifted.prior_fit[0] >= PRIOR_FIT
+    errors = np.linalg.norm(lifted.center[:, :2] - center[:, :2], axis=1)
+    assert errors.max() < 0.15, errors
 
 
 def test_integer_and_float_depth_agree() -> None:
