@@ -10,8 +10,8 @@ of per-thread heaps) so that big buffers keep coming from mappings, and
 the server's peak went from 300.7 to 281.0 MB with the threshold pinned at 256 KiB (an
 RSS trace of ``app.bench_memory``'s bundle; the README's "Benchmarks" has the bench's own
 figures). Elsewhere than
-glibc both do nothing; a ``MALLOC_MMAP_THRESHOLD_`` or ``MALLOC_ARENA_MAX`` in the
-environment is the operator's choice and is left alone.
+glibc both do nothing; a ``MALLOC_MMAP_THRESHOLD_``, ``MALLOC_TRIM_THRESHOLD_`` or
+``MALLOC_ARENA_MAX`` in the environment is the operator's choice and is left alone.
 """
 
 from __future__ import annotations
@@ -23,7 +23,13 @@ MMAP_THRESHOLD = 256 * 1024
 """Bytes: allocations this large or larger get their own mapping."""
 ARENAS = 2
 """Per-thread heaps at most (the worker, the API's thread pool)."""
-_M_MMAP_THRESHOLD = -3  # mallopt parameters, glibc's malloc.h
+TRIM_THRESHOLD = 64 * 1024 * 1024
+"""Bytes: free memory at the heap's top that ``free`` gives back by itself. Pinning the
+mmap threshold also pins this one at its 128 KiB start, and the heap was then trimmed and
+faulted in again all the time (a review measured a 5 000-object ``diff_rows`` at 0.27 ms
+instead of 0.17); ``release_memory`` trims between steps anyway."""
+_M_TRIM_THRESHOLD = -1  # mallopt parameters, glibc's malloc.h
+_M_MMAP_THRESHOLD = -3
 _M_ARENA_MAX = -8
 
 try:
@@ -33,13 +39,16 @@ except OSError:  # no C library to ask
 
 
 def tune_allocator() -> None:
-    """Pin glibc's mmap threshold at ``MMAP_THRESHOLD`` and its heaps at ``ARENAS``
-    (once per process is enough; calling again changes nothing)."""
+    """Pin glibc's mmap threshold at ``MMAP_THRESHOLD``, its trim threshold at
+    ``TRIM_THRESHOLD`` and its heaps at ``ARENAS`` (once per process is enough; calling
+    again changes nothing)."""
     mallopt = getattr(_LIBC, "mallopt", None)
     if mallopt is None:
         return
     if "MALLOC_MMAP_THRESHOLD_" not in os.environ:
         mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD)
+    if "MALLOC_TRIM_THRESHOLD_" not in os.environ:
+        mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD)
     if "MALLOC_ARENA_MAX" not in os.environ:
         mallopt(_M_ARENA_MAX, ARENAS)
 

@@ -32,7 +32,7 @@ print(libc.mallinfo2().hblkhd - before)
 
 def _mapped_bytes(mode: str) -> int:
     env = {k: v for k, v in os.environ.items()
-           if k not in ("MALLOC_MMAP_THRESHOLD_", "MALLOC_ARENA_MAX")}
+           if k not in ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_ARENA_MAX")}
     out = subprocess.run([sys.executable, "-c", PROBE, mode], check=True, env=env,
                          capture_output=True, text=True)
     return int(out.stdout.strip())
