@@ -12,10 +12,14 @@ partial) for two seeds; ``L2_SESSIONS`` are rendered, the others stay box3d (as 
 sim-public public-a, whose L2 bundle is its partial session 5). The geometric step
 (issue 4, scored on its own by ``app.evaluation_geometry``) is off.
 
-Measured (README, "RGB-D sessions"): L2 change F1 0.04 to 0.11 below box3d, depending
-on the seed and on the map update's version; no hidden object is ever a false
-``missing``. The issue's bar is not met (``test_rendered_l2_sessions_meet_the_issue_bar``
-is expected to fail); ``L2_FLOOR`` keeps the gaps from growing.
+Measured (the tree of 2026-12-14 15:45 UTC, depth test on): change F1 box3d 1.000 and
+1.000, L2 1.000 and 0.938 for seeds 1 and 2 (mean gap 0.031), no false ``missing``.
+Before the lifting looked beyond each 2D box (``app.domain.lifting``: a depth region that
+runs on beyond the box is a neighbour, and a prior box stands at the near surface whose
+size matches the box) L2 was 0.895 and 0.923: chairs pushed together at the dining table
+were lifted as one box or placed at the chair in front, giving false new chairs and
+moves. ``test_rendered_l2_sessions_meet_the_issue_bar`` asserts the issue's bar;
+``L2_FLOOR`` bounds each seed's gap.
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ from app.simulator import demo_config, simulate, write_scenario
 SEEDS = (1, 2)
 L2_SESSIONS = (5,)
 L2_GAP = 0.05  # issue 3
-L2_FLOOR = 0.15  # measured gaps 0.04 to 0.11: a regression guard, not the bar
+L2_FLOOR = 0.1  # per seed; measured gaps 0.000 and 0.062 (the bar is on their mean)
 _CACHE: dict[int, tuple[Path, dict[str, Any], dict[str, Any]]] = {}
 
 
@@ -111,8 +115,6 @@ def test_rendered_l2_sessions_score_near_box3d(
         seed, box3d["change_f1"], l2["change_f1"], l2["pairs"])
 
 
-@pytest.mark.xfail(strict=True, reason="issue 3's rendered-bundle bar is not met: L2 change "
-                   "F1 0.04-0.11 below box3d (see the README's RGB-D sessions)")
 def test_rendered_l2_sessions_meet_the_issue_bar(
         tmp_path_factory: pytest.TempPathFactory) -> None:
     """Issue 3: change F1 within 0.05 of box3d (on average over the seeds), no false
