@@ -58,7 +58,6 @@ from app.geometry.insertion import (
     support_height,
     upright_pose,
 )
-from app.geometry.line_of_sight import Sightlines, clear_share
 from app.geometry.open3d_import import open3d
 from app.geometry.reconstruction import (
     DepthFrame,
@@ -69,7 +68,7 @@ from app.geometry.reconstruction import (
 from app.geometry.registration import register, transformed
 from app.geometry.room import CAMERA as ROOM_CAMERA
 from app.geometry.room import Room, patrol_poses
-from app.geometry.session_changes import SeenThrough, StepParams, scaled_changes
+from app.geometry.session_changes import SeenThrough, StepParams, in_sight, scaled_changes
 from app.simulator.depth import kinect_noise
 
 FloatArray = NDArray[np.float64]
@@ -357,15 +356,9 @@ def run_pipeline(reference: Reconstruction, session: Reconstruction, params: Cha
     the line-of-sight test of ``session_changes``: a new cluster counts where the
     reference could see its place, a missing one where the session could."""
     changes = find_changes(SeenThrough(session), SeenThrough(reference), params)
-    step = StepParams()
-    seen_from = {"new": Sightlines.of(reference), "missing": Sightlines.of(session)}
-    recs = {"new": reference, "missing": session}
-
-    def clear(kind: str, points: FloatArray) -> bool:
-        return clear_share(points, recs[kind], step.sight, seen_from[kind]) >= step.min_clear
-
-    return Detections([c.points for c in changes.new if clear("new", c.points)],
-                      [c.points for c in changes.missing if clear("missing", c.points)])
+    new, gone = in_sight(changes, reference, session, StepParams())
+    return Detections([changes.new[i].points for i in new],
+                      [changes.missing[i].points for i in gone])
 
 
 def _clusters(points: FloatArray, mask: NDArray[np.bool_], params: ChangeParams

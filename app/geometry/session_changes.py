@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from app.domain.geometric_objects import GeometricBoxes, GeometricEvidence
-from app.geometry.candidates import ChangeParams, find_changes
+from app.geometry.candidates import ChangeCandidates, ChangeParams, find_changes
 from app.geometry.clustering import (
     Cluster,
     ClusterParams,
@@ -254,6 +254,21 @@ def _uncompared(warning: str, registered: bool = False, fitness: float = 0.0,
                           np.zeros((0, 2), np.int64), (warning,))
 
 
+def in_sight(changes: ChangeCandidates, before: Reconstruction, moved: Reconstruction,
+             params: StepParams) -> tuple[list[int], list[int]]:
+    """The new and missing candidates that are changes: those whose place the other
+    session could see (``line_of_sight``), new geometry in the reference's (``before``)
+    view, gone geometry in the registered session's (``moved``)."""
+    def seen(clusters: list[Cluster], rec: Reconstruction) -> list[int]:
+        if not clusters:
+            return []
+        sight = Sightlines.of(rec)
+        return [i for i, c in enumerate(clusters)
+                if clear_share(c.points, rec, params.sight, sight) >= params.min_clear]
+
+    return seen(changes.new, before), seen(changes.missing, moved)
+
+
 def session_changes(
     session: Reconstruction, reference: Reconstruction | None,
     previous: Reconstruction | None = None, previous_transform: FloatArray | None = None,
@@ -290,14 +305,7 @@ def session_changes(
                            found)
     changes = find_changes(SeenThrough(moved), SeenThrough(before), params.change_params(),
                            planes)
-    # a change is one only where the other session could see the place: new geometry
-    # in the reference's view, gone geometry in the session's (``line_of_sight``)
-    before_sight = Sightlines.of(before) if changes.new else None
-    moved_sight = Sightlines.of(moved) if changes.missing else None
-    new = [i for i, c in enumerate(changes.new)
-           if clear_share(c.points, before, params.sight, before_sight) >= params.min_clear]
-    gone = [i for i, c in enumerate(changes.missing)
-            if clear_share(c.points, moved, params.sight, moved_sight) >= params.min_clear]
+    new, gone = in_sight(changes, before, moved, params)
     new_at = {old: k for k, old in enumerate(new)}
     gone_at = {old: k for k, old in enumerate(gone)}
     moves = np.array([(gone_at[i], new_at[j]) for i, j, _ in changes.moves
