@@ -183,20 +183,22 @@ def point_sample(points: NDArray[np.floating], limit: int = MAX_SAMPLE) -> Float
     Deterministic and independent of the points' order, so that a run and its replay
     store the same sample to the bit: the points are rounded to whole millimetres (exact
     integers from then on) and deduplicated; past ``limit``, one point per cell (the
-    first in order) of the finest cubic grid, grown from an estimate by a quarter at a
-    time, with at most ``limit`` occupied cells, which spreads the sample over the shape.
+    first in order) of a cubic grid with at most ``limit`` occupied cells, its cell the
+    smallest whole number of millimetres that a bisection finds, which spreads the sample
+    over the shape (a long thin cluster as well as a compact one).
     """
     mm = np.unique(np.round(np.asarray(points, np.float64).reshape(-1, 3) * 1000.0)
                    .astype(np.int64), axis=0)
     if len(mm) > limit:
-        extent = int((mm.max(axis=0) - mm.min(axis=0)).max())
-        cell = max(1, int(extent / np.sqrt(limit)) // 2)  # a surface: cells grow as area
-        while True:
-            _, first = np.unique(np.floor_divide(mm, cell), axis=0, return_index=True)
-            if len(first) <= limit:
-                break
-            cell = max(cell + 1, int(cell * 1.25))
-        mm = mm[np.sort(first)]
+        def firsts(cell: int) -> IndexArray:
+            return np.asarray(np.unique(np.floor_divide(mm, cell), axis=0,
+                                        return_index=True)[1], np.int64)
+
+        fine, coarse = 1, int((mm.max(axis=0) - mm.min(axis=0)).max()) + 1  # 1: one cell
+        while coarse - fine > 1:
+            mid = (fine + coarse) // 2
+            fine, coarse = (fine, mid) if len(firsts(mid)) <= limit else (mid, coarse)
+        mm = mm[np.sort(firsts(coarse))]
     out: FloatArray = mm / 1000.0
     return out
 

@@ -220,6 +220,9 @@ def test_a_sample_is_bounded_deterministic_and_spread() -> None:
     assert np.ptp(sample, axis=0).min() > 0.3, "spread over the whole cloud"
     few = np.array([[0.00049, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0004, 0.0, 0.0]])
     assert point_sample(few).tolist() == [[0.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+    # a long thin cluster (a 1 m rod) keeps most of the budget too, not a few cells
+    rod = np.stack([np.linspace(0.0, 1.0, 10_000), np.zeros(10_000), np.zeros(10_000)], 1)
+    assert 0.9 * MAX_SAMPLE <= len(point_sample(rod)) <= MAX_SAMPLE
 
 
 def test_a_place_behind_a_wall_is_not_in_clear_sight(sessions: dict[str, Reconstruction]
