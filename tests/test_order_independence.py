@@ -58,13 +58,36 @@ def rooms() -> list[dict[str, Any]]:
     ]
 
 
+def late_move() -> list[dict[str, Any]]:
+    """A move found a session late (``map_update`` step 7): of two books, one is taken to
+    another room, which the next patrol sees first; the one after finds its old place
+    empty (the two rows are merged), then the other room is seen again, then the first."""
+    other, away = [2.3, 0.6, 0.8], [22.2, 20.2, 0.8]
+    chair = ("chair", [22.0, 20.0, 0.5])
+    elsewhere = {"camera_at": [20.0, 20.0, 1.1]}
+    return [
+        manifest(name="day 1", start=MONDAY,
+                 objects=[("cup", CUP), ("book", BOOK), ("book", other)]),
+        manifest(name="day 2", start=MONDAY + timedelta(days=1),
+                 objects=[chair, ("book", away)], **elsewhere),
+        manifest(name="day 3", start=MONDAY + timedelta(days=2),
+                 objects=[("cup", CUP), ("book", other)]),
+        manifest(name="day 4", start=MONDAY + timedelta(days=3),
+                 objects=[chair, ("book", away)], **elsewhere),
+        manifest(name="day 5", start=MONDAY + timedelta(days=4),
+                 objects=[("cup", CUP), ("book", other), ("bottle", BOTTLE)]),
+    ]
+
+
 def synthetic() -> list[dict[str, Any]]:
     """Five noisy patrols of a small simulated world with moves, removals and additions."""
     return synthetic_sessions(5, 60, 80, np.random.default_rng(7), changes_per_session=4)
 
 
-SCENARIOS: dict[str, Callable[[], list[dict[str, Any]]]] = {"rooms": rooms,
-                                                             "synthetic": synthetic}
+SCENARIOS: dict[str, Callable[[], list[dict[str, Any]]]] = {
+    "rooms": rooms, "synthetic": synthetic, "late move": late_move}
+COUNTERS = ("departures", "absences", "since_seen", "age", "merged_into")
+"""Columns of the map that no document shows but the next session's update reads."""
 
 
 class ServiceSite:
@@ -118,6 +141,8 @@ class ServiceSite:
             for a in order:
                 state = results.snapshot(db, a.id)
                 out[f"map after {a.name}"] = None if state is None else objects_doc(state)
+                out[f"counters after {a.name}"] = None if state is None else {
+                    column: getattr(state, column).tolist() for column in COUNTERS}
                 for b in order:
                     out[f"diff {a.name} -> {b.name}"] = _by_name(
                         diff_between(db, self.site, a, b), names)
@@ -180,13 +205,15 @@ def test_the_scenarios_exercise_the_map(in_time_order: Callable[[str], dict[str,
         counts = {k: sum(d["counts"][k] for key, d in ref.items() if key.startswith("diff "))
                   for k in ("new", "missing", "moved", "unobserved")}
         assert all(counts.values()), (name, counts)
+    merged = in_time_order("late move")["counters after day 3"]["merged_into"]
+    assert sum(1 for m in merged if m) == 1, merged  # the late move is found
     rooms_map = in_time_order("rooms")
     assert {o["label"] for o in rooms_map["objects"]} == {"cup", "laptop", "book", "bottle",
                                                          "chair"}
     assert {o["state"] for o in rooms_map["objects"]} == {"active", "inactive", "unknown"}
 
 
-@settings(max_examples=8, deadline=None)
+@settings(max_examples=10, deadline=None)
 @given(
     scenario=st.sampled_from(sorted(SCENARIOS)),
     order=st.permutations(range(5)),
@@ -200,6 +227,18 @@ def test_any_upload_order_gives_the_map_of_the_time_order(
     with tempfile.TemporaryDirectory() as root:
         got = _run(Path(root), SCENARIOS[scenario](), list(order), work_after)
     assert got == expected
+
+
+@pytest.mark.parametrize(("order", "work_after"), [
+    ([4, 3, 2, 1, 0], [True] * 5),  # backwards: each upload replays all that follows
+    ([2, 0, 4, 1, 3], [True, False, True, True, False]),  # the merge undone and redone
+])
+def test_a_move_found_late_is_the_same_in_any_order(
+    in_time_order: Callable[[str], dict[str, Any]], order: list[int], work_after: list[bool],
+) -> None:
+    with tempfile.TemporaryDirectory() as root:
+        got = _run(Path(root), late_move(), order, work_after)
+    assert got == in_time_order("late move")
 
 
 def test_a_late_session_is_applied_in_its_time_order(
