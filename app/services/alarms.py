@@ -167,7 +167,9 @@ def _answer(db: Session, site: Site, alarm: Alarm, finished: list[SessionRecord]
     answer = diff_doc(site.id, reference or patrol, patrol, d)
     if reference is None:
         answer["from"] = None
-    answers.rank_answer(answer, answers.belief(db, reference, before))
+    # the belief is the reference map as the diff read it (a row merged since is the
+    # object it was merged into, ``diff``)
+    answers.rank_answer(answer, answers.belief(db, reference, d.rows.before))
     answer["summary"] = answers.summary(answer, notify.zone, alarm.fired_at)
     return reference, patrol, answer
 

@@ -12,6 +12,7 @@ from sqlalchemy.orm import Session
 
 from app.db import outbox
 from app.db.models import Alarm, SessionRecord
+from app.domain.map_state import MapState
 from app.notify import events
 from app.notify.events import EventSettings
 from app.services import answers, evidence
@@ -21,9 +22,12 @@ CHANGE_TYPES = ("new", "missing", "moved")
 
 
 def session_processed(db: Session, ctx: EventSettings, site_id: str, record: SessionRecord,
-                      previous: SessionRecord | None, diff: dict[str, Any]) -> None:
+                      previous: SessionRecord | None, diff: dict[str, Any],
+                      before: MapState | None = None) -> None:
     """``session.processed`` for every newly processed session, and ``changes.detected``
-    when its diff against the previous session has new, missing or moved objects."""
+    when its diff against the previous session has new, missing or moved objects
+    (ranked by surprise against ``before``, the previous map as the diff read it; its
+    stored map when not given)."""
     counts = diff["counts"]
     links = _session_links(ctx, site_id, record, previous)
     base = {
@@ -35,7 +39,7 @@ def session_processed(db: Session, ctx: EventSettings, site_id: str, record: Ses
     if previous is not None and any(counts.get(t, 0) for t in CHANGE_TYPES):
         # most surprising first, so that a payload cut to size keeps what matters
         changes = answers.ranked([c for c in diff["changes"] if c["type"] in CHANGE_TYPES],
-                                 answers.belief(db, previous))
+                                 answers.belief(db, previous, before))
         snapshot = snapshot_link(db, ctx, site_id, changes)
         links = {**links, "snapshot": snapshot} if snapshot else links
         outbox.emit(db, site_id, events.CHANGES_DETECTED,

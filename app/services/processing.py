@@ -223,7 +223,8 @@ def _write(
             sightings.replace(db, site_id, p.record.id, p.seq, p.sightings)
             if p.record.id in first_time:
                 doc = diff_doc(site_id, p.previous or p.record, p.record, d)
-                events.session_processed(db, notify, site_id, p.record, p.previous, doc)
+                events.session_processed(db, notify, site_id, p.record, p.previous, doc,
+                                         d.rows.before)
         sessions.set_status(db, list(ids), "processed")
         alarms.revise_answered(db, site_id, min(p.record.started_at for p in pending), notify)
         alarms.answer_waiting(db, site_id, notify)
