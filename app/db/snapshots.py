@@ -19,6 +19,10 @@ from app.domain.map_state import MapState
 
 _SKIP = ("next_number", "observers", "label")
 _LIGHT_FIELDS = tuple(f.name for f in fields(MapState) if f.name not in _SKIP)
+_COUNTS = ("expected", "hits", "total_hits", "departures", "absences", "since_seen", "age",
+           "merged_into")
+"""Counters stored as 32-bit integers (exact far beyond any site): every diff and listing
+reads the blob, and at 64 bits they were a fifth of its bytes."""
 _HEADER = struct.Struct("<I")
 VERSION = 3
 """Bumped when the update's state gains columns whose values no default can stand for
@@ -30,7 +34,8 @@ def _dtype(state: MapState) -> np.dtype:
     columns = [("label_code", "<i4")]
     for name in _LIGHT_FIELDS:
         array = np.asarray(getattr(state, name))
-        columns.append((name, array.dtype.newbyteorder("<").str, array.shape[1:]))
+        kind = "<i4" if name in _COUNTS else array.dtype.newbyteorder("<").str
+        columns.append((name, kind, array.shape[1:]))
     return np.dtype(columns)
 
 
@@ -64,6 +69,8 @@ def load(light: bytes, observers: bytes | None = None) -> MapState:
             (len(table), *getattr(empty, name).shape[1:]), getattr(empty, name).dtype)
         for name in _LIGHT_FIELDS
     }
+    for name in _COUNTS:  # the map's own type again (a contiguous copy: a few µs)
+        values[name] = np.asarray(values[name], np.int64)
     names = np.asarray(header["labels"], dtype=str)
     label = names[table["label_code"]] if names.size else np.zeros(len(table), dtype="U1")
     k = empty.observers.shape[1:]
