@@ -21,6 +21,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.api.app import create_app
+from app.db import sites
 from app.db.database import Database
 from app.db.migrate import upgrade
 from app.db.models import Job, SessionRecord, Site
@@ -157,6 +158,22 @@ def wait_for_job(client: TestClient, job_id: str, timeout: float = 60.0) -> dict
         if time.monotonic() > deadline:
             pytest.fail(f"job {job_id} still {job['status']} after {timeout} s")
         time.sleep(0.05)
+
+
+@contextmanager
+def site_database(tmp_path: Path, url: str, **overrides: Any
+                  ) -> Iterator[tuple[Database, Site, Settings]]:
+    """A database at ``url`` migrated to the head, with the site ``home``, and settings for
+    a worker run by the test (no in-process one), for the block."""
+    upgrade(url)
+    settings = make_settings(tmp_path, url, in_process_worker=False, **overrides)
+    database = Database.connect(url)
+    try:
+        with database.writing() as db:
+            site = sites.create(db, "home", "Home", 0.3)
+        yield database, site, settings
+    finally:
+        database.dispose()
 
 
 def store_manifest(database: Database, site: Site, doc: dict[str, Any],

@@ -9,12 +9,10 @@ from typing import Any
 
 import pytest
 
-from app.db import jobs, sessions, sites
-from app.db.database import Database
-from app.db.migrate import upgrade
+from app.db import jobs, sessions
 from app.services import processing
 from app.worker import Worker
-from tests.conftest import make_settings, store_manifest
+from tests.conftest import site_database, store_manifest
 from tests.factories import manifest
 
 START = datetime(2026, 12, 1, 8, tzinfo=UTC)
@@ -22,12 +20,7 @@ START = datetime(2026, 12, 1, 8, tzinfo=UTC)
 
 def test_job_succeeds_with_its_result_in_the_session_transaction(
         tmp_path: Path, database_url: str, monkeypatch: pytest.MonkeyPatch) -> None:
-    upgrade(database_url)
-    settings = make_settings(tmp_path, database_url, in_process_worker=False)
-    database = Database.connect(database_url)
-    try:
-        with database.writing() as db:
-            site = sites.create(db, "home", "Home", 0.3)
+    with site_database(tmp_path, database_url) as (database, site, settings):
         job_ids = [store_manifest(database, site, manifest(
             objects=[("cup", [2.0, 0.0, 0.8])], name=f"p{i}", start=START + timedelta(days=i)),
             settings)[1].id for i in range(2)]
@@ -47,8 +40,6 @@ def test_job_succeeds_with_its_result_in_the_session_transaction(
 
         monkeypatch.setattr(processing, "_write", write_then_look)
         assert Worker(database, settings).run_once()
-    finally:
-        database.dispose()
 
     assert seen, "the worker stored no session"
     for session_status, job_status, result in seen:

@@ -9,22 +9,15 @@ from typing import Any
 import pytest
 
 from app import worker as app_worker
-from app.db import jobs, sites
-from app.db.database import Database
-from app.db.migrate import upgrade
+from app.db import jobs
 from app.worker import Worker
-from tests.conftest import make_settings, store_manifest
+from tests.conftest import site_database, store_manifest
 from tests.factories import manifest
 
 
 def test_failed_run_is_retried_then_fails(tmp_path: Path, sqlite_url: str,
                                           monkeypatch: pytest.MonkeyPatch) -> None:
-    upgrade(sqlite_url)
-    settings = make_settings(tmp_path, sqlite_url, job_max_attempts=2, in_process_worker=False)
-    database = Database.connect(sqlite_url)
-    try:
-        with database.writing() as db:
-            site = sites.create(db, "home", "Home", 0.3)
+    with site_database(tmp_path, sqlite_url, job_max_attempts=2) as (database, site, settings):
         _, job, _ = store_manifest(database, site, manifest(objects=[("cup", [2.0, 0.0, 0.8])]),
                                    settings)
         real = app_worker.process_site
@@ -56,5 +49,3 @@ def test_failed_run_is_retried_then_fails(tmp_path: Path, sqlite_url: str,
             record = jobs.get(db, job2.id)
             assert record is not None
             assert (record.status, record.attempts) == ("failed", 2)
-    finally:
-        database.dispose()

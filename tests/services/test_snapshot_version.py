@@ -11,12 +11,10 @@ from pathlib import Path
 
 from sqlalchemy import select, update
 
-from app.db import sites, snapshots
-from app.db.database import Database
-from app.db.migrate import upgrade
+from app.db import snapshots
 from app.db.models import SessionResult
 from app.services.processing import process_site
-from tests.conftest import make_settings, store_manifest
+from tests.conftest import site_database, store_manifest
 from tests.factories import manifest
 
 START = datetime(2026, 12, 1, 8, tzinfo=UTC)
@@ -31,12 +29,7 @@ def _as_version(light: bytes, version: int) -> bytes:
 
 
 def test_an_older_snapshot_is_not_resumed_from(tmp_path: Path, sqlite_url: str) -> None:
-    upgrade(sqlite_url)
-    settings = make_settings(tmp_path, sqlite_url, in_process_worker=False)
-    database = Database.connect(sqlite_url)
-    try:
-        with database.writing() as db:
-            site = sites.create(db, "home", "Home", 0.3)
+    with site_database(tmp_path, sqlite_url) as (database, site, settings):
 
         def patrol(day: int) -> None:
             store_manifest(database, site, manifest(
@@ -62,5 +55,3 @@ def test_an_older_snapshot_is_not_resumed_from(tmp_path: Path, sqlite_url: str) 
         with database.reading() as db:
             stored = db.scalars(select(SessionResult.snapshot)).all()
         assert len(stored) == 4 and all(snapshots.is_current(b) for b in stored)
-    finally:
-        database.dispose()
