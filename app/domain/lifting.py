@@ -82,6 +82,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
+from app.domain.geometry import box_iou
 from app.domain.observations import Camera, Detections
 
 FloatArray = NDArray[np.float64]
@@ -643,16 +644,6 @@ def project_boxes(
     return np.stack([u.min(axis=1), v.min(axis=1), u.max(axis=1), v.max(axis=1)], axis=1)
 
 
-def _iou(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Intersection over union of image boxes a (K, 4) and b (4,)."""
-    w = np.clip(np.minimum(a[:, 2], b[2]) - np.maximum(a[:, 0], b[0]), 0.0, None)
-    h = np.clip(np.minimum(a[:, 3], b[3]) - np.maximum(a[:, 1], b[1]), 0.0, None)
-    inter = w * h
-    area = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]) + (b[2] - b[0]) * (b[3] - b[1])
-    out: FloatArray = inter / np.maximum(area - inter, 1e-9)
-    return out
-
-
 def _prior_near(
     bbox: FloatArray, nears: FloatArray, prior: tuple[float, float, float], camera: Camera,
     camera2map: FloatArray,
@@ -669,7 +660,7 @@ def _prior_near(
     boxes = [prior_box(bbox, float(z), prior, camera, camera2map) for z in nears.tolist()]
     seen = project_boxes(np.array([b[0] for b in boxes]), np.array([b[1] for b in boxes]),
                          np.array([b[2] for b in boxes]), camera, camera2map)
-    iou = _iou(seen, bbox)
+    iou = box_iou(seen, bbox)[:, 0]
     best = int(np.argmax(iou))
     return float(nears[best]), float(iou[best])
 

@@ -1,6 +1,7 @@
 """Non-maximum suppression, greedy and class-wise, on numpy arrays.
 
 Boxes are (n, 4) ``[u_min, v_min, u_max, v_max]``; scores (n,); class ids (n,) integers.
+Their IoUs are ``app.domain.geometry.box_iou``'s (the lifting matches image boxes too).
 The IoUs of all pairs are computed at once (for more than ``MATRIX_MAX`` boxes, those of
 each kept box with the remaining ones), so the Python loop does one array operation per
 kept box, never one per pair.
@@ -10,25 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
-    """Intersection over union of every box of ``boxes_a`` (n, 4) with every box of
-    ``boxes_b`` (m, 4): (n, m) float64, 0 where both areas are empty."""
-    a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 1, 4)
-    b = np.asarray(boxes_b, dtype=np.float64).reshape(1, -1, 4)
-    inter_w = np.clip(np.minimum(a[..., 2], b[..., 2]) - np.maximum(a[..., 0], b[..., 0]),
-                      0.0, None)
-    inter_h = np.clip(np.minimum(a[..., 3], b[..., 3]) - np.maximum(a[..., 1], b[..., 1]),
-                      0.0, None)
-    inter = inter_w * inter_h
-    area_a = np.clip(a[..., 2] - a[..., 0], 0.0, None) * np.clip(a[..., 3] - a[..., 1], 0.0,
-                                                                   None)
-    area_b = np.clip(b[..., 2] - b[..., 0], 0.0, None) * np.clip(b[..., 3] - b[..., 1], 0.0,
-                                                                   None)
-    union = area_a + area_b - inter
-    iou: np.ndarray = np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
-    return iou
-
+from app.domain.geometry import box_iou
 
 # Up to this many boxes, NMS computes all pairwise IoUs at once (8 MB of float64 at most)
 MATRIX_MAX = 1024
