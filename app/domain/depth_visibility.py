@@ -25,7 +25,9 @@ Depth enters as a ``DepthGrid`` per frame: the median of the valid readings in b
 ``cell × cell`` pixels (4 × 4 by default: 160 × 120 float16, 38 kB for a 640 × 480
 frame; float16 resolves 2 mm at 4 m, far below the depth noise). It is made once per
 frame, when the frame is read, so that the map update can keep the depth of thousands of
-frames in memory instead of re-reading the images.
+frames in memory instead of re-reading the images. ``grid_cell`` picks a coarser cell
+for a session whose grids would not fit a memory budget (a 640 × 480 frame at cell 8 is
+80 × 60, 9.6 kB: the angular resolution of a 320 × 240 frame at cell 4).
 
 ``observe_with_depth`` is ``visibility.observe`` for a session with depth: the frustum
 and range test for every pair, this depth test in the frames that have depth, and
@@ -97,6 +99,30 @@ class DepthVisibilityParams:
     min_evidence: float = 0.5
 
 
+GRID_BYTES = 2
+"""Bytes a grid cell takes (float16)."""
+
+
+def grid_cell(frames: int, width: int, height: int, budget_bytes: int,
+              min_cell: int = DepthVisibilityParams().cell) -> int:
+    """The finest cell (pixels, at least ``min_cell``) at which the grids of ``frames``
+    frames of ``width`` × ``height`` pixels take at most ``budget_bytes`` together.
+
+    A session's grids are held in memory through its map update: a budget bounds them
+    whatever the session's length, and the cell grows with it, so a short session keeps
+    the default resolution. The cell need not divide the image (``from_image`` pads);
+    a budget too small for even one cell per frame gives the cell of a 1 × 1 grid.
+    """
+    if frames <= 0 or width <= 0 or height <= 0:
+        return min_cell
+    cell = min_cell
+    largest = max(width, height, min_cell)
+    while (cell < largest
+           and frames * -(-width // cell) * -(-height // cell) * GRID_BYTES > budget_bytes):
+        cell += 1
+    return cell
+
+
 @dataclass(frozen=True)
 class DepthGrid:
     """A frame's depth at coarse resolution: ``depth`` (ceil(H / cell), ceil(W / cell))
@@ -158,8 +184,13 @@ class DepthGrids:
     @property
     def has_depth(self) -> BoolArray:
         """Frames (F,) with at least one reading: where the depth test applies; the
-        others need the box-occluder and co-visibility rules of ``visibility``."""
-        out: BoolArray = np.any(~np.isnan(self.depth), axis=(1, 2))
+        others need the box-occluder and co-visibility rules of ``visibility``. Frames
+        are tested a block at a time: a mask of a long session's grids at once would
+        double their memory."""
+        out = np.zeros(len(self), bool)
+        step = max(1, (1 << 20) // max(1, int(np.prod(self.depth.shape[1:]))))
+        for start in range(0, len(self), step):
+            out[start:start + step] = ~np.isnan(self.depth[start:start + step]).all(axis=(1, 2))
         return out
 
     @classmethod

@@ -1,4 +1,5 @@
-"""Occlusion-aware visibility with depth, on depth rendered from known geometry (open3d)."""
+"""Occlusion-aware visibility with depth, on depth rendered from known geometry (open3d),
+at the default grid cell and at the coarser cell a long session gets (``grid_cell``)."""
 
 from __future__ import annotations
 
@@ -17,14 +18,17 @@ from app.domain.depth_visibility import (
     DepthGrids,
     DepthVisibilityParams,
     expected_in_frames,
+    grid_cell,
     observe_with_depth,
     pair_reasons,
     remove_hidden,
 )
-from app.domain.map_state import MAX_OBSERVERS
-from app.domain.observations import Camera, Frames
+from app.domain.map_state import MAX_OBSERVERS, MapState, ObjectState
+from app.domain.map_update import MapParams, apply_session
+from app.domain.observations import Camera, Frames, SessionObservations
 from app.domain.visibility import Occluders, VisibilityParams, frustum_pairs, observe
 from app.simulator.depth import kinect_noise
+from tests.domain.factories import WorldObject, patrol
 from tests.rendering import Scene, box_mesh, floor_mesh, look_at, table_mesh
 
 CAMERA = Camera(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5,
@@ -40,6 +44,11 @@ GONE = ("cup that left", (2.4, -1.1, 0.05), (0.1, 0.1, 0.1))
 BEHIND_CAMERA = ("behind the camera", (-2.0, 0.0, 0.5), (0.3, 0.3, 0.3))
 TOO_FAR = ("too far", (7.0, 0.5, 0.3), (0.3, 0.3, 0.3))
 OBJECTS = (CUP_BEHIND, CABINET, CUP_ON_TABLE, TABLE, GONE, BEHIND_CAMERA, TOO_FAR)
+
+MIB = 1024 * 1024
+BUDGET = 32 * MIB  # the service's default (Settings.depth_grid_budget_mb)
+LONG_SESSION = grid_cell(3309, 640, 480, BUDGET)  # the 2 GB memory bench's bundle
+CELLS = (DepthVisibilityParams().cell, LONG_SESSION)
 
 
 @dataclass(frozen=True)
@@ -79,15 +88,46 @@ def rendered() -> Rendered:
     )
 
 
-def _grids(depth: list[np.ndarray | None]) -> DepthGrids:
+def _grids(depth: list[np.ndarray | None], cell: int = 4) -> DepthGrids:
+    params = DepthVisibilityParams(cell=cell)
     return DepthGrids.stack(
-        [None if d is None else DepthGrid.from_image(d, CAMERA.depth_scale) for d in depth]
-    )
+        [None if d is None else DepthGrid.from_image(d, CAMERA.depth_scale, params)
+         for d in depth], cell)
 
 
-def test_reasons_for_every_kind_of_object(rendered: Rendered) -> None:
+def _grid_bytes(frames: int, width: int, height: int, cell: int) -> int:
+    """What a session's float16 grids take at ``cell``, counted from the stacked array."""
+    image = np.ones((height, width), np.uint16)
+    one = DepthGrid.from_image(image, 1000.0, DepthVisibilityParams(cell=cell)).depth.nbytes
+    return frames * one
+
+
+def test_the_grid_cell_keeps_a_session_within_its_budget() -> None:
+    # a patrol of a few hundred frames keeps the default cell: sim-public's 169 frames of
+    # 320 x 240, the 512 MB bench's 828 of 640 x 480 (32 MB at cell 4)
+    assert grid_cell(169, 320, 240, BUDGET) == grid_cell(828, 640, 480, BUDGET) == 4
+    # the 2 GB bench's 3 309 frames: 127 MB at cell 4, 32 MB (80 x 60 a frame) at cell 8
+    assert LONG_SESSION == 8
+    for frames in (1, 169, 828, 3309, 5000, 20_000, 100_000):
+        for width, height in ((640, 480), (320, 240), (1280, 720)):
+            cell = grid_cell(frames, width, height, BUDGET)
+            assert cell >= 4, (frames, width, height)
+            assert _grid_bytes(frames, width, height, cell) <= BUDGET, (frames, width, cell)
+            # the finest that fits
+            assert cell == 4 or _grid_bytes(frames, width, height, cell - 1) > BUDGET
+    # the grids stacked at that cell take what the rule says
+    image = np.full((480, 640), 1500, np.uint16)
+    grid = DepthGrid.from_image(image, 1000.0, DepthVisibilityParams(cell=LONG_SESSION))
+    assert grid.depth.shape == (60, 80) and grid.depth.nbytes == 9600
+    # degenerate budgets and sessions
+    assert grid_cell(0, 640, 480, BUDGET) == 4
+    assert grid_cell(10, 640, 480, 1) == 640  # one cell a frame: all the budget allows
+
+
+@pytest.mark.parametrize("cell", CELLS)
+def test_reasons_for_every_kind_of_object(rendered: Rendered, cell: int) -> None:
     seen = expected_in_frames(rendered.center, rendered.size, rendered.yaw, rendered.frames,
-                              (CAMERA,), _grids(rendered.depth))
+                              (CAMERA,), _grids(rendered.depth, cell))
     reasons = {name: seen.reason[i, 0] for i, (name, _, _) in enumerate(OBJECTS)}
     assert reasons == {
         "cup behind the cabinet": HIDDEN,
@@ -124,8 +164,9 @@ def test_missing_depth_does_not_hide(rendered: Rendered) -> None:
                         _grids([sparse, None, None]))[0] == HIDDEN
 
 
-def test_remove_hidden_after_the_frustum_test(rendered: Rendered) -> None:
-    grids = _grids(rendered.depth)
+@pytest.mark.parametrize("cell", CELLS)
+def test_remove_hidden_after_the_frustum_test(rendered: Rendered, cell: int) -> None:
+    grids = _grids(rendered.depth, cell)
     in_view = frustum_pairs(rendered.center, rendered.frames, (CAMERA,))
     kept = remove_hidden(in_view, rendered.center, rendered.size, rendered.yaw,
                          rendered.frames, (CAMERA,), grids)
@@ -263,3 +304,64 @@ def test_real_kitchen_depth_never_hides_what_was_detected() -> None:
                           DepthGrids.stack([DepthGrid.from_image(boarded) if g == f else None
                                             for g in range(len(frames))]))
     assert reason[0] == HIDDEN
+
+
+WORLD: list[WorldObject] = [
+    ("cabinet", CABINET[1], CABINET[2]), ("cup", CUP_BEHIND[1], CUP_BEHIND[2]),
+    ("cup", CUP_ON_TABLE[1], CUP_ON_TABLE[2]), ("dining table", TABLE[1], TABLE[2]),
+    ("book", GONE[1], GONE[2]),
+]
+
+
+def _session(world: list[WorldObject], poses: list[np.ndarray], cell: int | None
+             ) -> SessionObservations:
+    """A session seeing every object of ``world`` whose centre is in view (box3d, as
+    ``patrol`` makes them: no occlusion), with the depth of ``world`` rendered at every
+    pose as grids of ``cell`` (None: no depth)."""
+    observed = patrol(world, poses)
+    if cell is None:
+        return SessionObservations((CAMERA,), observed.frames, observed.detections)
+    scene = Scene()
+    scene.add_support(floor_mesh())
+    for label, center, size in world:
+        if label == "dining table":
+            scene.add_support(table_mesh((center[0], center[1]), size))
+        else:
+            _place(scene, center, size)
+    rng = np.random.default_rng(1)
+    depth = [kinect_noise(scene.render(CAMERA, pose)[0], rng) for pose in poses]
+    return SessionObservations((CAMERA,), observed.frames, observed.detections,
+                               depth=_grids(list(depth), cell))
+
+
+@pytest.mark.parametrize("cell", [*CELLS, 16])
+def test_an_object_hidden_behind_another_stays_unknown_at_a_coarse_cell(cell: int) -> None:
+    """The map update with depth grids at the default cell, at the long session's and at
+    twice that: the cup behind the cabinet has gone, but the robot cannot see its place,
+    so it is ``unknown``; the book that left a place in view is missing. Without depth
+    the same session calls the hidden cup missing; with the cabinet gone too, its place
+    is in view and empty: missing."""
+    around = [look_at(np.array([0.0, y, 1.2]), np.array([2.5, 0.0, 0.6]))
+              for y in np.linspace(-2.5, 2.5, 11)]
+    around.append(look_at(np.array([3.0, -2.0, 1.2]), np.array(CUP_BEHIND[1])))
+    state = apply_session(MapState.empty(), _session(WORLD, around, None), MapParams()).state
+    assert len(state) == len(WORLD) and np.all(state.state == ObjectState.ACTIVE)
+    hidden = int(np.argmin(np.linalg.norm(state.position - CUP_BEHIND[1], axis=1)))
+    assert state.label[hidden] == "cup"
+    book = int(np.flatnonzero(state.label == "book")[0])
+
+    # from in front of the cabinet, which stands between the camera and the cup
+    ahead = [look_at(np.array([0.0, y, 1.2]), np.array([3.0, 0.0, 0.6]))
+             for y in np.linspace(-0.2, 0.2, 9)]
+    later = [o for o in WORLD if o[0] != "book" and o[1] != CUP_BEHIND[1]]
+
+    def after(world: list[WorldObject], with_cell: int | None) -> np.ndarray:
+        return apply_session(state, _session(world, ahead, with_cell), MapParams()).state.state
+
+    states = after(later, cell)
+    assert states[hidden] == ObjectState.UNKNOWN
+    assert states[book] == ObjectState.INACTIVE
+    assert np.count_nonzero(states == ObjectState.ACTIVE) == 3  # cabinet, cup, table
+    assert after(later, None)[hidden] == ObjectState.INACTIVE  # the box rules miss it
+    without_cabinet = [o for o in later if o[0] != "cabinet"]
+    assert after(without_cabinet, cell)[hidden] == ObjectState.INACTIVE
