@@ -30,10 +30,11 @@ class Settings(BaseSettings):
     # 0.7; on sim-public's L2 bundle it gives a better change F1 than lifting them all)
     lift_min_confidence: float = Field(0.7, ge=0, lt=1)
     # the map update's occlusion test from the depth grids of RGB-D sessions (a place
-    # behind a wall or furniture is not observed: unknown, never missing). Off by default:
-    # its grids cost about 74 kB a 640 x 480 frame at peak (+245 MB for a 2 GB bundle,
-    # against issue 3's 300 MB), for no F1 gained on the rendered bundles (see the README)
-    depth_visibility: bool = False
+    # behind a wall or furniture is not observed: unknown, never missing)
+    depth_visibility: bool = True
+    # MiB a session's depth grids may take together (they are held through its map
+    # update): a long session gets a coarser grid cell, a short one keeps 4 pixels
+    depth_grid_budget_mb: float = Field(32.0, gt=0)
     # the geometric step of RGB-D sessions (issue 4: open3d TSDF, ICP, seed 004 change
     # detection): class-agnostic `unknown` changes; skipped with a warning without open3d
     geometry: bool = True
@@ -104,6 +105,11 @@ class Settings(BaseSettings):
         if self.database_url:
             return self.database_url
         return f"sqlite:///{(self.data_dir / 'objmap.db').resolve()}"
+
+    @property
+    def depth_grid_budget_bytes(self) -> int:
+        """``depth_grid_budget_mb`` in bytes, as the perceive step takes it."""
+        return int(self.depth_grid_budget_mb * 1024 * 1024)
 
     @property
     def upload_dir(self) -> Path:

@@ -219,7 +219,8 @@ class Worker:
                 out[record.id] = perceive.perceive_session(
                     self.database, self.blobs, record, self._detector, progress,
                     LiftParams(min_confidence=self.settings.lift_min_confidence),
-                    depth_grids=self.settings.depth_visibility)
+                    depth_grids=self.settings.depth_visibility,
+                    grid_budget_bytes=self.settings.depth_grid_budget_bytes)
             except Exception as exc:
                 log.exception("perceiving session %s failed", record.id)
                 fail_session(self.database, site_id, record.id,

@@ -1,12 +1,14 @@
 """RGB-D sessions end to end: an L2 bundle (2D boxes + depth) is accepted, its files go
 to the blob store, the worker lifts its detections once and the map update uses them,
-with the depth grids for occlusion-aware visibility when it is on (skipped without
-../shared)."""
+with the depth grids for occlusion-aware visibility (on unless
+``OBJMAP_DEPTH_VISIBILITY=false``), at the finest cell that fits their budget (skipped
+without ../shared)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select
@@ -17,6 +19,7 @@ from app.db.database import Database
 from app.db.models import DetectionRecord, SessionPerception
 from app.evaluation_run import evaluate_scenario
 from app.services.perceive import load_grids
+from app.settings import Settings
 from tests.conftest import ADMIN_HEADERS, migrated_database, serve, shared_data, wait_for_job
 
 L2_GAP = 0.01  # measured: box3d 0.951, L2 0.951 (0.765 before partial detections); issue 3: 0.05
@@ -44,8 +47,9 @@ def test_l2_bundle_is_lifted_once_and_processed(client: TestClient) -> None:
             DetectionRecord.partial.is_not(None)))
         perception = db.get(SessionPerception, session_id)
     assert sum(f.kind == "depth" for f in stored.values()) == 169
-    # the depth grids are kept only for OBJMAP_DEPTH_VISIBILITY (off by default)
-    assert perception is not None and perception.depth_grids_sha256 is None
+    # the depth grids of the occlusion test: a short session keeps the default cell
+    assert perception is not None and perception.depth_grids_sha256 is not None
+    assert perception.summary["depth_grid_cell"] == 4
     assert perception.summary["lifted"] == lifted and lifted > 50
     # boxes cut by the image border or implausible for their label are stored partial
     assert perception.summary["partial"] == partial and 0 < partial < lifted // 2
@@ -68,11 +72,21 @@ def test_public_a_with_the_l2_bundle_scores_near_box3d(tmp_path: Path) -> None:
     assert l2["change_f1"] >= box3d["change_f1"] - L2_GAP, (box3d["change_f1"], l2["pairs"])
 
 
-def test_depth_grids_are_kept_for_the_depth_visibility_test(
-        tmp_path: Path, postgres_available: bool) -> None:
+def test_depth_visibility_is_on_unless_the_environment_turns_it_off(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("OBJMAP_DEPTH_VISIBILITY", raising=False)
+    assert Settings().depth_visibility is True
+    monkeypatch.setenv("OBJMAP_DEPTH_VISIBILITY", "false")
+    assert Settings().depth_visibility is False
+
+
+def _perceived(tmp_path: Path, postgres_available: bool, **overrides: object
+               ) -> tuple[SessionPerception | None, object]:
+    """public-a's L2 session (169 frames of 320 x 240) through a service with
+    ``overrides``: its perception row and its stored depth grids."""
     bundle = shared_data("sim-public", "public-a", "bundles", "005.zip")
     with migrated_database("sqlite", tmp_path, postgres_available) as url, \
-            serve(tmp_path / "app", url, depth_visibility=True, geometry=False) as client:
+            serve(tmp_path / "app", url, geometry=False, **overrides) as client:
         client.put("/api/v1/sites/home", json={"name": "Home"}, headers=ADMIN_HEADERS)
         r = client.post("/api/v1/sites/home/sessions", content=bundle.read_bytes(),
                         headers={**ADMIN_HEADERS, "Content-Type": "application/zip"})
@@ -81,7 +95,27 @@ def test_depth_grids_are_kept_for_the_depth_visibility_test(
         database: Database = client.app.state.database  # type: ignore[attr-defined]
         with database.reading() as db:
             perception = db.get(SessionPerception, r.json()["session"]["id"])
-        assert perception is not None and perception.depth_grids_sha256 is not None
         settings = client.app.state.settings  # type: ignore[attr-defined]
         grids = load_grids(database, BlobStore(settings.blob_dir), r.json()["session"]["id"])
-        assert grids is not None and len(grids) == perception.summary["frames"]
+    return perception, grids
+
+
+def test_a_session_too_long_for_the_grid_budget_gets_a_coarser_cell(
+        tmp_path: Path, postgres_available: bool) -> None:
+    """At 4 pixels the session's grids take 169 x 60 x 80 float16 (1.6 MB); under a
+    0.5 MiB budget they are stored at 8 (30 x 40 a frame, 0.4 MB), the finest that fits."""
+    budget = 0.5
+    perception, grids = _perceived(tmp_path, postgres_available, depth_grid_budget_mb=budget)
+    assert perception is not None and perception.depth_grids_sha256 is not None
+    assert perception.summary["depth_grid_cell"] == 8
+    assert grids is not None and len(grids) == perception.summary["frames"] == 169
+    assert grids.cell == 8 and grids.depth.shape == (169, 30, 40)
+    assert grids.depth.nbytes <= budget * 1024 * 1024
+    assert grids.has_depth.all() and np.isfinite(grids.depth).mean() > 0.5
+
+
+def test_no_depth_grids_with_depth_visibility_off(
+        tmp_path: Path, postgres_available: bool) -> None:
+    perception, grids = _perceived(tmp_path, postgres_available, depth_visibility=False)
+    assert perception is not None and perception.depth_grids_sha256 is None
+    assert perception.summary["depth_grid_cell"] is None and grids is None

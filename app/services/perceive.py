@@ -15,7 +15,10 @@ Before a session's map update, once per session (DESIGN.md pipeline steps 2 and 
    out of the map update's observations, so its objects are ``unknown``, never
    ``missing``.
 3. **Depth grids**: each depth image's low-resolution summary (``DepthGrid``) for the
-   occlusion-aware visibility of the map update, stored as one ``.npz`` blob.
+   occlusion-aware visibility of the map update, stored as one ``.npz`` blob. Their cell
+   is the finest that keeps the session's grids within ``OBJMAP_DEPTH_GRID_BUDGET_MB``
+   (``grid_cell``): 4 pixels for a patrol of a few hundred frames, 8 for the 3 309
+   640 × 480 frames of a 2 GB bundle, so that the map update holds a bounded array.
 
 Depth images are read one frame at a time (bounded memory); everything is written in one
 transaction with the ``session_perception`` row that marks the step done, so a replay of
@@ -43,7 +46,7 @@ from app.db import files, sessions
 from app.db.database import Database
 from app.db.ids import utcnow
 from app.db.models import DetectionRecord, FrameRecord, SessionRecord
-from app.domain.depth_visibility import DepthGrid, DepthGrids
+from app.domain.depth_visibility import DepthGrid, DepthGrids, DepthVisibilityParams, grid_cell
 from app.domain.geometry import rotations_from_quaternions
 from app.domain.labels import normalise_label
 from app.domain.lifting import LiftParams, lift_frame
@@ -55,6 +58,8 @@ log = logging.getLogger(__name__)
 
 Progress = Callable[[float], None]
 DetectorSource = Callable[[], Detector | None]
+GRID_BUDGET_BYTES = 32 * 1024 * 1024
+"""The default budget of a session's depth grids (``Settings.depth_grid_budget_mb``)."""
 
 
 @dataclass
@@ -106,11 +111,12 @@ def _camera2map(arrays: SessionArrays, i: int) -> np.ndarray:
 def perceive_session(
     database: Database, blobs: BlobStore, record: SessionRecord, detector: DetectorSource,
     progress: Progress | None = None, lift_params: LiftParams | None = None,
-    depth_grids: bool = True,
+    depth_grids: bool = True, grid_budget_bytes: int = GRID_BUDGET_BYTES,
 ) -> dict[str, Any]:
     """Detect, lift and summarise the depth of one session; return the summary stored.
     ``depth_grids``: also keep the depth grids (only the occlusion test of
-    ``OBJMAP_DEPTH_VISIBILITY`` reads them; a long session's grids are ~40 kB a frame)."""
+    ``OBJMAP_DEPTH_VISIBILITY`` reads them), at the finest cell that fits them all in
+    ``grid_budget_bytes``."""
     params = lift_params or LiftParams()
     with database.reading() as db:
         arrays = sessions.load_arrays(db, record)
@@ -144,6 +150,7 @@ def perceive_session(
 
     # lift frame by frame, one depth image in memory at a time
     grids = _GridStack(n)
+    grid_params = DepthVisibilityParams(cell=_grid_cell(arrays, has_depth, grid_budget_bytes))
     lifted_rows: dict[int, tuple[np.ndarray, np.ndarray, float, bool]] = {}
     new_rows: list[dict[str, Any]] = []
     next_idx = arrays.n_detections
@@ -158,7 +165,7 @@ def perceive_session(
         if has_depth[i]:
             depth = read_depth(blob(arrays.frame_depth[i] or ""))
             if depth_grids:
-                grids.put(i, DepthGrid.from_image(depth, camera.depth_scale))
+                grids.put(i, DepthGrid.from_image(depth, camera.depth_scale, grid_params))
             boxes = [arrays.det_bbox[k] for k in frame.rows] + [d.bbox for d in frame.new]
             conf = ([float(arrays.det_confidence[k]) for k in frame.rows]
                     + [d.confidence for d in frame.new])
@@ -203,6 +210,7 @@ def perceive_session(
     summary = {
         "frames": n,
         "frames_with_depth": len(depth_frames),
+        "depth_grid_cell": grid_params.cell if digest is not None else None,
         "detector_frames": int(asks.size),
         "detector_detections": detected,
         "detect_s": round(detect_s, 3),
@@ -232,6 +240,15 @@ def perceive_session(
         files.add_perception(db, record.id, utcnow(), digest, summary)
     log.info("perceived session %s: %s", record.id, summary)
     return summary
+
+
+def _grid_cell(arrays: SessionArrays, has_depth: np.ndarray, budget_bytes: int) -> int:
+    """The grid cell for the session: its grids are one (F, GH, GW) array, GH × GW the
+    largest of its depth cameras' grids."""
+    used = {int(arrays.frame_camera[i]) for i in np.flatnonzero(has_depth).tolist()}
+    width = max((arrays.cameras[c].width for c in used), default=0)
+    height = max((arrays.cameras[c].height for c in used), default=0)
+    return grid_cell(arrays.n_frames, width, height, budget_bytes)
 
 
 class _GridStack:

@@ -26,13 +26,14 @@ from app.domain.appearance import Sighting
 from app.domain.diff import diff
 from app.domain.geometric_objects import is_listed
 from app.domain.map_state import MapState
-from app.domain.map_update import MapParams, apply_session
+from app.domain.map_update import MapParams, SessionUpdate, apply_session
 from app.domain.movability import ClassMovability, movability
 from app.notify.events import EventSettings
 from app.services import alarms, events, evidence
 from app.services.documents import diff_doc
 from app.services.geometry import GeometryRunner
 from app.services.perceive import load_grids
+from app.session_arrays import SessionArrays
 
 log = logging.getLogger(__name__)
 
@@ -133,8 +134,7 @@ def process_site(
         with database.reading() as db:
             arrays = sessions.load_arrays(db, record)
         try:
-            grids = load_grids(database, blobs, record.id) if blobs is not None else None
-            update = apply_session(state, arrays.observations(grids), params)
+            update = _map_update(database, blobs, record.id, arrays, state, params)
             after = _with_geometry(geometry, order, k + n, state, update.state)
         except Exception as exc:  # a bad session must not block its site forever
             log.exception("session %s failed", record.id)
@@ -165,6 +165,15 @@ def process_site(
             sites.serialise_writes(db, site_id)
             alarms.revise_answered(db, site_id, datetime.max.replace(tzinfo=UTC), notify)
     return so_far()
+
+
+def _map_update(database: Database, blobs: BlobStore | None, session_id: str,
+                arrays: SessionArrays, state: MapState, params: MapParams) -> SessionUpdate:
+    """The session's map update, with its depth grids when ``blobs`` is given: they are
+    loaded for it alone and freed before the geometric step (within the perceive step's
+    budget, ``OBJMAP_DEPTH_GRID_BUDGET_MB``)."""
+    grids = load_grids(database, blobs, session_id) if blobs is not None else None
+    return apply_session(state, arrays.observations(grids), params)
 
 
 def _with_geometry(geometry: GeometryRunner | None, order: list[SessionRecord], i: int,
