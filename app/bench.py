@@ -566,24 +566,11 @@ def _observations(manifest: dict[str, Any]) -> Any:
 
 
 def map_state(n: int, next_number: int, **columns: np.ndarray) -> Any:
-    """A ``MapState`` of ``n`` rows from the given columns; columns the caller does not know
-    (the map state grows fields) are zeros shaped like ``MapState.empty()``'s, and columns
-    the map state does not have are ignored."""
-    from dataclasses import fields
-
+    """A ``MapState`` of ``n`` rows from the given columns (``MapState.rows``: the columns
+    not given are zeros, and columns the map state does not have are ignored)."""
     from app.domain.map_state import MapState
 
-    empty = MapState.empty()
-    values: dict[str, Any] = {}
-    for f in fields(MapState):
-        if f.name == "next_number":
-            continue
-        if f.name in columns:
-            values[f.name] = columns[f.name]
-        else:
-            template = getattr(empty, f.name)
-            values[f.name] = np.zeros((n, *template.shape[1:]), dtype=template.dtype)
-    return MapState(next_number=next_number, **values)
+    return MapState.rows(n, next_number, **columns)
 
 
 def _seed_map(world: Any) -> Any:

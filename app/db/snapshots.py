@@ -2,8 +2,9 @@
 
 The light part (boxes, probabilities, states) that every diff and listing reads is one
 numpy structured array behind a small JSON header (the labels, the next object number),
-so loading it is a single ``frombuffer``. The observer sets, which only the next replay
-needs, are a separate float64 array (full precision, so a resumed replay equals a fresh one).
+so loading it is a single ``frombuffer``. The observer sets and the weak sightings,
+which only the next replay needs, are a separate ``.npz`` (float64, full precision, so a
+resumed replay equals a fresh one).
 """
 
 from __future__ import annotations
@@ -16,18 +17,21 @@ from dataclasses import fields
 import numpy as np
 
 from app.domain.map_state import MapState
+from app.domain.weak_sightings import WeakSightings
 
-_SKIP = ("next_number", "observers", "label")
+_SKIP = ("next_number", "sessions", "weak", "observers", "label")
 _LIGHT_FIELDS = tuple(f.name for f in fields(MapState) if f.name not in _SKIP)
 _COUNTS = ("expected", "hits", "total_hits", "departures", "absences", "since_seen", "age",
-           "merged_into")
+           "merged_into", "first_seen")
 """Counters stored as 32-bit integers (exact far beyond any site): every diff and listing
 reads the blob, and at 64 bits they were a fifth of its bytes."""
 _HEADER = struct.Struct("<I")
-VERSION = 3
+_WEAK_FIELDS = tuple(f.name for f in fields(WeakSightings))
+VERSION = 4
 """Bumped when the update's state gains columns whose values no default can stand for
-(3: the counters of ``absences``, ``since_seen``, ``age`` and ``merged_into``): a replay
-never resumes from an older snapshot (``is_current``), it starts from the first session."""
+(3: the counters of ``absences``, ``since_seen``, ``age`` and ``merged_into``; 4:
+``first_seen``, ``sessions`` and the weak sightings): a replay never resumes from an
+older snapshot (``is_current``), it starts from the first session."""
 
 
 def _dtype(state: MapState) -> np.dtype:
@@ -49,16 +53,20 @@ def dump(state: MapState) -> tuple[bytes, bytes]:
         table[name] = getattr(state, name)
     header = json.dumps({
         "version": VERSION, "labels": labels.tolist(), "next_number": int(state.next_number),
-        "dtype": dtype.descr,
+        "sessions": int(state.sessions), "dtype": dtype.descr,
     }).encode()
     light = _HEADER.pack(len(header)) + header + table.tobytes()
     heavy = io.BytesIO()
-    np.save(heavy, np.asarray(state.observers, dtype=np.float64), allow_pickle=False)
+    weak = state.weak
+    np.savez(heavy, observers=np.asarray(state.observers, dtype=np.float64),
+             **{f"weak_{name}": np.asarray(getattr(weak, name)) for name in _WEAK_FIELDS})
     return light, heavy.getvalue()
 
 
 def load(light: bytes, observers: bytes | None = None) -> MapState:
-    """The map state; without ``observers`` the observer sets are left empty (NaN)."""
+    """The map state; without ``observers`` (the heavy blob) the observer sets are left
+    empty (NaN) and the weak sightings forgotten: what a diff or a listing needs, not
+    what a replay needs."""
     (size,) = _HEADER.unpack_from(light)
     header = json.loads(light[_HEADER.size:_HEADER.size + size])
     dtype = np.dtype([tuple(column) for column in header["dtype"]])
@@ -74,12 +82,15 @@ def load(light: bytes, observers: bytes | None = None) -> MapState:
     names = np.asarray(header["labels"], dtype=str)
     label = names[table["label_code"]] if names.size else np.zeros(len(table), dtype="U1")
     k = empty.observers.shape[1:]
+    weak = WeakSightings.empty()
     if observers is not None:
-        obs = np.load(io.BytesIO(observers), allow_pickle=False).astype(np.float64)
+        with np.load(io.BytesIO(observers), allow_pickle=False) as heavy:
+            obs = heavy["observers"].astype(np.float64)
+            weak = WeakSightings(**{name: heavy[f"weak_{name}"] for name in _WEAK_FIELDS})
     else:
         obs = np.broadcast_to(np.float64(np.nan), (len(table), *k))
     return MapState(next_number=int(header["next_number"]), label=label, observers=obs,
-                    **values)
+                    sessions=int(header["sessions"]), weak=weak, **values)
 
 
 def dump_array(values: np.ndarray) -> bytes:

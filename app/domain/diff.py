@@ -11,14 +11,16 @@ For an object present after ``before`` (last seen at its place, not missed since
   (``observed_in_to``, see ``map_update.observed_places``), otherwise ``unobserved``.
 
 An object active in ``after`` that was not present after ``before`` (never mapped, or
-believed gone) is ``new``. ``new`` and ``moved`` thus need the ``to`` session to have seen
-the object: a change that an intermediate session saw and ``to`` did not confirm is
-reported by what ``to`` observed (``missing`` or ``unobserved``), which is what a user
-asking "what changed since yesterday?" can act on, and what sim-public's ground truth
-counts. A missing object and a new one of another label at the same place are a
-replacement, linked by ``replaces`` / ``replaced_by``. The comparison is a lookup over two
-stored map states: no session is replayed, so its cost does not depend on how far apart
-the sessions are. An object that one of the two maps holds as merged into another (a move
+believed gone) is ``new``, unless it was mapped since at the place where ``before`` or
+an earlier session had sighted it, too weakly to map (``MapState.first_seen``): it was
+there. ``new`` and ``moved`` thus need the ``to`` session to have seen the object: a
+change that an intermediate session saw and ``to`` did not confirm is reported by what
+``to`` observed (``missing`` or ``unobserved``), which is what a user asking "what
+changed since yesterday?" can act on, and what sim-public's ground truth counts. A
+missing object and a new one of another label at the same place are a replacement,
+linked by ``replaces`` / ``replaced_by``. The comparison is a lookup over two stored map
+states: no session is replayed, so its cost does not depend on how far apart the
+sessions are. An object that one of the two maps holds as merged into another (a move
 found a session late) is read as that other object in both.
 
 The result is column-wise (``ChangeRows``: one index array per change type into the two
@@ -157,6 +159,8 @@ def diff_rows(
         to_after = None  # row i of before is row i of after
         in_after = np.zeros(nb, bool)
         in_after[:m] = True
+        in_before = np.zeros(na, bool)
+        in_before[:m] = True
         known_before = np.zeros(na, bool)
         known_before[:m] = bc.present[:m]
     else:
@@ -166,9 +170,8 @@ def diff_rows(
         to_after = idx
         common_a = idx[common_b]
         back = np.clip(np.searchsorted(bc.number, ac.number), 0, max(nb - 1, 0))
-        known_before = (
-            (bc.number[back] == ac.number) & bc.present[back] if nb else np.zeros(na, bool)
-        )
+        in_before = (bc.number[back] == ac.number) if nb else np.zeros(na, bool)
+        known_before = in_before & bc.present[back] if nb else np.zeros(na, bool)
 
     def in_to(rows: IntArray) -> IntArray:
         """Rows of ``after`` of these rows of ``before`` (all of them in ``after``)."""
@@ -182,12 +185,16 @@ def diff_rows(
     active = present_before & (state_after == ObjectState.ACTIVE)
     moved = active & (displacement > move_threshold)
     unchanged = active & ~moved
+    # an object that ``to`` had sighted at its place, too weakly to map (backward diff)
+    there = ~in_after & before.sighted_by(after.sessions)
     missing = present_before & (state_after == ObjectState.INACTIVE)
     if observed_in_to is not None:
-        missing |= present_before & ~in_after & np.asarray(observed_in_to, dtype=bool)
+        missing |= present_before & ~in_after & np.asarray(observed_in_to, dtype=bool) & ~there
     # latent geometry (``geometric_objects``) is not reported until it is gone or moves
-    unobserved = present_before & ~active & ~missing & ~_latent(before)
-    new = (ac.state == ObjectState.ACTIVE) & ac.present & ~known_before
+    unobserved = present_before & ~active & ~missing & ~_latent(before) & ~there
+    # nor is an object mapped since that ``from`` had sighted there, too weakly to map
+    new = ((ac.state == ObjectState.ACTIVE) & ac.present & ~known_before
+           & ~(~in_before & after.sighted_by(before.sessions)))
 
     rows_missing = np.flatnonzero(missing)
     rows_unobserved = np.flatnonzero(unobserved)

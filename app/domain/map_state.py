@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from enum import IntEnum
 
 import numpy as np
 from numpy.typing import NDArray
+
+from app.domain.weak_sightings import WeakSightings
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -43,7 +45,14 @@ class MapState:
     row that looked at its place without finding it (``inactive``) since it was last seen;
     ``since_seen`` and ``age`` (N,) the sessions since it was last seen and since it was
     mapped; ``merged_into`` (N,) the number of the object it turned out to be (a move
-    found a session late, ``map_update`` step 7), 0 for an object of its own.
+    found a session late, ``map_update`` step 7), 0 for an object of its own;
+    ``first_seen`` (N,) the session (its ordinal, as ``sessions``) that first sighted it
+    at the place where it was mapped, if only weakly (``weak_sightings``); 0 where not
+    known (rows of the geometric step).
+
+    Site-wide: ``next_number`` the number of the next new object, ``sessions`` how many
+    sessions the map has seen, ``weak`` the sightings of its last sessions too weak to
+    map.
     """
 
     number: IntArray
@@ -65,7 +74,10 @@ class MapState:
     since_seen: IntArray
     age: IntArray
     merged_into: IntArray
+    first_seen: IntArray
     next_number: int = 1
+    sessions: int = 0
+    weak: WeakSightings = field(default_factory=WeakSightings.empty)
 
     def __len__(self) -> int:
         return int(self.number.shape[0])
@@ -87,6 +99,11 @@ class MapState:
                 values[name] = np.zeros((n, *tail), dtype)
         return cls(next_number=next_number, **values)  # type: ignore[arg-type]
 
+    def sighted_by(self, session: int) -> BoolArray:
+        """Rows (N,) that a session of ordinal ``session`` or an earlier one had sighted at
+        their place (``first_seen``): a later diff does not call them new."""
+        return np.asarray((self.first_seen > 0) & (self.first_seen <= session), dtype=bool)
+
     @classmethod
     def empty(cls) -> MapState:
         return cls.rows(0, 1, label=np.zeros(0, dtype="U1"))
@@ -96,12 +113,14 @@ class MapState:
         return replace(self, **{name: getattr(self, name)[mask] for name in _COLUMNS})
 
     def concat(self, other: MapState) -> MapState:
-        """This map's rows followed by ``other``'s; the larger ``next_number`` is kept."""
-        columns = {name: np.concatenate([getattr(self, name), getattr(other, name)])
-                   for name in _COLUMNS if name != "label"}
-        label = np.concatenate([self.label.astype(str), other.label.astype(str)])
-        return MapState(label=label, next_number=max(self.next_number, other.next_number),
-                        **columns)
+        """This map's rows followed by ``other``'s; the larger ``next_number`` is kept,
+        and this map's site-wide ``sessions`` and ``weak``."""
+        columns: dict[str, NDArray[np.generic]] = {
+            name: np.concatenate([getattr(self, name), getattr(other, name)])
+            for name in _COLUMNS if name != "label"}
+        columns["label"] = np.concatenate([self.label.astype(str), other.label.astype(str)])
+        joined = replace(self, next_number=max(self.next_number, other.next_number))
+        return replace(joined, **columns)  # type: ignore[arg-type]
 
 
 _COLUMNS: dict[str, tuple[type, tuple[int, ...]]] = {
@@ -112,6 +131,7 @@ _COLUMNS: dict[str, tuple[type, tuple[int, ...]]] = {
     "hits": (np.int64, ()), "confidence": (np.float64, ()), "moved": (np.bool_, ()),
     "total_hits": (np.int64, ()), "departures": (np.int64, ()), "absences": (np.int64, ()),
     "since_seen": (np.int64, ()), "age": (np.int64, ()), "merged_into": (np.int64, ()),
+    "first_seen": (np.int64, ()),
 }
 """Every row-aligned column of ``MapState``: its dtype and the shape of one row."""
 

@@ -34,7 +34,11 @@
    whose place was not observed, when it is the one present object of its label. Among
    candidates the box extents decide (a χ² on their log extents), then the distance.
 6. Update probabilities and states (seed 003 eqs. 1, 3-5, with a bound for objects that
-   have left their place, ``probability.departure_cap``) and add new objects.
+   have left their place, ``probability.departure_cap``) and add new objects. A new object
+   at the place of a sighting of an earlier session too weak to map (``weak_sightings``)
+   was there then: it dates from that session (``first_seen``; a diff from it does not
+   call the object new), and that sighting is its first (eq. 1) and this one its second
+   (eq. 3). This session's weak sightings are remembered for ``weak_memory`` sessions.
 7. Find moves a session late (``_merge_late_moves``): a patrol that sees an object's new
    place before its old one maps it as new; when a later session finds the old place
    empty, the young object and the gone one are merged into the old one, moved.
@@ -113,7 +117,8 @@ class MapParams:
     it still to be re-identified elsewhere: one patrol that misses it and the next that
     finds it elsewhere is a move; after two misses it has left, and a same-looking object
     that turns up later is a new one (on 43 generated scenarios: change F1 0.830 → 0.849,
-    16 → 13 false ``missing``; sim-public unchanged).
+    16 → 13 false ``missing``; sim-public unchanged). ``weak_memory`` is the number of
+    sessions a sighting too weak to map is remembered after it was last made.
     """
 
     alpha: float = ALPHA
@@ -127,6 +132,7 @@ class MapParams:
     size_memory: int = 60
     departure_radius: float = 0.3
     max_absences: int = 1
+    weak_memory: int = 3
     relocate_radius: float = 0.5
     max_miss_probability: float = 0.05
     permanence: PermanenceParams = field(default_factory=PermanenceParams)
@@ -627,9 +633,25 @@ def apply_session(
     observers = state.observers.copy()
     observers[relocated] = np.nan
 
-    # new objects: accepted session objects that matched nothing (seed 003 eq. 1)
+    # new objects: accepted session objects that matched nothing (seed 003 eq. 1), or
+    # sighted weakly before (eq. 1 then, eq. 3 now)
+    session_number = state.sessions + 1
     t_new = np.setdiff1d(np.flatnonzero(track_free & placing), t_move)
     numbers_new = state.next_number + np.arange(t_new.size, dtype=np.int64)
+    p_new = initial_probability(tracks.confidence[t_new])
+    first_seen = np.full(t_new.size, session_number, np.int64)
+    i_weak, w_weak = state.weak.pairs(tracks.label[t_new], tracks.center[t_new],
+                                      tracks.size[t_new], params.place_radius,
+                                      params.max_size_ratio)
+    first_seen[i_weak] = state.weak.first[w_weak]
+    p_new[i_weak] = seen_again(
+        initial_probability(state.weak.confidence[w_weak]), tracks.confidence[t_new[i_weak]],
+        similarity(tracks.center[t_new[i_weak]], state.weak.center[w_weak]), params.xi)
+    weak_now = track_free & ~accepted & ~tracks.partial
+    weak = state.weak.update(
+        session_number, tracks.label[weak_now], tracks.center[weak_now],
+        tracks.size[weak_now], tracks.confidence[weak_now], w_weak, params.place_radius,
+        params.max_size_ratio, params.weak_memory)
 
     track_object = np.zeros(n_trk, np.int64)
     track_object[t_seen] = state.number[m_seen]
@@ -655,7 +677,10 @@ def apply_session(
         since_seen=since_seen,
         age=state.age + 1,
         merged_into=state.merged_into,
+        first_seen=state.first_seen,
         next_number=state.next_number,
+        sessions=session_number,
+        weak=weak,
     )
     added = MapState.rows(
         t_new.size, state.next_number + int(t_new.size),
@@ -664,12 +689,13 @@ def apply_session(
         position=tracks.center[t_new],
         size=tracks.size[t_new],
         yaw=tracks.yaw[t_new],
-        probability=initial_probability(tracks.confidence[t_new]),
+        probability=p_new,
         state=np.full(t_new.size, ObjectState.ACTIVE, dtype=np.int8),
         present=np.ones(t_new.size, bool),
         hits=tracks.hits[t_new],
         confidence=tracks.confidence[t_new],
         total_hits=tracks.hits[t_new].astype(np.int64),
+        first_seen=first_seen,
     )
     new_state = updated.concat(added)
     # 7. moves found late: the gone objects and the young objects of their kind

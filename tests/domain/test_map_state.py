@@ -10,7 +10,8 @@ from app.domain.map_state import _COLUMNS, MAX_OBSERVERS, MapState
 
 
 def test_the_column_table_lists_every_row_aligned_field() -> None:
-    assert list(_COLUMNS) == [f.name for f in fields(MapState) if f.name != "next_number"]
+    site_wide = ("next_number", "sessions", "weak")
+    assert list(_COLUMNS) == [f.name for f in fields(MapState) if f.name not in site_wide]
 
 
 def test_rows_select_and_concat_carry_every_column() -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from app.domain.diff import diff
@@ -155,3 +157,56 @@ def test_a_move_seen_at_its_new_place_first_is_found_when_the_old_place_is_seen_
     assert kinds(second, third) == set()  # the book was at its new place in both
     assert kinds(third, second) == set()
     assert ("new", "book") in kinds(first, second)  # what that patrol could tell
+
+
+def _sighted_once(session: SessionObservations, label: str) -> SessionObservations:
+    """``session`` with only the first detection of ``label`` left: too weak to map."""
+    det = session.detections
+    of_label = np.flatnonzero(det.label == label)
+    keep = np.ones(len(det), bool)
+    keep[of_label[1:]] = False
+    kept = replace(det, **{name: getattr(det, name)[keep]
+                           for name in ("frame", "label", "confidence", "center", "size",
+                                        "yaw")})
+    return replace(session, detections=kept)
+
+
+def test_an_object_sighted_weakly_before_it_was_mapped_is_not_new() -> None:
+    """One detection of the vase in the first patrol is too weak to map it; the second
+    patrol sees it well. It was there in the first patrol, so the diff between them says
+    nothing changed; the backpack, which the first patrol did not sight, is new."""
+    home = [*WORLD, ("vase", (1.2, 1.0, 0.5), (0.15, 0.15, 0.3))]
+    first = apply_session(MapState.empty(), _sighted_once(_observations(0, home), "vase"),
+                          MapParams()).state
+    assert "vase" not in first.label and first.sessions == 1 and len(first.weak) >= 1
+    later = [*home, ("backpack", (3.0, 3.0, 0.23), (0.32, 0.2, 0.45))]
+    second = apply_session(first, _observations(1, later), MapParams()).state
+    vase = int(np.flatnonzero(second.label == "vase")[0])
+    backpack = int(np.flatnonzero(second.label == "backpack")[0])
+    assert second.first_seen[vase] == 1 and second.first_seen[backpack] == 2
+    assert [(c.type, c.label) for c in diff(first, second).changes] == [("new", "backpack")]
+    # backwards: the first patrol sighted the vase, so it is not missing there
+    looked = observed_places(second, _observations(0, home), MapParams())
+    assert {(c.type, c.label) for c in diff(second, first, observed_in_to=looked).changes} == {
+        ("missing", "backpack")}
+    # its first sighting is eq. 1 and this one eq. 3: more than a first sighting's p
+    assert second.probability[vase] > second.probability[backpack]
+    # the sighting that made an object is not remembered as a weak one any more
+    assert not np.any(second.weak.label == "vase")
+
+
+def test_a_weak_sighting_is_forgotten_after_weak_memory_sessions() -> None:
+    """Sighted once, then not for ``weak_memory`` sessions: mapped later, it is new."""
+    params = MapParams(weak_memory=2)
+    home = [*WORLD, ("vase", (1.2, 1.0, 0.5), (0.15, 0.15, 0.3))]
+    states = [apply_session(MapState.empty(), _sighted_once(_observations(0, home), "vase"),
+                            params).state]
+    for k in (1, 2):  # two patrols without the vase
+        states.append(apply_session(states[-1], _observations(k, WORLD), params).state)
+    # remembered in the next session, forgotten two sessions after it was made
+    assert np.any(states[1].weak.label == "vase")
+    assert not np.any(states[2].weak.label == "vase")
+    states.append(apply_session(states[-1], _observations(3, home), params).state)
+    vase = int(np.flatnonzero(states[3].label == "vase")[0])
+    assert states[3].first_seen[vase] == 4
+    assert ("new", "vase") in {(c.type, c.label) for c in diff(states[0], states[3]).changes}

@@ -74,18 +74,21 @@ def _reference_diff(
     active = present_before & in_after & (state_after == ObjectState.ACTIVE)
     moved = active & (displacement > move_threshold)
     unchanged = active & ~moved
+    # weakly sighted by the other map's session or before: there all along
+    there = ~in_after & (before.first_seen > 0) & (before.first_seen <= after.sessions)
     missing = present_before & in_after & (state_after == ObjectState.INACTIVE)
     if observed_in_to is not None:
-        missing |= present_before & ~in_after & np.asarray(observed_in_to, dtype=bool)
-    unobserved = present_before & ~active & ~missing
+        missing |= present_before & ~in_after & np.asarray(observed_in_to, dtype=bool) & ~there
+    unobserved = present_before & ~active & ~missing & ~there
 
     idx_before = np.searchsorted(before.number, after.number)
     idx_before = np.clip(idx_before, 0, max(len(before) - 1, 0))
-    known_before = (
-        (before.number[idx_before] == after.number) & before.present[idx_before]
-        if len(before) else np.zeros(len(after), bool)
+    in_before = (
+        before.number[idx_before] == after.number if len(before) else np.zeros(len(after), bool)
     )
-    new = (after.state == ObjectState.ACTIVE) & after.present & ~known_before
+    known_before = in_before & before.present[idx_before] if len(before) else in_before
+    sighted = ~in_before & (after.first_seen > 0) & (after.first_seen <= before.sessions)
+    new = (after.state == ObjectState.ACTIVE) & after.present & ~known_before & ~sighted
 
     rows_missing = np.flatnonzero(missing)
     rows_unobserved = np.flatnonzero(unobserved)
@@ -316,6 +319,8 @@ def pairs(draw: st.DrawFn) -> tuple[MapState, MapState, NDArray[np.bool_] | None
                         dtype=np.int64)
     labels = draw(st.lists(st.sampled_from(LABELS), min_size=n, max_size=n))
     base = [(draw(st.floats(-3.0, 3.0)), draw(st.floats(-3.0, 3.0)), 0.5) for _ in range(n)]
+    # the session that first sighted each object (0: not known), and each map's session
+    first_seen = draw(st.lists(st.integers(0, 4), min_size=n, max_size=n))
     tricky = st.sampled_from([0.00005, 0.12345, 0.99995, 0.5, 1.0, 0.0, 2.675e-5, 1 / 3])
     probability = st.one_of(st.floats(0.0, 1.0), tricky)
 
@@ -340,7 +345,9 @@ def pairs(draw: st.DrawFn) -> tuple[MapState, MapState, NDArray[np.bool_] | None
             numbers=[int(numbers[r]) for r in rows],
         )
         return replace(out, yaw=np.asarray(draw(st.lists(anything, min_size=k, max_size=k)),
-                                           dtype=np.float64).reshape(k))
+                                           dtype=np.float64).reshape(k),
+                       first_seen=np.asarray([first_seen[r] for r in rows], np.int64),
+                       sessions=draw(st.integers(0, 4)))
 
     def prefix() -> list[bool]:
         m = draw(st.integers(0, n))
