@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from app.domain.geometry import ball_pairs, extents_similar
+from app.domain.tracking import assign_sparse
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -56,8 +57,8 @@ class WeakSightings:
     def pairs(self, label: NDArray[np.str_], center: FloatArray, size: FloatArray,
               radius: float, max_size_ratio: float) -> tuple[IntArray, IntArray]:
         """Pairs (i, w): box i (label, centre, extents) and a remembered sighting w of its
-        label within ``radius`` whose extents are within ``max_size_ratio``, nearest
-        first (greedy, one to one)."""
+        label within ``radius`` whose extents are within ``max_size_ratio``, one to one,
+        least total distance."""
         none = np.zeros(0, np.int64)
         if len(self) == 0 or len(label) == 0:
             return none, none
@@ -65,20 +66,8 @@ class WeakSightings:
         keep = (self.label[w] == np.asarray(label)[i]) & extents_similar(
             np.asarray(size)[i], self.size[w], max_size_ratio)
         i, w = i[keep], w[keep]
-        order = np.argsort(np.linalg.norm(np.asarray(center)[i] - self.center[w], axis=1),
-                           kind="stable")
-        used_i: set[int] = set()
-        used_w: set[int] = set()
-        rows: list[int] = []
-        cols: list[int] = []
-        for k in order:
-            a, b = int(i[k]), int(w[k])
-            if a not in used_i and b not in used_w:
-                used_i.add(a)
-                used_w.add(b)
-                rows.append(a)
-                cols.append(b)
-        return np.asarray(rows, np.int64), np.asarray(cols, np.int64)
+        cost = np.linalg.norm(np.asarray(center)[i] - self.center[w], axis=1)
+        return assign_sparse(i, w, cost, len(label), len(self))
 
     def update(self, session: int, label: NDArray[np.str_], center: FloatArray,
                size: FloatArray, confidence: FloatArray, claimed: IntArray, radius: float,
