@@ -83,14 +83,16 @@ def load(light: bytes, observers: bytes | None = None) -> MapState:
     label = names[table["label_code"]] if names.size else np.zeros(len(table), dtype="U1")
     k = empty.observers.shape[1:]
     weak = WeakSightings.empty()
-    if observers is not None:
+    if observers is None:
+        obs = np.broadcast_to(np.float64(np.nan), (len(table), *k))
+    elif observers[:2] == b"PK":  # an .npz: observers and weak sightings
         with np.load(io.BytesIO(observers), allow_pickle=False) as heavy:
             obs = heavy["observers"].astype(np.float64)
             weak = WeakSightings(**{name: heavy[f"weak_{name}"] for name in _WEAK_FIELDS})
-    else:
-        obs = np.broadcast_to(np.float64(np.nan), (len(table), *k))
+    else:  # before version 4, the observers alone (read by a diff until the next replay)
+        obs = np.load(io.BytesIO(observers), allow_pickle=False).astype(np.float64)
     return MapState(next_number=int(header["next_number"]), label=label, observers=obs,
-                    sessions=int(header["sessions"]), weak=weak, **values)
+                    sessions=int(header.get("sessions", 0)), weak=weak, **values)
 
 
 def dump_array(values: np.ndarray) -> bytes:

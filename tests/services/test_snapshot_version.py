@@ -1,11 +1,12 @@
 """A replay never resumes from a snapshot of an older ``snapshots.VERSION``: the map's
-counters (absences, since_seen, age, merged_into) cannot be defaulted, so the site is
-recomputed from its first session."""
+counters (absences, since_seen, age, merged_into, first_seen) cannot be defaulted, so the
+site is recomputed from its first session; a diff still reads the older blobs."""
 
 from __future__ import annotations
 
 import json
 import struct
+from dataclasses import replace
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -55,3 +56,59 @@ def test_an_older_snapshot_is_not_resumed_from(tmp_path: Path, sqlite_url: str) 
         with database.reading() as db:
             stored = db.scalars(select(SessionResult.snapshot)).all()
         assert len(stored) == 4 and all(snapshots.is_current(b) for b in stored)
+
+
+def test_a_version_3_snapshot_still_loads_for_a_diff() -> None:
+    """Until its site's next replay, a database of an earlier version serves diffs from its
+    version-3 blobs: no ``sessions`` in the header, no ``first_seen`` column, observers as
+    a bare ``.npy``."""
+    import io
+
+    import numpy as np
+
+    from app.domain.map_state import MapState
+
+    state = MapState.rows(2, 3, number=np.array([1, 2]), label=np.array(["cup", "book"]),
+                          first_seen=np.array([1, 2]))
+    light, _ = snapshots.dump(state)
+    (size,) = struct.unpack_from("<I", light)
+    header = json.loads(light[4:4 + size])
+    table = np.frombuffer(light, dtype=np.dtype([tuple(c) for c in header["dtype"]]),
+                          offset=4 + size)
+    old_dtype = [tuple(c) for c in header["dtype"] if c[0] != "first_seen"]
+    old_table = np.empty(len(table), dtype=np.dtype(old_dtype))
+    for name in old_table.dtype.names:
+        old_table[name] = table[name]
+    old_header = {k: v for k, v in header.items() if k != "sessions"}
+    old_header.update(version=3, dtype=np.dtype(old_dtype).descr)
+    raw = json.dumps(old_header).encode()
+    old_light = struct.pack("<I", len(raw)) + raw + old_table.tobytes()
+    npy = io.BytesIO()
+    np.save(npy, np.full((2, 12, 3), np.nan), allow_pickle=False)
+
+    loaded = snapshots.load(old_light, npy.getvalue())
+    assert not snapshots.is_current(old_light)
+    assert loaded.label.tolist() == ["cup", "book"] and loaded.sessions == 0
+    assert loaded.first_seen.tolist() == [0, 0] and len(loaded.weak) == 0
+    assert loaded.observers.shape == (2, 12, 3)
+
+
+def test_the_weak_sightings_and_the_session_count_survive_a_snapshot() -> None:
+    """A replay resumed from a snapshot must see the weak sightings a fresh one would."""
+    import numpy as np
+
+    from app.domain.map_state import MapState
+    from app.domain.weak_sightings import WeakSightings
+
+    weak = WeakSightings(np.array(["vase", "cup"]), np.array([[1.0, 2.0, 0.5], [3.0, 1.0, 0.8]]),
+                         np.array([[0.1, 0.1, 0.3], [0.08, 0.08, 0.1]]), np.array([0.55, 0.4]),
+                         np.array([2, 3]), np.array([4, 3]))
+    state = replace(MapState.rows(1, 2, number=np.array([1]), label=np.array(["book"]),
+                                  first_seen=np.array([3])), sessions=4, weak=weak)
+    loaded = snapshots.load(*snapshots.dump(state))
+    assert loaded.sessions == 4 and loaded.first_seen.tolist() == [3]
+    for name in ("label", "center", "size", "confidence", "first", "last"):
+        np.testing.assert_array_equal(getattr(loaded.weak, name), getattr(weak, name))
+    # the light blob alone (what diffs read) keeps the count, not the sightings
+    light_only = snapshots.load(snapshots.dump(state)[0])
+    assert light_only.sessions == 4 and len(light_only.weak) == 0
