@@ -1,5 +1,5 @@
 """SessionArrays.observations: the depth grids follow the frames kept, without a copy when
-every frame is kept (a 2 GB session's grids are about 126 MB)."""
+every frame is kept (a 2 GB session's grids are up to OBJMAP_DEPTH_GRID_BUDGET_MB, 32 MiB)."""
 
 from __future__ import annotations
 
