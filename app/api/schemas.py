@@ -83,6 +83,9 @@ class ObjectHistoryEntry(Doc):
     state: Literal["active", "inactive", "unknown"]
     probability: float
     position: list[float]
+    merged_from: str | None = Field(
+        None, description="The row merged into this object whose sighting this is (the "
+        "object seen at its new place before its old place was seen empty)")
 
 
 class ObjectDetail(ObjectOut):

@@ -12,8 +12,9 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.db import results, sessions, sightings
-from app.db.models import DetectionRecord, FrameRecord
+from app.db.models import DetectionRecord, FrameRecord, ObjectStateRecord
 from app.domain.geometric_objects import is_listed
+from app.domain.map_state import MapState
 from app.errors import not_found
 from app.services.documents import objects_doc, parse_object_id, session_ref
 
@@ -65,7 +66,10 @@ def objects_json(db: Session, site_id: str, *, present: bool | None = None,
 
 def object_detail(db: Session, site_id: str, object_id: str) -> dict[str, Any] | None:
     """The object now, and its state, probability and place after every session since it
-    was first mapped (``unknown`` sessions carry the previous values over)."""
+    was first mapped (``unknown`` sessions carry the previous values over). A session in
+    which the object was not seen but an object later merged into it was (a move found a
+    session late, ``map_update`` step 7) shows that sighting, ``merged_from`` that row:
+    the object was at its new place then."""
     number = parse_object_id(object_id)
     if number is None or results.object_record(db, site_id, number) is None:
         return None
@@ -80,11 +84,16 @@ def object_detail(db: Session, site_id: str, object_id: str) -> dict[str, Any] |
     if state.merged_into[row]:
         doc["merged_into"] = str(int(state.merged_into[row]))
     by_session = dict(results.object_history(db, site_id, number))
+    young_sightings = _merged_sightings(db, site_id, state, number)
     seen_by_geometry = {g.session_id: g for g in sightings.of_object(db, site_id, number)}
     history: list[dict[str, Any]] = []
     last: dict[str, Any] | None = None
+    moved_in: set[int] = set()
     for record in sessions.in_time_order(db, site_id, ("processed",)):
         rec = by_session.get(record.id)
+        merged_from = None
+        if record.id in young_sightings and (rec is None or rec.state != "active"):
+            merged_from, rec = young_sightings[record.id]
         if rec is not None:
             last = {
                 "probability": round(rec.probability, 4),
@@ -95,6 +104,10 @@ def object_detail(db: Session, site_id: str, object_id: str) -> dict[str, Any] |
             history.append({"session": session_ref(record), "state": rec.state, **last,
                             "moved": rec.moved, "detections": rec.hits,
                             "expected_frames": rec.expected})
+            if merged_from is not None:  # its first sighting there is the move
+                history[-1]["moved"] = rec.moved or merged_from not in moved_in
+                history[-1]["merged_from"] = str(merged_from)
+                moved_in.add(merged_from)
             seen = seen_by_geometry.get(record.id)
             if seen is not None:  # the geometric step's cluster (issue 4 item 5)
                 history[-1]["geometry"] = {"kind": seen.kind, **seen.box,
@@ -104,6 +117,17 @@ def object_detail(db: Session, site_id: str, object_id: str) -> dict[str, Any] |
                             "moved": False, "detections": 0, "expected_frames": 0})
     doc["history"] = history
     return doc
+
+
+def _merged_sightings(db: Session, site_id: str, state: MapState,
+                      number: int) -> dict[str, tuple[int, ObjectStateRecord]]:
+    """Per session id, a sighting (active) of a row merged into object ``number``."""
+    out: dict[str, tuple[int, ObjectStateRecord]] = {}
+    for young in state.number[state.merged_into == number].tolist():
+        for session_id, rec in results.object_history(db, site_id, int(young)):
+            if rec.state == "active":
+                out.setdefault(session_id, (int(young), rec))
+    return out
 
 
 def movability_history(db: Session, site_id: str) -> list[dict[str, Any]]:

@@ -408,8 +408,14 @@ def test_a_move_found_a_session_late_is_one_object(server: TestClient, site: str
                  and server.get(f"{site}/objects/{n}", headers=H).json()["label"] == "book")
     detail = server.get(f"{site}/objects/{young}", headers=H).json()
     assert detail["merged_into"] == moved["id"] and detail["present"] is False
-    assert server.get(f"{site}/objects/{moved['id']}", headers=H).json().get(
-        "merged_into") is None
+    old = server.get(f"{site}/objects/{moved['id']}", headers=H).json()
+    assert old.get("merged_into") is None
+    # its history: in session 2 it was at its new place (as the young row), moved there
+    by_name = {h["session"]["name"]: h for h in old["history"]}
+    assert by_name["2"]["state"] == "active" and by_name["2"]["merged_from"] == young
+    assert by_name["2"]["moved"] is True and by_name["2"]["position"][0] > 20
+    assert by_name["1"]["position"][0] < 20 and "merged_from" not in by_name["1"]
+    assert by_name["4"]["state"] == "active" and "merged_from" not in by_name["4"]
     movability = server.get(f"{site}/movability", headers=H).json()
     assert next(m for m in movability if m["label"] == "book")["objects"] == 2
 
