@@ -44,7 +44,8 @@ def _dtype(state: MapState) -> np.dtype:
 
 
 def dump(state: MapState) -> tuple[bytes, bytes]:
-    """(light, observers) blobs of a map state."""
+    """(light, heavy) blobs of a map state; the heavy one, an ``.npz``, holds the observer
+    sets and the weak sightings."""
     labels, codes = np.unique(np.asarray(state.label, dtype=str), return_inverse=True)
     dtype = _dtype(state)
     table = np.empty(len(state), dtype=dtype)

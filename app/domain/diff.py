@@ -185,7 +185,8 @@ def diff_rows(
     active = present_before & (state_after == ObjectState.ACTIVE)
     moved = active & (displacement > move_threshold)
     unchanged = active & ~moved
-    # an object that ``to`` had sighted at its place, too weakly to map (backward diff)
+    # a backward diff: an object mapped after ``to`` that ``to`` or an earlier session had
+    # sighted at its place (too weakly to map then) was there
     there = ~in_after & before.sighted_by(after.sessions)
     missing = present_before & (state_after == ObjectState.INACTIVE)
     if observed_in_to is not None:

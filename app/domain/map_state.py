@@ -8,13 +8,12 @@ from enum import IntEnum
 import numpy as np
 from numpy.typing import NDArray
 
+from app.domain.visibility import MAX_OBSERVERS as MAX_OBSERVERS  # re-exported
 from app.domain.weak_sightings import WeakSightings
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
-
-MAX_OBSERVERS = 12
 
 
 class ObjectState(IntEnum):
@@ -100,8 +99,10 @@ class MapState:
         return cls(next_number=next_number, **values)  # type: ignore[arg-type]
 
     def sighted_by(self, session: int) -> BoolArray:
-        """Rows (N,) that a session of ordinal ``session`` or an earlier one had sighted at
-        their place (``first_seen``): a later diff does not call them new."""
+        """Rows (N,) first sighted at their place (``first_seen``: mapped there, or sighted
+        too weakly to map and seen there since) by the session of ordinal ``session`` or
+        an earlier one. A diff from that session does not call such a row new when it
+        was mapped after it (``diff``)."""
         return np.asarray((self.first_seen > 0) & (self.first_seen <= session), dtype=bool)
 
     @classmethod

@@ -316,6 +316,8 @@ class _SessionView:
     expected: IntArray
     observed: BoolArray
     sighted: BoolArray
+    near_present: BoolArray
+    weak_seen_empty: BoolArray
 
 
 def _view(state: MapState, session: SessionObservations, params: MapParams) -> _SessionView:
@@ -432,6 +434,21 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
     observed = (views >= params.min_expected_frames - 1e-9) & (
         miss <= params.max_miss_probability
     )
+    # the same test at the places of the earlier sightings too weak to map
+    weak = state.weak
+    weak_view = observe_with_depth(
+        weak.center, weak.size, np.zeros(len(weak)), -np.arange(1, len(weak) + 1),
+        weak.observers, frames, session.cameras, Occluders.none(), params.visibility,
+        session.depth,
+    )
+    weak_w = weights[weak_view.frame]
+    weak_miss = miss_probability(
+        rate, weak_view.point,
+        np.linalg.norm(frames.positions[weak_view.frame] - weak.center[weak_view.point], axis=1),
+        weak.size.max(axis=1)[weak_view.point] if len(weak) else np.zeros(0), weak_w, len(weak))
+    weak_seen_empty = (
+        np.bincount(weak_view.point, weights=weak_w, minlength=len(weak))
+        >= params.min_expected_frames - 1e-9) & (weak_miss <= params.max_miss_probability)
     # class-agnostic objects are expected by geometry, not by the detector
     # (``geometric_objects``): the labelled update leaves them unknown
     observed &= (state.label != UNKNOWN_LABEL) & (state.merged_into == 0)
@@ -442,9 +459,12 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
     free_t[t_match] = False
     sighted = np.zeros(n_map, bool)
     sighted[near_m[free_t[near_t]]] = True
+    # session objects at the place of a present map object of their label
+    near_present = np.zeros(n_trk, bool)
+    near_present[near_t[state.present[near_m]]] = True
     return _SessionView(
         session, tracks, alignment, accepted, t_match, m_match, t_other, m_other,
-        expected, observed & ~sighted, sighted & observed,
+        expected, observed & ~sighted, sighted & observed, near_present, weak_seen_empty,
     )
 
 
@@ -647,11 +667,13 @@ def apply_session(
     p_new[i_weak] = seen_again(
         initial_probability(state.weak.confidence[w_weak]), tracks.confidence[t_new[i_weak]],
         similarity(tracks.center[t_new[i_weak]], state.weak.center[w_weak]), params.xi)
-    weak_now = track_free & ~accepted & ~tracks.partial
+    # this session's weak sightings, but not those that confirm a present object (step 4)
+    weak_now = track_free & ~accepted & ~tracks.partial & ~view.near_present
     weak = state.weak.update(
         session_number, tracks.label[weak_now], tracks.center[weak_now],
-        tracks.size[weak_now], tracks.confidence[weak_now], w_weak, params.place_radius,
-        params.max_size_ratio, params.weak_memory)
+        tracks.size[weak_now], tracks.confidence[weak_now],
+        _track_observers(tracks, session)[weak_now], w_weak, view.weak_seen_empty,
+        params.place_radius, params.max_size_ratio, params.weak_memory)
 
     track_object = np.zeros(n_trk, np.int64)
     track_object[t_seen] = state.number[m_seen]

@@ -35,6 +35,8 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 _PAIR_CHUNK = 8192
+MAX_OBSERVERS = 12
+"""The most camera centres kept per place (an observer set, ``keep_covisible``)."""
 
 
 @dataclass(frozen=True)

@@ -6,11 +6,13 @@ patrol sees it well and maps it, it is not *new*: the earlier patrol saw it ther
 Without a memory of that sighting, the diff between the two patrols reports a new object
 where nothing changed (on 43 generated scenarios, 50 of the 56 false ``new`` at objects
 that had stayed put were such objects). ``WeakSightings`` keeps the session objects that
-permanence rejected (label, box, confidence, and the first and last session that saw
-them there) for ``memory`` sessions after they were last seen; the map update asks it,
-for each object it maps, since when something of its label and size was sighted at its
-place (``claim``). They never make a map object on their own: a coincident false positive
-in two patrols would.
+permanence rejected (label, box, confidence, the cameras that saw it, and the first and
+last session that saw them there) for ``memory`` sessions after they were last seen, or
+until a patrol looks at the place and finds nothing there (the map update's test for an
+expected object); the map update asks it, for each object it maps, since when something
+of its label and size was sighted at its place (``pairs``), so that evidence runs
+unbroken from that session to the mapping one. They never make a map object on their
+own: a coincident false positive in two patrols would.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from scipy.spatial import cKDTree
 
 from app.domain.geometry import ball_pairs, extents_similar
 from app.domain.tracking import assign_sparse
+from app.domain.visibility import MAX_OBSERVERS
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -32,13 +35,15 @@ BoolArray = NDArray[np.bool_]
 @dataclass(frozen=True)
 class WeakSightings:
     """Row-aligned (W,): ``label``, ``center`` / ``size`` (W, 3) metres in the map frame,
-    ``confidence``, and ``first`` / ``last`` the ordinals (``MapState.sessions``) of the
-    first and the last session that sighted it there."""
+    ``confidence``, ``observers`` (W, K, 3) the camera centres that saw it (NaN-padded, as
+    ``MapState.observers``), and ``first`` / ``last`` the ordinals (``MapState.sessions``)
+    of the first and the last session that sighted it there."""
 
     label: NDArray[np.str_]
     center: FloatArray
     size: FloatArray
     confidence: FloatArray
+    observers: FloatArray
     first: IntArray
     last: IntArray
 
@@ -48,11 +53,13 @@ class WeakSightings:
     @classmethod
     def empty(cls) -> WeakSightings:
         return cls(np.zeros(0, dtype="U1"), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0),
-                   np.zeros(0, np.int64), np.zeros(0, np.int64))
+                   np.zeros((0, MAX_OBSERVERS, 3)), np.zeros(0, np.int64),
+                   np.zeros(0, np.int64))
 
     def select(self, mask: BoolArray | IntArray) -> WeakSightings:
         return WeakSightings(self.label[mask], self.center[mask], self.size[mask],
-                             self.confidence[mask], self.first[mask], self.last[mask])
+                             self.confidence[mask], self.observers[mask], self.first[mask],
+                             self.last[mask])
 
     def pairs(self, label: NDArray[np.str_], center: FloatArray, size: FloatArray,
               radius: float, max_size_ratio: float) -> tuple[IntArray, IntArray]:
@@ -70,27 +77,32 @@ class WeakSightings:
         return assign_sparse(i, w, cost, len(label), len(self))
 
     def update(self, session: int, label: NDArray[np.str_], center: FloatArray,
-               size: FloatArray, confidence: FloatArray, claimed: IntArray, radius: float,
+               size: FloatArray, confidence: FloatArray, observers: FloatArray,
+               claimed: IntArray, seen_empty: BoolArray, radius: float,
                max_size_ratio: float, memory: int) -> WeakSightings:
         """After session ``session``: the sightings ``claimed`` by a mapped object are
-        dropped; this session's weak boxes refresh the remembered sighting at their place
-        (keeping its ``first``) or are added; sightings last seen ``memory`` sessions ago
-        or more are forgotten."""
-        kept = np.ones(len(self), bool)
-        kept[claimed] = False
-        old = self.select(kept)
-        i, w = old.pairs(label, center, size, radius, max_size_ratio)
-        last = old.last.copy()
+        dropped; this session's weak boxes (with the cameras that saw them, ``observers``)
+        refresh the remembered sighting at their place (keeping its ``first``) or are
+        added; a sighting whose place the session looked at and found empty
+        (``seen_empty``, (W,)) and did not sight again is dropped, and one last made
+        ``memory`` sessions ago or more is forgotten."""
+        i, w = self.pairs(label, center, size, radius, max_size_ratio)
+        last = self.last.copy()
         last[w] = session
+        kept = ~np.asarray(seen_empty, dtype=bool)
+        kept[w] = True
+        kept[claimed] = False
         fresh = np.ones(len(label), bool)
         fresh[i] = False
         n = int(fresh.sum())
         joined = WeakSightings(
-            np.concatenate([old.label.astype(str), np.asarray(label, dtype=str)[fresh]]),
-            np.concatenate([old.center, np.asarray(center, np.float64)[fresh]]),
-            np.concatenate([old.size, np.asarray(size, np.float64)[fresh]]),
-            np.concatenate([old.confidence, np.asarray(confidence, np.float64)[fresh]]),
-            np.concatenate([old.first, np.full(n, session, np.int64)]),
+            np.concatenate([self.label.astype(str), np.asarray(label, dtype=str)[fresh]]),
+            np.concatenate([self.center, np.asarray(center, np.float64)[fresh]]),
+            np.concatenate([self.size, np.asarray(size, np.float64)[fresh]]),
+            np.concatenate([self.confidence, np.asarray(confidence, np.float64)[fresh]]),
+            np.concatenate([self.observers, np.asarray(observers, np.float64)[fresh]]),
+            np.concatenate([self.first, np.full(n, session, np.int64)]),
             np.concatenate([last, np.full(n, session, np.int64)]),
         )
-        return joined.select(joined.last > session - memory)
+        alive = np.concatenate([kept, np.ones(n, bool)]) & (joined.last > session - memory)
+        return joined.select(alive)

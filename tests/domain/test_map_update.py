@@ -159,10 +159,15 @@ def test_a_move_seen_at_its_new_place_first_is_found_when_the_old_place_is_seen_
     assert ("new", "book") in kinds(first, second)  # what that patrol could tell
 
 
-def _sighted_once(session: SessionObservations, label: str) -> SessionObservations:
-    """``session`` with only the first detection of ``label`` left: too weak to map."""
+def _sighted_once(session: SessionObservations, label: str,
+                  near: tuple[float, float, float] | None = None) -> SessionObservations:
+    """``session`` with only the first detection of ``label`` (within 0.3 m of ``near``,
+    when given) left: too weak to map."""
     det = session.detections
-    of_label = np.flatnonzero(det.label == label)
+    chosen = det.label == label
+    if near is not None:
+        chosen &= np.linalg.norm(det.center - np.asarray(near), axis=1) < 0.3
+    of_label = np.flatnonzero(chosen)
     keep = np.ones(len(det), bool)
     keep[of_label[1:]] = False
     kept = replace(det, **{name: getattr(det, name)[keep]
@@ -196,13 +201,16 @@ def test_an_object_sighted_weakly_before_it_was_mapped_is_not_new() -> None:
 
 
 def test_a_weak_sighting_is_forgotten_after_weak_memory_sessions() -> None:
-    """Sighted once, then not for ``weak_memory`` sessions: mapped later, it is new."""
+    """Sighted once, then its place not looked at for ``weak_memory`` sessions: mapped
+    later, it is new."""
     params = MapParams(weak_memory=2)
-    home = [*WORLD, ("vase", (1.2, 1.0, 0.5), (0.15, 0.15, 0.3))]
+    home = [*WORLD, ("vase", (6.6, 1.0, 0.5), (0.15, 0.15, 0.3))]
+    left = loop_poses([(0.8, 0.6), (2.0, 0.6), (2.0, 3.4), (0.8, 3.4)],
+                      look_at_point=(1.0, 2.0, 0.5))
     states = [apply_session(MapState.empty(), _sighted_once(_observations(0, home), "vase"),
                             params).state]
-    for k in (1, 2):  # two patrols without the vase
-        states.append(apply_session(states[-1], _observations(k, WORLD), params).state)
+    for _ in (1, 2):  # two patrols that stay away from the vase
+        states.append(apply_session(states[-1], patrol(home, left), params).state)
     # remembered in the next session, forgotten two sessions after it was made
     assert np.any(states[1].weak.label == "vase")
     assert not np.any(states[2].weak.label == "vase")
@@ -210,3 +218,19 @@ def test_a_weak_sighting_is_forgotten_after_weak_memory_sessions() -> None:
     vase = int(np.flatnonzero(states[3].label == "vase")[0])
     assert states[3].first_seen[vase] == 4
     assert ("new", "vase") in {(c.type, c.label) for c in diff(states[0], states[3]).changes}
+
+
+def test_a_weak_sighting_ends_when_a_patrol_finds_its_place_empty() -> None:
+    """Sighted once, then a patrol looks at the place and sees nothing: when a vase is
+    mapped there later, it is new since that patrol (it was not there all along)."""
+    home = [*WORLD, ("vase", (1.2, 1.0, 0.5), (0.15, 0.15, 0.3))]
+    first = apply_session(MapState.empty(), _sighted_once(_observations(0, home), "vase"),
+                          MapParams()).state
+    assert np.any(first.weak.label == "vase")
+    empty = apply_session(first, _observations(1, WORLD), MapParams()).state
+    assert not np.any(empty.weak.label == "vase")
+    back = apply_session(empty, _observations(2, home), MapParams()).state
+    vase = int(np.flatnonzero(back.label == "vase")[0])
+    assert back.first_seen[vase] == 3
+    assert ("new", "vase") in {(c.type, c.label) for c in diff(empty, back).changes}
+    assert ("new", "vase") in {(c.type, c.label) for c in diff(first, back).changes}

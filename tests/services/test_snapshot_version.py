@@ -58,7 +58,7 @@ def test_an_older_snapshot_is_not_resumed_from(tmp_path: Path, sqlite_url: str) 
         assert len(stored) == 4 and all(snapshots.is_current(b) for b in stored)
 
 
-def test_a_version_3_snapshot_still_loads_for_a_diff() -> None:
+def test_a_version_3_snapshot_still_loads() -> None:
     """Until its site's next replay, a database of an earlier version serves diffs from its
     version-3 blobs: no ``sessions`` in the header, no ``first_seen`` column, observers as
     a bare ``.npy``."""
@@ -100,14 +100,16 @@ def test_the_weak_sightings_and_the_session_count_survive_a_snapshot() -> None:
     from app.domain.map_state import MapState
     from app.domain.weak_sightings import WeakSightings
 
+    observers = np.full((2, 12, 3), np.nan)
+    observers[0, 0] = (0.5, 0.5, 1.1)
     weak = WeakSightings(np.array(["vase", "cup"]), np.array([[1.0, 2.0, 0.5], [3.0, 1.0, 0.8]]),
                          np.array([[0.1, 0.1, 0.3], [0.08, 0.08, 0.1]]), np.array([0.55, 0.4]),
-                         np.array([2, 3]), np.array([4, 3]))
+                         observers, np.array([2, 3]), np.array([4, 3]))
     state = replace(MapState.rows(1, 2, number=np.array([1]), label=np.array(["book"]),
                                   first_seen=np.array([3])), sessions=4, weak=weak)
     loaded = snapshots.load(*snapshots.dump(state))
     assert loaded.sessions == 4 and loaded.first_seen.tolist() == [3]
-    for name in ("label", "center", "size", "confidence", "first", "last"):
+    for name in ("label", "center", "size", "confidence", "observers", "first", "last"):
         np.testing.assert_array_equal(getattr(loaded.weak, name), getattr(weak, name))
     # the light blob alone (what diffs read) keeps the count, not the sightings
     light_only = snapshots.load(snapshots.dump(state)[0])
