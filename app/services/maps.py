@@ -11,7 +11,7 @@ import orjson
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.db import results, sessions, sightings
+from app.db import results, sessions, sightings, sites
 from app.db.models import DetectionRecord, FrameRecord, ObjectStateRecord
 from app.domain.geometric_objects import is_listed
 from app.domain.map_state import MapState
@@ -69,7 +69,7 @@ def object_detail(db: Session, site_id: str, object_id: str) -> dict[str, Any] |
     was first mapped (``unknown`` sessions carry the previous values over). A session in
     which the object was not seen but an object later merged into it was (a move found a
     session late, ``map_update`` step 7) shows that sighting, ``merged_from`` that row:
-    the object was at its new place then."""
+    the object was at its new place then, and the move is shown there, once."""
     number = parse_object_id(object_id)
     if number is None or results.object_record(db, site_id, number) is None:
         return None
@@ -83,6 +83,8 @@ def object_detail(db: Session, site_id: str, object_id: str) -> dict[str, Any] |
     doc = objects_doc(state.select(np.array([row])))[0]
     if state.merged_into[row]:
         doc["merged_into"] = str(int(state.merged_into[row]))
+    site = sites.get(db, site_id)
+    threshold = site.move_threshold if site is not None else 0.3
     by_session = dict(results.object_history(db, site_id, number))
     young_sightings = _merged_sightings(db, site_id, state, number)
     seen_by_geometry = {g.session_id: g for g in sightings.of_object(db, site_id, number)}
@@ -95,6 +97,7 @@ def object_detail(db: Session, site_id: str, object_id: str) -> dict[str, Any] |
         if record.id in young_sightings and (rec is None or rec.state != "active"):
             merged_from, rec = young_sightings[record.id]
         if rec is not None:
+            before = last
             last = {
                 "probability": round(rec.probability, 4),
                 "position": [round(rec.x, 4), round(rec.y, 4), round(rec.z, 4)],
@@ -108,6 +111,9 @@ def object_detail(db: Session, site_id: str, object_id: str) -> dict[str, Any] |
                 history[-1]["moved"] = rec.moved or merged_from not in moved_in
                 history[-1]["merged_from"] = str(merged_from)
                 moved_in.add(merged_from)
+            elif (rec.moved and moved_in and before is not None
+                  and _near(before, last, threshold)):
+                history[-1]["moved"] = False  # the merge itself: shown where it moved
             seen = seen_by_geometry.get(record.id)
             if seen is not None:  # the geometric step's cluster (issue 4 item 5)
                 history[-1]["geometry"] = {"kind": seen.kind, **seen.box,
@@ -117,6 +123,11 @@ def object_detail(db: Session, site_id: str, object_id: str) -> dict[str, Any] |
                             "moved": False, "detections": 0, "expected_frames": 0})
     doc["history"] = history
     return doc
+
+
+def _near(a: dict[str, Any], b: dict[str, Any], radius: float) -> bool:
+    """Whether two history entries put the object within ``radius`` metres."""
+    return float(np.linalg.norm(np.subtract(a["position"], b["position"]))) <= radius
 
 
 def _merged_sightings(db: Session, site_id: str, state: MapState,

@@ -420,6 +420,34 @@ def test_a_move_found_a_session_late_is_one_object(server: TestClient, site: str
     assert next(m for m in movability if m["label"] == "book")["objects"] == 2
 
 
+def test_a_late_move_shows_once_in_the_objects_history(server: TestClient, site: str) -> None:
+    """As above, but the patrol that finds the old place empty also sees the book at its
+    new place: the history shows the move where the book was first seen there (the young
+    row's sighting, ``merged_from``), not a second time at the merge."""
+    start = NOW - timedelta(days=3)
+    other_book, away = [2.3, 0.6, 0.8], [22.2, 20.2, 0.8]
+    upload(server, manifest(objects=[("cup", CUP), ("book", BOOK), ("book", other_book)],
+                            start=start, name="1"), site)
+    upload(server, manifest(objects=[("chair", CHAIR), ("book", away)],
+                            camera_at=[20.0, 20.0, 1.1], start=start + timedelta(days=1),
+                            name="2"), site)
+    both = manifest(objects=[("cup", CUP), ("book", other_book)],
+                    start=start + timedelta(days=2), name="3")
+    there = manifest(objects=[("chair", CHAIR), ("book", away)], camera_at=[20.0, 20.0, 1.1],
+                     start=start + timedelta(days=2))
+    both["frames"] += [{**f, "t": f["t"] + 10.0} for f in there["frames"]]
+    both["ended_at"] = (start + timedelta(days=2, seconds=30)).isoformat().replace(
+        "+00:00", "Z")
+    upload(server, both, site)
+    books = [o for o in server.get(f"{site}/objects", headers=H).json() if o["label"] == "book"]
+    moved = next(o for o in books if o["position"][0] > 20)
+    history = server.get(f"{site}/objects/{moved['id']}", headers=H).json()["history"]
+    by_name = {h["session"]["name"]: h for h in history}
+    assert by_name["2"]["moved"] is True and "merged_from" in by_name["2"]
+    assert by_name["3"]["state"] == "active" and by_name["3"]["moved"] is False
+    assert [h["session"]["name"] for h in history if h["moved"]] == ["2"]
+
+
 # ---------------------------------------------------------------- changes?since=
 
 
