@@ -21,46 +21,72 @@ not the cup. The flood-filled pixels, back-projected, are a point set of the obj
 visible surface, and a better box is cheap to get from them (``method="oriented"``, the
 default):
 
-* a support surface under the object (a table top or the floor that the fill ran onto:
-  a large share of the points within a couple of centimetres of the lowest ones) is
-  removed, and its height is the bottom of the box;
+* a support surface under the object (a table top or the floor that the fill ran onto)
+  is removed, and its height is the bottom of the box: the highest horizontal surface
+  at or below the object region's lowest points (``_surface_below``; horizontal: its
+  points run on away from the camera, where the lower edge of an upright face, a table
+  top's front edge or a bottle cut by its 2D box's bottom, keeps one distance);
 * the top is a high percentile of the remaining points' heights;
 * the footprint is the minimum-area rectangle of the points' (x, y), with trimmed
-  (percentile) extents against stray pixels, searched over yaw in [0, π/2);
+  (percentile) extents against stray pixels, searched over yaw in [0, π/2), of the
+  points above the lowest quarter of the object's height (``_standing_part``: what lies
+  flat beside it, a book behind a bottle, is no part of it);
 * the box is gravity-aligned (z up in the map frame), as the contract's ``box3d`` is.
 
 The paper's seed can lie on an occluder (the top of a box in front covers the bottom
-edge of the 2D box): the oriented box is fitted to the nearest flood-filled region that
-covers a fair share of the 2D box instead (``_object_region``); and once the support is
-removed, the flood fill runs again without it, so that a neighbour standing on the same
-table is not part of the object. When too few points remain, the paper's box is returned
-(status ``PAPER``). Both boxes are always returned, so the caller (or a test) can compare
-them; ``tests/domain/test_lifting.py`` measures both against depth rendered from known
-geometry.
+edge of the 2D box): the support is looked for under the nearest flood-filled region
+that covers a fair share of the 2D box instead (``_object_region``). When too few points
+remain, the paper's box is returned (status ``PAPER``). Both boxes are always returned,
+so the caller (or a test) can compare them; ``tests/domain/test_lifting.py`` measures
+both against depth rendered from known geometry.
 
 Neighbours (chairs pushed together at a table, a chair at the table, things side by
 side on furniture) touch in depth, so seed 003's flood fill joins them, and inside the
 2D box nothing says where the object ends. The box is the detector's box of the whole
 object, though, so the object ends where the box ends: the flood fill is looked at
 beyond the box too (``_window``: the box grown by a slack of 0.1 m at the object's
-depth, then by ``spill_margin`` of its size), its regions without the support are split
-into pieces, and the object's piece is the one that fills the box most and runs on
-beyond its slack least (``_piece``). When even that piece runs on beyond the box, what
-the box shows is joined to something else (the neighbour chair, the table top, the wall
-behind): the row is not ``contained``, so ``partial``. A partial row of a label with a
-size prior gets the class's typical box behind a near surface (``prior_box``); of the
-near surfaces of the pieces in the box, the one at which that box's image matches the
-2D box best (``_prior_near``: a chair placed at the near surface of the chair in front
-of it is too large in the image, at the wall behind too small), and it places an object
-only when the match (intersection over union, ``prior_fit``) reaches ``PRIOR_FIT``.
+depth, then by ``spill_margin`` of its size); without the support it splits into pieces
+(one flood fill of the window), and the object's piece is the one that fills the box
+most and runs on beyond its slack least (``_piece``), unless it runs on beyond the box
+in front of a piece that ends within it (the front chair that hides most of the one
+behind); its pixels in the box are the points of the oriented box. When even that piece
+runs on beyond the box, what the box shows is joined to something else (the neighbour
+chair, the table top, the wall behind): the row is not ``contained``, so ``partial``. A
+partial row of a label with a size prior gets the class's typical box behind a near
+surface (``prior_box``); of the near surfaces of the pieces in the box, the one at which
+that box's image matches the 2D box best (``_prior_near``: a chair placed at the near
+surface of the chair in front of it is too large in the image, at the wall behind too
+small), and it places an object only when the match (intersection over union,
+``prior_fit``) reaches ``PRIOR_FIT``.
+
+The 2D box also bounds the box that the depth gives, where the depth shows less than
+the object (issue 3, every session of the rendered home as 2D boxes and depth):
+
+* its top and bottom: a chair's back that the sensor misses, the bottom of a chair
+  hidden by the one in front, are inside the detector's box; a box standing on a
+  support reaches up (and, when something stands in front, down) as far as the 2D box
+  does (``_fit_to_image``);
+* its depth along the line of sight: a face seen head-on (a bottle on a counter at the
+  camera's height) gives a box as thin as the sensor's noise, made as deep as the class
+  is for its width, behind the face (``_complete_depth``); and seen from above, a box
+  whose far top edge reaches higher in the image than the 2D box is too deep, cut back
+  to no less than its width (``_trim_depth_to_image``).
+
+Only gaps of more than a quarter of the 2D box's height count (a real detector's box is
+loose by a few pixels: the 7-Scenes kitchen's cups would grow by 2 cm), and an edge of
+the 2D box near the image border says nothing.
+
 Rendered home sessions (``tests/test_rendered_bundles.py``: the demo's session 5 as 2D
-boxes and depth) went from change F1 0.895 and 0.923 to 1.000 and 0.938 (box3d: 1.000),
-and sim-public public-a's L2 bundle stays at its box3d score (0.951).
+boxes and depth) went from change F1 0.895 and 0.923 to 1.000 and 0.938 (box3d: 1.000)
+when the lifting began to look beyond each box, and sim-public public-a's L2 bundle
+stays at its box3d score (0.951).
 
 Known limit: an object without depth readings of its own (dark, glossy, or nearer than
 the sensor's minimum range) leaves only the surface behind or under it in its 2D box;
 both estimates then measure that surface (in the real 7-Scenes kitchen, a cup seen from
-above at 0.8 m gives a flat box on the table about 0.1 m from the cup).
+above at 0.8 m gives a flat box on the table about 0.1 m from the cup). With a typical
+size for its class, such a flat box is implausible (``size_plausible``), so partial: it
+confirms the cup, it places none.
 
 API: ``lift_frame`` lifts one frame's detections, ``lift_frames`` those of many frames
 (rows in input order), ``to_detections`` turns the lifted rows into the map-frame
@@ -128,6 +154,9 @@ SIZE_PRIORS: dict[str, tuple[float, float, float]] = {
     "backpack": (0.32, 0.2, 0.45),
     "handbag": (0.3, 0.12, 0.25),
     "suitcase": (0.65, 0.42, 0.25),
+    "cup": (0.08, 0.08, 0.1),
+    "bottle": (0.07, 0.07, 0.25),
+    "bowl": (0.15, 0.15, 0.07),
 }
 
 
@@ -158,7 +187,20 @@ class LiftParams:
     their class's typical box. Beyond the box (``_window``, ``_piece``): a slack of
     ``box_slack`` metres at the object's depth, then ``spill_margin`` of the box's size,
     read on a grid of at most ``max_window`` samples per side; a piece with more than
-    ``max_spill`` of its pixels beyond the slack is not contained.
+    ``max_spill`` of its pixels beyond the slack is not contained; one with at most
+    ``own_spill`` ends within the box, and is the object's behind a piece in front that
+    does not, when it has ``behind_share`` of that one's pixels in the box. A support is
+    horizontal when its points' distances from the camera spread over ``support_depth``
+    metres (``_surface_below``); the footprint is fitted to the points above
+    ``low_share`` of the object's height. The 2D box bounds the box (``_fit_to_image``):
+    beyond ``image_slack`` of its height (and ``image_slack_px`` pixels), and not within
+    ``image_border`` of the image's height from its border, the top or the bottom moves
+    by at most ``image_reach`` metres, the bottom only where more than ``hidden_bottom``
+    of the box is hidden by something in front; a footprint side along the line of sight
+    shorter than ``thin_ratio`` of the side across it is a face seen head-on, completed
+    where the camera is not ``top_view`` metres above the box's top
+    (``_complete_depth``), and seen from above, a footprint longer along the line of
+    sight than across it is cut back to the 2D box's top (``_trim_depth_to_image``).
     """
 
     min_confidence: float = 0.7
@@ -171,6 +213,10 @@ class LiftParams:
     trim: float = 1.0
     support_tolerance: float = 0.025
     support_fraction: float = 0.03
+    support_depth: float = 0.05
+    low_share: float = 0.25
+    thin_ratio: float = 0.5
+    top_view: float = 0.1
     yaw_step: float = float(np.deg2rad(5.0))
     max_fit_points: int = 128
     max_extent_points: int = 1024
@@ -183,6 +229,13 @@ class LiftParams:
     spill_margin: float = 0.15
     max_window: int = 160
     max_spill: float = 0.25
+    own_spill: float = 0.05
+    behind_share: float = 0.3
+    hidden_bottom: float = 0.1
+    image_slack: float = 0.25
+    image_slack_px: float = 2.0
+    image_reach: float = 1.5
+    image_border: float = 0.02
     box_slack: float = 0.1
 
 
@@ -507,45 +560,35 @@ def _occluded_share(
 
 @dataclass(frozen=True)
 class _Piece:
-    """What the grown window says of a 2D box's object (``_piece``): the depths of the
-    object's piece inside the box, whether that piece ends within the box
-    (``contained``), and the near surfaces (metres) of every piece that fills enough of
-    the box, where a prior box may stand (``_prior_near``)."""
+    """What the grown window says of a 2D box's object (``_piece``): the object's piece
+    inside the box, as map-frame ``points`` (P, 3) and their ``depths`` (P,) along the
+    optical axis; ``bottom``, the height of the support under it (NaN for none); whether
+    that piece ends within the box (``contained``); and the near surfaces (metres) of
+    every piece that fills enough of the box, where a prior box may stand
+    (``_prior_near``); ``ground``, the lowest height that the window sees (its
+    ``trim``-th percentile), below which no box reaches (``_fit_to_image``)."""
 
+    points: FloatArray
     depths: NDArray[np.float32]
+    bottom: float
     contained: bool
     nears: FloatArray
+    ground: float
 
 
-def _box_points(
-    crop: _Crop, pixels: IntArray, camera: Camera, rotation: FloatArray,
-    translation: FloatArray, params: LiftParams,
-) -> tuple[FloatArray, float]:
-    """The object region's points inside the 2D box (map frame) without their support,
-    the largest piece of what stands on it, and the support's height (NaN for none)."""
-    flat_z = crop.z.ravel()
-    i, j = np.divmod(pixels, crop.z.shape[1])
-    z = flat_z[pixels].astype(np.float64)
-    u = crop.u0 + crop.step * j
-    v = crop.v0 + crop.step * i
-    points = np.stack(
-        [(u - camera.cx) * z / camera.fx, (v - camera.cy) * z / camera.fy, z], axis=1
-    ) @ rotation.T + translation
-    on_support, bottom = _support(points[:, 2], params)
-    if on_support is None or bottom is None:
-        return points, float("nan")
-    # the support joined the object to whatever else stands on it: flood-fill again
-    # without the support's pixels, and keep the largest piece
-    above = ~on_support
-    ia, ja = i[above], j[above]
-    r0, c0 = int(ia.min()), int(ja.min())
-    nodes = np.zeros((int(ia.max()) - r0 + 1, int(ja.max()) - c0 + 1), bool)
-    nodes[ia - r0, ja - c0] = True
-    window = crop.z[r0:r0 + nodes.shape[0], c0:c0 + nodes.shape[1]]
-    mine = np.zeros(pixels.size, np.int32)
-    mine[above] = flood_labels(window, nodes, params.theta)[ia - r0, ja - c0]
-    piece = above & (mine == np.bincount(mine[above]).argmax())
-    return points[piece if piece.sum() >= params.min_points else above], bottom
+def _window_points(window: _Window, camera: Camera, rotation: FloatArray,
+                   translation: FloatArray) -> FloatArray:
+    """The map-frame points (h·w, 3) of the grown window's pixels (zero depth where
+    there is no reading)."""
+    wide = window.crop
+    h, w = wide.z.shape
+    z = wide.z.astype(np.float64)
+    u = (wide.u0 + wide.step * np.arange(w) - camera.cx) / camera.fx
+    v = (wide.v0 + wide.step * np.arange(h) - camera.cy) / camera.fy
+    rays = np.stack([np.broadcast_to(u[None, :], (h, w)), np.broadcast_to(v[:, None], (h, w)),
+                     np.ones((h, w))], axis=2) * z[..., None]
+    points: FloatArray = rays.reshape(-1, 3) @ rotation.T + translation
+    return points
 
 
 def _piece(
@@ -555,55 +598,222 @@ def _piece(
     """The object's piece of the grown window, and whether it ends where the 2D box
     ends (seed 003 III's flood fill, looked at beyond the box; module docstring).
 
-    ``region`` (flat indices into the window) is the object region of the 2D box. Its
-    flood-fill regions in the window, the parts outside the box included, without the
-    support under the object (found from the points inside the box) and anything lower
-    (a floor beyond a table's edge), flood-filled again, are the pieces. The detector's
-    box is the box of the whole object, so the object's piece ends within it, give or
-    take the window's slack; a piece that runs on beyond it is something else that the
-    box cuts: the wall behind, a neighbour chair, the table a chair stands at. Each piece
-    with at least ``params.min_points`` pixels in the box scores its pixels in the box
-    less its pixels beyond the slack, scaled so that a surface filling the window scores
-    about 0; the best is the object's piece, *contained* when at most
-    ``params.max_spill`` of its pixels lie beyond the slack. Without a support the
-    object lies flat on the surface that it joins (a book on a table, seed 003's region
-    as it is): contained.
+    ``region`` (flat indices into the window) is the object region of the 2D box. The
+    support under it (the highest horizontal surface in the window at or below the
+    region's lowest points, ``_surface_below``) and anything lower (a floor beyond a
+    table's edge) are taken out of the window, and what is left is flood-filled once:
+    the pieces. The detector's box is the box of the whole object, so the object's piece
+    ends within it, give or take the window's slack; a piece that runs on beyond it is
+    something else that the box cuts: the wall behind, a neighbour chair, the table a
+    chair stands at. Each piece with at least ``params.min_points`` pixels in the box
+    scores its pixels in the box less its pixels beyond the slack, scaled so that a
+    surface filling the window scores about 0; the best is the object's piece, unless it
+    runs on beyond the box (more than ``params.own_spill`` of it) in front of a piece
+    that ends within it and has ``params.behind_share`` of its pixels in the box (the
+    front chair hiding most of the one that the box frames). The piece is *contained*
+    when at most ``params.max_spill`` of its pixels lie beyond the slack, and its pixels
+    in the box are the points of the object's box. Without a support the object lies
+    flat on the surface that it joins (a book on a table, seed 003's region as it is):
+    contained. Without a piece, seed 003's region.
     """
     wide = window.crop
-    labels = flood_labels(wide.z, wide.valid, params.theta).ravel()
-    mine = np.unique(labels[region])
-    pixels = np.flatnonzero(np.isin(labels, mine[mine > 0]))
-    i, j = np.divmod(pixels, wide.z.shape[1])
-    depths = wide.z.ravel()[pixels]
-    z = depths.astype(np.float64)
-    height = (np.stack([(wide.u0 + wide.step * j - camera.cx) * z / camera.fx,
-                        (wide.v0 + wide.step * i - camera.cy) * z / camera.fy, z], axis=1)
-              @ rotation[2] + translation[2])
-    inside = window.inside[pixels]
-    level, _ = _support_level(height[inside], params)
-    if level is None:
-        pieces = labels[pixels]
-    else:
-        above = height > level
-        nodes = np.zeros(wide.z.size, bool)
-        nodes[pixels[above]] = True
-        pieces = np.zeros(pixels.size, np.int32)
-        pieces[above] = flood_labels(wide.z, nodes.reshape(wide.z.shape),
-                                     params.theta).ravel()[pixels[above]]
-    n_in = np.bincount(pieces[inside])
-    n_beyond = np.bincount(pieces[window.beyond[pixels]], minlength=n_in.size)[:n_in.size]
+    points = _window_points(window, camera, rotation, translation)
+    height = points[:, 2]
+    valid = wide.valid.ravel()
+    reach = np.hypot(points[:, 0] - translation[0], points[:, 1] - translation[1])
+    # the highest horizontal surface in the window at or below the region's bottom
+    top = float(_trimmed_bounds(height[region], params.trim)[0]) + params.support_tolerance
+    level, bottom = _surface_below(height[valid], reach[valid], top, params)
+    if level is not None and np.count_nonzero(height[region] > level) < params.min_points:
+        level, bottom = None, float("nan")  # a flat object is its own surface
+    ground = float(_trimmed_bounds(height[valid], params.trim)[0])
+    nodes = valid if level is None else valid & (height > level)
+    pieces = flood_labels(wide.z, nodes.reshape(wide.z.shape), params.theta).ravel()
+    n_in = np.bincount(pieces[window.inside], minlength=int(pieces.max()) + 1)
+    n_beyond = np.bincount(pieces[window.beyond], minlength=n_in.size)
     n_in[0] = 0
     candidates = np.flatnonzero(n_in >= params.min_points)
-    if candidates.size == 0:
-        return _Piece(depths[inside], True, np.zeros(0))
+    flat_z = wide.z.ravel()
+    if candidates.size == 0:  # nothing stands out of the support: seed 003's region
+        return _Piece(points[region], flat_z[region], float("nan"), True, np.zeros(0), ground)
     ratio = float(np.count_nonzero(window.inside)) / max(int(np.count_nonzero(window.beyond)), 1)
-    chosen = candidates[np.argmax(n_in[candidates] - ratio * n_beyond[candidates])]
-    spill = n_beyond[chosen] / (n_in[chosen] + n_beyond[chosen])
-    in_pieces, in_depths = pieces[inside], depths[inside]
+    best = int(np.argmax(n_in[candidates] - ratio * n_beyond[candidates]))
+    spills = n_beyond[candidates] / (n_in[candidates] + n_beyond[candidates])
+    in_pieces, in_depths = pieces[window.inside], flat_z[window.inside]
     nears = np.array([np.percentile(in_depths[in_pieces == c], 5.0)
                       for c in candidates.tolist()])
-    return _Piece(in_depths[in_pieces == chosen], bool(spill <= params.max_spill)
-                  or level is None, nears)
+    # a piece in front that runs on beyond the box hides the one the box frames: a piece
+    # behind it that ends within the box, not much smaller
+    behind = ((spills <= params.own_spill) & (nears > nears[best] + params.theta)
+              & (n_in[candidates] >= params.behind_share * n_in[candidates[best]]))
+    if spills[best] > params.own_spill and behind.any():
+        best = int(np.flatnonzero(behind)[np.argmax(n_in[candidates][behind])])
+    chosen = candidates[best]
+    spill = spills[best]
+    mine = window.inside & (pieces == chosen)
+    return _Piece(points[mine], flat_z[mine], bottom,
+                  bool(spill <= params.max_spill) or level is None, nears, ground)
+
+
+def _complete_depth(
+    center: FloatArray, size: FloatArray, yaw: FloatArray, labels: Sequence[str],
+    camera2map: FloatArray, params: LiftParams,
+) -> tuple[FloatArray, FloatArray]:
+    """The boxes (B,) with the footprint side along the line of sight made as deep as
+    the object is likely to be where the depth saw only its front face: centres and
+    sizes (B, 3).
+
+    A face seen head-on (a bottle on a counter at the camera's height, a refrigerator's
+    door) gives points of one depth, and the box of them is as thin as the sensor's
+    noise: the object's depth behind its face is not measured. Where the camera is not
+    ``top_view`` metres above the box's top (from above, the top shows how deep it is)
+    and the side along the line of sight is less than ``thin_ratio`` of the side across
+    it, it becomes the side
+    across times the ratio of the class's typical footprint sides (``SIZE_PRIORS``; 1,
+    a square footprint, for a class without one), and the box moves back by half the
+    depth added: its near face stays where it was seen."""
+    out_center, out_size = center.copy(), size.copy()
+    view = center[:, :2] - camera2map[:2, 3]
+    view /= np.maximum(np.linalg.norm(view, axis=1), 1e-9)[:, None]
+    along_x = np.abs(np.cos(yaw) * view[:, 0] + np.sin(yaw) * view[:, 1]) >= np.sqrt(0.5)
+    depth_axis = np.where(along_x, 0, 1)
+    rows = np.arange(len(center))
+    deep, wide = size[rows, depth_axis], size[rows, 1 - depth_axis]
+    # seen from above, the top shows how deep the object is
+    below_top = camera2map[2, 3] < center[:, 2] + 0.5 * size[:, 2] + params.top_view
+    for b in np.flatnonzero((deep < params.thin_ratio * wide) & below_top).tolist():
+        prior = SIZE_PRIORS.get(labels[b])
+        ratio = 1.0 if prior is None else prior[1] / prior[0]
+        depth = max(float(deep[b]), ratio * float(wide[b]))
+        out_size[b, depth_axis[b]] = depth
+        out_center[b, :2] += 0.5 * (depth - deep[b]) * view[b]
+    return out_center, out_size
+
+
+def _trim_depth_to_image(
+    center: FloatArray, size: FloatArray, yaw: FloatArray, bbox: FloatArray,
+    camera: Camera, camera2map: FloatArray, params: LiftParams,
+) -> tuple[FloatArray, FloatArray]:
+    """The boxes (B,) seen from above with the footprint side along the line of sight
+    cut back, its near face kept, until their image's top comes down to the 2D box's
+    (``bbox`` (B, 4)): centres and sizes (B, 3).
+
+    Seen from above, the top of an object's image is its far top edge, so a box that
+    reaches higher in the image than the detector's box of the whole object is too
+    deep: the flood fill went on behind it (a second cup behind the first, the table
+    top behind a bottle). Only by more than the slack of ``_fit_to_image``, and no
+    shorter than the side across it: what the image cannot tell is the excess of a
+    footprint longer along the line of sight than across it."""
+    out_center, out_size = center.copy(), size.copy()
+    top = center[:, 2] + 0.5 * size[:, 2]
+    above = camera2map[2, 3] >= top + params.top_view
+    slack = np.maximum(params.image_slack * (bbox[:, 3] - bbox[:, 1]), params.image_slack_px)
+    rotation, translation = camera2map[:3, :3], camera2map[:3, 3]
+    border = params.image_border * camera.height
+    for b in np.flatnonzero(above & (bbox[:, 1] > border)).tolist():
+        c, s = np.cos(yaw[b]), np.sin(yaw[b])
+        axes = np.array([[c, s], [-s, c]])
+        view = center[b, :2] - translation[:2]
+        view /= max(float(np.linalg.norm(view)), 1e-9)
+        k = 0 if abs(float(axes[0] @ view)) >= np.sqrt(0.5) else 1
+        away = axes[k] * np.sign(float(axes[k] @ view))  # the depth axis, away from the camera
+        deep, wide = float(size[b, k]), float(size[b, 1 - k])
+        cut = np.arange(0.0, max(deep - wide, 0.0), _REACH_STEP)
+        if cut.size < 2:
+            continue
+        depth = deep - cut  # (K,) candidate depths, the near face fixed
+        mid = center[b, :2][None] + (0.5 * (depth - deep))[:, None] * away[None]
+        along, across = np.array([1.0, 1.0, -1.0, -1.0]), np.array([1.0, -1.0, 1.0, -1.0])
+        corners = (mid[:, None, :]
+                   + (0.5 * depth[:, None, None] * along[None, :, None]) * away[None, None, :]
+                   + (0.5 * wide * across[None, :, None]) * axes[1 - k][None, None, :])
+        world = np.concatenate([corners, np.full((*corners.shape[:2], 1), top[b])], axis=2)
+        q = (world - translation) @ rotation
+        rows = camera.fy * q[..., 1] / np.maximum(q[..., 2], 1e-3) + camera.cy
+        image_top = rows.min(axis=1)  # (K,)
+        if image_top[0] >= bbox[b, 1] - slack[b]:
+            continue
+        fits = np.flatnonzero(image_top >= bbox[b, 1])
+        j = int(fits[0]) if fits.size else depth.size - 1
+        out_size[b, k] = depth[j]
+        out_center[b, :2] = mid[j]
+    return out_center, out_size
+
+
+_REACH_STEP = 0.01  # metres: the resolution of ``_fit_to_image``'s search
+
+
+def _fit_to_image(
+    center: FloatArray, size: FloatArray, yaw: FloatArray, bbox: FloatArray,
+    seen_bottom: BoolArray, ground: FloatArray, camera: Camera, camera2map: FloatArray,
+    shape: tuple[int, ...], params: LiftParams,
+) -> tuple[FloatArray, FloatArray]:
+    """The boxes (B,) with their top raised and their bottom lowered so far as their
+    image reaches the 2D boxes ``bbox`` (B, 4) vertically: centres and sizes (B, 3).
+
+    The detector's box is the image of the whole object, while the depth shows only what
+    faces the camera and is not hidden: a chair's back that the sensor misses, the bottom
+    of a chair behind another. Where the 2D box reaches more than ``image_slack`` of its
+    height beyond the box's image, the top (or the bottom) moves, by at most
+    ``image_reach`` metres, to the least height at which the box's image reaches it. The
+    bottom stays on a support seen under the object (``seen_bottom``) and never goes
+    below ``ground`` (B,), the lowest height in sight; an edge of the 2D box within
+    ``image_border`` of the image's height from its border says nothing (the object may
+    go on beyond it).
+    """
+    height = shape[0]
+    c, s = np.cos(yaw), np.sin(yaw)
+    signs = _CORNER_SIGNS[::2, :2]  # the four footprint corners
+    local = signs[None] * size[:, None, :2]  # (B, 4, 2)
+    xy = np.stack([c[:, None] * local[..., 0] - s[:, None] * local[..., 1],
+                   s[:, None] * local[..., 0] + c[:, None] * local[..., 1]], axis=2)
+    xy = xy + center[:, None, :2]
+    rotation, translation = camera2map[:3, :3], camera2map[:3, 3]
+    flat = np.concatenate([xy, np.zeros((*xy.shape[:2], 1))], axis=2)
+    q0 = (flat - translation) @ rotation  # (B, 4, 3) camera coordinates at height 0
+    steps = np.arange(1, max(round(params.image_reach / _REACH_STEP), 1) + 1) * _REACH_STEP
+    bottom = center[:, 2] - 0.5 * size[:, 2]
+    top = center[:, 2] + 0.5 * size[:, 2]
+
+    def rows_at(z: FloatArray, boxes: BoolArray) -> FloatArray:
+        """Image rows (b, K, 4) of the footprint corners of ``boxes`` at heights z (b, K)."""
+        q = q0[boxes, None, :, :] + z[:, :, None, None] * rotation[2][None, None, None, :]
+        out: FloatArray = camera.fy * q[..., 1] / np.maximum(q[..., 2], 1e-3) + camera.cy
+        return out
+
+    def reach(boxes: BoolArray, start: FloatArray, direction: float) -> FloatArray:
+        """For ``boxes``, the first height from ``start`` in ``direction`` at which the
+        corners' image reaches the 2D box's top (up) or bottom (down) row; NaN where it
+        never does within the reach."""
+        edge = bbox[boxes, 1] if direction > 0 else bbox[boxes, 3]
+        z = start[boxes, None] + direction * steps[None, :]
+        rows = rows_at(z, boxes)
+        extreme = rows.min(axis=2) if direction > 0 else rows.max(axis=2)
+        hit = extreme <= edge[:, None] if direction > 0 else extreme >= edge[:, None]
+        first = np.argmax(hit, axis=1)
+        found = z[np.arange(len(z)), first]
+        out: FloatArray = np.where(hit.any(axis=1), found, np.nan)
+        return out
+
+    now = rows_at(np.stack([bottom, top], axis=1), np.ones(len(center), bool))  # (B, 2, 4)
+    slack = np.maximum(params.image_slack * (bbox[:, 3] - bbox[:, 1]), params.image_slack_px)
+    border = params.image_border * height
+    low_edge = (bbox[:, 1] > border) & (now[:, 1].min(axis=1) > bbox[:, 1] + slack)
+    high_edge = ((bbox[:, 3] < height - border) & ~seen_bottom
+                 & (now[:, 0].max(axis=1) < bbox[:, 3] - slack))
+    new_top, new_bottom = top.copy(), bottom.copy()
+    if low_edge.any():
+        up = reach(low_edge, top, 1.0)
+        new_top[low_edge] = np.where(np.isfinite(up), up, top[low_edge] + steps[-1])
+    if high_edge.any():
+        down = reach(high_edge, bottom, -1.0)
+        down = np.where(np.isfinite(down), down, bottom[high_edge] - steps[-1])
+        new_bottom[high_edge] = np.maximum(down, ground[high_edge])
+    new_bottom = np.minimum(new_bottom, bottom)
+    out_center, out_size = center.copy(), size.copy()
+    out_center[:, 2] = 0.5 * (new_top + new_bottom)
+    out_size[:, 2] = new_top - new_bottom
+    return out_center, out_size
 
 
 def prior_box(
@@ -670,7 +880,9 @@ def size_plausible(
 ) -> bool:
     """Whether a box of ``size`` (3,) (footprint sides in any order, height) is within
     the factors of ``params`` of the typical size of ``label`` (True for a label
-    without a prior)."""
+    without a prior). Sizes are floored at ``size_floor``, the height only for a class
+    that is flatter than that: a flat box of a cup (the table under a cup that has no
+    depth readings of its own) is no cup."""
     prior = SIZE_PRIORS.get(label)
     if prior is None or not np.all(np.isfinite(size)):
         return True
@@ -678,7 +890,8 @@ def size_plausible(
     measured = np.maximum(np.array([max(size[0], size[1]), min(size[0], size[1])]), floor)
     typical = np.maximum(np.array(prior[:2]), floor)
     ratio = np.abs(np.log(measured / typical))
-    height = abs(np.log(max(float(size[2]), floor) / max(prior[2], floor)))
+    low = floor if prior[2] < floor else 1e-3
+    height = abs(np.log(max(float(size[2]), low) / max(prior[2], low)))
     return bool(ratio.max() <= np.log(params.footprint_ratio)
                 and height <= np.log(params.height_ratio))
 
@@ -774,6 +987,51 @@ def _support_level(z: FloatArray, params: LiftParams) -> tuple[float | None, flo
             or z.size - n_support < params.min_points):
         return None, float("nan")
     return float(z_low + params.support_tolerance), _median(z[on_support])
+
+
+def _standing_part(points: FloatArray, bottom: float, params: LiftParams) -> FloatArray:
+    """The points (P, 3) of an object standing on a support at height ``bottom`` that
+    are higher than ``low_share`` of its height above it (all of them for an object
+    lower than two ``support_tolerance``, or when fewer than ``min_points`` remain).
+    What lies just above the support beside the object, a book behind a bottle, the
+    edge of a rug, joins it in seed 003's flood fill and widens its footprint; the
+    object stands higher."""
+    if not np.isfinite(bottom) or len(points) < params.min_points:
+        return points
+    top = float(_trimmed_bounds(points[:, 2], params.trim)[1])
+    if top - bottom < 2.0 * params.support_tolerance:
+        return points
+    keep = points[:, 2] >= bottom + params.low_share * (top - bottom)
+    return points[keep] if np.count_nonzero(keep) >= params.min_points else points
+
+
+def _surface_below(
+    height: FloatArray, reach: FloatArray, top: float, params: LiftParams
+) -> tuple[float | None, float]:
+    """The highest horizontal surface among points of ``height`` (P,) at or below
+    ``top``: the height at or below which points are on it and its height, or None and
+    NaN. Heights are binned by ``support_tolerance`` from ``top`` down; a bin is a
+    surface when it holds at least ``support_fraction`` of the points (and
+    ``min_points``) and they run on away from the camera (``reach`` (P,), their
+    horizontal distances from it, spread over at least ``support_depth`` metres and over
+    twice their heights' spread): the lower edge of an upright face (a table top's front
+    edge, a bottle or a chair cut by the 2D box's bottom) keeps one distance and spreads
+    in height, so the surface is found below it (the table top, the floor)."""
+    tol = params.support_tolerance
+    below = height <= top
+    if not below.any():
+        return None, float("nan")
+    h, r = height[below], reach[below]
+    bins = np.floor((top - h) / tol).astype(np.int64)
+    counts = np.bincount(bins)
+    need = max(params.min_points, params.support_fraction * height.size)
+    for b in np.flatnonzero(counts >= need).tolist():
+        on = bins == b
+        low, high = _trimmed_bounds(np.stack([r[on], h[on]]), 10.0)
+        if high[0] - low[0] >= max(params.support_depth, 2.0 * (high[1] - low[1])):
+            surface = _median(h[on])
+            return float(surface + 0.5 * tol), surface
+    return None, float("nan")
 
 
 def _fit_box(
@@ -921,10 +1179,13 @@ def lift_frame(
     if not metres and not (np.isfinite(camera.depth_scale) and camera.depth_scale > 0):
         raise LiftingError(f"depth_scale must be a positive number, got {camera.depth_scale}")
     n = boxes.shape[0]
+    if labels is not None and len(labels) != n:
+        raise LiftingError(f"{n} boxes but {len(labels)} labels")
     out = LiftedBoxes.empty(n)
     out.status[conf <= params.min_confidence] = LOW_CONFIDENCE
     rotation, translation = camera2map[:3, :3], camera2map[:3, 3]
-    fits: list[tuple[int, FloatArray, float]] = []  # (row, object points, support height)
+    # (row, object points, support height, ground height)
+    fits: list[tuple[int, FloatArray, float, float]] = []
     near = np.full(n, np.nan)  # depth of the object region's near surface
     nears: dict[int, FloatArray] = {}  # the near surfaces of every candidate piece
     clipped = np.full((n, 4), np.nan)  # the 2D boxes clipped to the image
@@ -959,24 +1220,38 @@ def lift_frame(
         out.contained[row] = found.contained
         out.occluded[row], near[row] = _occluded_share(crop, found.depths, params)
         nears[row] = found.nears
-        points, bottom = _box_points(crop, pixels, camera, rotation, translation, params)
-        out.n_points[row] = points.shape[0]
-        if points.shape[0] < params.min_points:
+        out.n_points[row] = found.points.shape[0]
+        if found.points.shape[0] < params.min_points:
             continue
-        fits.append((row, points, bottom))
+        fits.append((row, _standing_part(found.points, found.bottom, params), found.bottom,
+                     found.ground))
     if fits:
         # the oriented boxes of all the frame's detections at once
         rows = np.array([f[0] for f in fits], dtype=np.int64)
-        center, size, yaw = _fit_boxes([f[1] for f in fits], np.array([f[2] for f in fits]),
-                                       params)
+        bottom = np.array([f[2] for f in fits])
+        center, size, yaw = _fit_boxes([f[1] for f in fits], bottom, params)
+        if labels is not None:
+            center, size = _complete_depth(center, size, yaw,
+                                           [str(labels[r]) for r in rows.tolist()],
+                                           camera2map, params)
+        # a box standing on a support reaches as far as the 2D box (a flat object's
+        # image is its footprint's: it has no height to find); the support hides nothing
+        # of the object's bottom unless something stands in front
+        standing = np.flatnonzero(np.isfinite(bottom))
+        center[standing], size[standing] = _trim_depth_to_image(
+            center[standing], size[standing], yaw[standing], clipped[rows[standing]], camera,
+            camera2map, params)
+        seen_bottom = out.occluded[rows[standing]] <= params.hidden_bottom
+        center[standing], size[standing] = _fit_to_image(
+            center[standing], size[standing], yaw[standing], clipped[rows[standing]],
+            seen_bottom, np.array([f[3] for f in fits])[standing], camera, camera2map,
+            image.shape, params)
         out.center[rows], out.size[rows], out.yaw[rows] = center, size, yaw
         out.status[rows] = ORIENTED
     if n:
         lifted = out.lifted
         partial = lifted & ((out.occluded > params.max_occluded) | ~out.contained)
         if labels is not None:
-            if len(labels) != n:
-                raise LiftingError(f"{n} boxes but {len(labels)} labels")
             for row in np.flatnonzero(lifted).tolist():
                 if not size_plausible(str(labels[row]), out.size[row], params):
                     partial[row] = True

@@ -39,6 +39,7 @@ from app.domain.lifting import (
 )
 from app.domain.observations import Camera
 from app.simulator.depth import kinect_noise, render_boxes
+from app.simulator.detector import SLAB
 from tests.conftest import shared_data
 from tests.rendering import (
     Scene,
@@ -189,9 +190,95 @@ def test_a_chair_behind_another_is_placed_at_its_own_distance(aside: float) -> N
     lifted = lift_frame(boxes, np.full(2, 0.9), rendered.depth_u16(), CAMERA, camera2map,
                         labels=["chair", "chair"])
     assert lifted.usable.tolist() == [True, True]
-    assert lifted.status[0] == PRIOR and lifted.prior_fit[0] >= PRIOR_FIT
+    prior = lifted.status == PRIOR
+    assert (lifted.prior_fit[prior] >= PRIOR_FIT).all()
     errors = np.linalg.norm(lifted.center[:, :2] - center[:, :2], axis=1)
     assert errors.max() < 0.15, errors
+    # the back chair's bottom, hidden by the front one, is where its 2D box ends
+    np.testing.assert_allclose(lifted.size[:, 2], 0.9, atol=0.1)
+    np.testing.assert_allclose(lifted.center[:, 2], 0.45, atol=0.07)
+
+
+def _chair_parts(center: np.ndarray, size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A chair as the rendered home sessions draw it (``app.simulator.rgbd``): a seat
+    slab at half its height and four legs, no back (the depth misses it, the detector's
+    box has it)."""
+    sx, sy, sz = size
+    leg = 0.05
+    centers = [center]
+    sizes = [np.array([sx, sy, SLAB])]
+    for ex in (-1, 1):
+        for ey in (-1, 1):
+            h = sz / 2 - SLAB / 2
+            centers.append(center + np.array([ex * (sx / 2 - leg / 2),
+                                              ey * (sy / 2 - leg / 2), -sz / 2 + h / 2]))
+            sizes.append(np.array([leg, leg, h]))
+    return np.array(centers, float), np.array(sizes, float)
+
+
+@pytest.mark.parametrize(("eye", "wall"), [((0.3, 0.4, 1.1), 3.6), ((-1.0, 0.0, 1.1), 3.3)])
+def test_a_chair_seen_as_its_seat_and_legs_in_front_of_a_wall(
+        eye: tuple[float, float, float], wall: float) -> None:
+    """A chair whose back the depth does not show, in front of a wall, with the
+    detector's box of the whole chair: most of that box is the wall, joined to the chair
+    through the floor. The chair is its seat and legs, the piece that ends within the box
+    (the wall runs on beyond it), measured (not the class's typical box), and the box's
+    top is the 2D box's. Before: the box was fitted to the largest piece, the wall, and
+    fell back on the typical box, or (second view) it was the seat's, half the chair's
+    height."""
+    center, size = np.array([2.5, 0.0, 0.45]), np.array([0.45, 0.45, 0.9])
+    parts_c, parts_s = _chair_parts(center, size)
+    wall_c, wall_s = np.array([[wall, 0.0, 1.25]]), np.array([[0.2, 6.0, 2.5]])
+    camera2map = _level_camera(eye, (2.5, 0.0, 0.45))
+    rendered = render_boxes(CAMERA, camera2map, np.concatenate([parts_c, wall_c]),
+                            np.concatenate([parts_s, wall_s]), np.zeros(len(parts_c) + 1))
+    depth = kinect_noise(rendered.depth.astype(np.float32), np.random.default_rng(3))
+    box = project_boxes(center[None], size[None], np.zeros(1), CAMERA, camera2map)
+    lifted = lift_frame(box, np.array([0.9]), depth, CAMERA, camera2map, labels=["chair"])
+    assert lifted.status[0] == ORIENTED and lifted.usable[0]
+    assert np.linalg.norm(lifted.center[0, :2] - center[:2]) < 0.1, lifted.center[0]
+    np.testing.assert_allclose(lifted.size[0], size, atol=0.05)
+    assert abs(lifted.center[0, 2] - 0.45) < 0.05, lifted.center[0]
+
+
+def test_a_bottle_seen_head_on_is_as_deep_as_it_is_wide() -> None:
+    """A bottle on a counter, its top at the camera's height: the depth sees its front
+    face only, whose points are as deep as the sensor's noise. The box is as deep as
+    it is wide (a class without a typical size), behind the face (before: 1-2 cm deep,
+    its centre on the face)."""
+    bottle_c, bottle_s = np.array([2.0, 0.1, 1.015]), np.array([0.07, 0.07, 0.23])
+    counter_c, counter_s = np.array([2.15, 0.0, 0.45]), np.array([0.6, 1.6, 0.9])
+    camera2map = _level_camera((0.3, 0.1, 1.15), (2.0, 0.1, 1.0))
+    rendered = render_boxes(CAMERA, camera2map, np.stack([bottle_c, counter_c]),
+                            np.stack([bottle_s, counter_s]), np.zeros(2))
+    depth = kinect_noise(rendered.depth.astype(np.float32), np.random.default_rng(4))
+    box = project_boxes(bottle_c[None], bottle_s[None], np.zeros(1), CAMERA, camera2map)
+    lifted = lift_frame(box, np.array([0.9]), depth, CAMERA, camera2map, labels=["bottle"])
+    assert lifted.status[0] == ORIENTED
+    footprint = np.sort(lifted.size[0, :2])
+    assert footprint[0] > 0.07 / 1.6 and footprint[1] < 0.07 * 1.6, lifted.size[0]
+    assert np.linalg.norm(lifted.center[0, :2] - bottle_c[:2]) < 0.03, lifted.center[0]
+
+
+def test_a_bottle_whose_2d_box_ends_above_its_base_stands_on_the_table() -> None:
+    """The detector's box of a bottle on a table ends 3 cm above the bottle's base, so
+    the lowest points of its depth region are the bottle's cut front face, not a support.
+    The support is the table top seen below and beside it (a horizontal surface: its
+    points run on away from the camera), and the box stands on it."""
+    bottle_c, bottle_s = np.array([2.0, 0.0, 0.865]), np.array([0.07, 0.07, 0.23])
+    table_c, table_s = np.array([2.1, 0.0, 0.375]), np.array([0.8, 1.2, 0.75])
+    camera2map = _level_camera((0.2, 0.3, 1.2), (2.0, 0.0, 0.85))
+    rendered = render_boxes(CAMERA, camera2map, np.stack([bottle_c, table_c]),
+                            np.stack([bottle_s, table_s]), np.zeros(2))
+    depth = kinect_noise(rendered.depth.astype(np.float32), np.random.default_rng(5))
+    lower = np.array([0.0, 0.0, 0.015])
+    box = project_boxes((bottle_c + lower)[None], (bottle_s - 2 * lower)[None], np.zeros(1),
+                        CAMERA, camera2map)
+    lifted = lift_frame(box, np.array([0.9]), depth, CAMERA, camera2map, labels=["bottle"])
+    assert lifted.status[0] == ORIENTED
+    bottom = lifted.center[0, 2] - 0.5 * lifted.size[0, 2]
+    assert abs(bottom - 0.75) < 0.02, (lifted.center[0], lifted.size[0])
+    assert np.linalg.norm(lifted.center[0, :2] - bottle_c[:2]) < 0.04, lifted.center[0]
 
 
 def test_integer_and_float_depth_agree() -> None:
