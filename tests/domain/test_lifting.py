@@ -199,6 +199,13 @@ def test_a_chair_behind_another_is_placed_at_its_own_distance(aside: float) -> N
     np.testing.assert_allclose(lifted.center[:, 2], 0.45, atol=0.07)
 
 
+def _noisy_depth(camera2map: np.ndarray, centers: np.ndarray, sizes: np.ndarray,
+                 seed: int) -> np.ndarray:
+    """A Kinect-like depth frame of axis-aligned boxes seen by ``CAMERA``."""
+    rendered = render_boxes(CAMERA, camera2map, centers, sizes, np.zeros(len(centers)))
+    return kinect_noise(rendered.depth.astype(np.float32), np.random.default_rng(seed))
+
+
 def _chair_parts(center: np.ndarray, size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A chair as the rendered home sessions draw it (``app.simulator.rgbd``): a seat
     slab at half its height and four legs, no back (the depth misses it, the detector's
@@ -230,9 +237,8 @@ def test_a_chair_seen_as_its_seat_and_legs_in_front_of_a_wall(
     parts_c, parts_s = _chair_parts(center, size)
     wall_c, wall_s = np.array([[wall, 0.0, 1.25]]), np.array([[0.2, 6.0, 2.5]])
     camera2map = _level_camera(eye, (2.5, 0.0, 0.45))
-    rendered = render_boxes(CAMERA, camera2map, np.concatenate([parts_c, wall_c]),
-                            np.concatenate([parts_s, wall_s]), np.zeros(len(parts_c) + 1))
-    depth = kinect_noise(rendered.depth.astype(np.float32), np.random.default_rng(3))
+    depth = _noisy_depth(camera2map, np.concatenate([parts_c, wall_c]),
+                         np.concatenate([parts_s, wall_s]), seed=3)
     box = project_boxes(center[None], size[None], np.zeros(1), CAMERA, camera2map)
     lifted = lift_frame(box, np.array([0.9]), depth, CAMERA, camera2map, labels=["chair"])
     assert lifted.status[0] == ORIENTED and lifted.usable[0]
@@ -249,9 +255,8 @@ def test_a_bottle_seen_head_on_is_as_deep_as_it_is_wide() -> None:
     bottle_c, bottle_s = np.array([2.0, 0.1, 1.015]), np.array([0.07, 0.07, 0.23])
     counter_c, counter_s = np.array([2.15, 0.0, 0.45]), np.array([0.6, 1.6, 0.9])
     camera2map = _level_camera((0.3, 0.1, 1.15), (2.0, 0.1, 1.0))
-    rendered = render_boxes(CAMERA, camera2map, np.stack([bottle_c, counter_c]),
-                            np.stack([bottle_s, counter_s]), np.zeros(2))
-    depth = kinect_noise(rendered.depth.astype(np.float32), np.random.default_rng(4))
+    depth = _noisy_depth(camera2map, np.stack([bottle_c, counter_c]),
+                         np.stack([bottle_s, counter_s]), seed=4)
     box = project_boxes(bottle_c[None], bottle_s[None], np.zeros(1), CAMERA, camera2map)
     lifted = lift_frame(box, np.array([0.9]), depth, CAMERA, camera2map, labels=["bottle"])
     assert lifted.status[0] == ORIENTED
@@ -268,9 +273,8 @@ def test_a_bottle_whose_2d_box_ends_above_its_base_stands_on_the_table() -> None
     bottle_c, bottle_s = np.array([2.0, 0.0, 0.865]), np.array([0.07, 0.07, 0.23])
     table_c, table_s = np.array([2.1, 0.0, 0.375]), np.array([0.8, 1.2, 0.75])
     camera2map = _level_camera((0.2, 0.3, 1.2), (2.0, 0.0, 0.85))
-    rendered = render_boxes(CAMERA, camera2map, np.stack([bottle_c, table_c]),
-                            np.stack([bottle_s, table_s]), np.zeros(2))
-    depth = kinect_noise(rendered.depth.astype(np.float32), np.random.default_rng(5))
+    depth = _noisy_depth(camera2map, np.stack([bottle_c, table_c]),
+                         np.stack([bottle_s, table_s]), seed=5)
     lower = np.array([0.0, 0.0, 0.015])
     box = project_boxes((bottle_c + lower)[None], (bottle_s - 2 * lower)[None], np.zeros(1),
                         CAMERA, camera2map)
