@@ -108,7 +108,11 @@ class MapParams:
     (not ``unknown``), and ``max_miss_probability`` the largest chance, given the
     session's detection rates, that the detector missed it although it was there.
     ``max_size_ratio`` and ``size_chi2_gate`` bound how different the boxes of a
-    re-identified object may be, ``move_distance_cost`` (per metre) breaks ties between
+    re-identified object may be (``box_spread`` and ``size_bias``: see ``_size_chi2``;
+    a 3-D detector's boxes vary about 0.10 in log extents, lifted ones 0.17-0.27; on every
+    session of the demo home rendered as 2D boxes with depth, change F1 0.453 / 0.575 →
+    0.500 / 0.711, on the 43 generated box3d scenarios 392 → 380 errors, sim-public and
+    public-a's bundle unchanged), ``move_distance_cost`` (per metre) breaks ties between
     candidates of similar size, and ``size_memory`` caps the weight of an object's past
     detections in its running box extents. ``departure_radius`` (m) is the displacement
     beyond which a sighting counts as the object having left its place;
@@ -128,6 +132,8 @@ class MapParams:
     min_expected_frames: int = 2
     max_size_ratio: float = 1.6
     size_chi2_gate: float = 16.3
+    box_spread: float = 0.1
+    size_bias: float = 2.0
     move_distance_cost: float = 0.5
     size_memory: int = 60
     departure_radius: float = 0.3
@@ -165,19 +171,25 @@ def _size_chi2(
     size_b: FloatArray,
     hits_b: IntArray,
     spread: float,
+    params: MapParams,
 ) -> FloatArray:
     """Pairwise (A, B) χ² (3 d.o.f.) of two boxes' sorted log extents.
 
     Box extents are the one appearance cue that 3-D boxes carry (seed 001 re-identifies
     moved objects by size and appearance). Each extent of a box averaged over h detections
     is known to ``spread`` / √h in log units, so same-size objects give χ² ≈ 3 and two
-    cups whose heights differ by 10 % stand apart once both are well observed.
+    cups whose heights differ by 10 % stand apart once both are well observed. Boxes
+    noisier than a 3-D detector's (``params.box_spread``), lifted from depth, also carry a
+    bias that averaging does not remove (a chair lifted from one side of a room and then
+    from the other): ``params.size_bias`` times the excess spread, per box, is added to
+    the variance.
     """
     la = np.log(np.sort(np.maximum(size_a, 1e-3), axis=1))[:, None, :]
     lb = np.log(np.sort(np.maximum(size_b, 1e-3), axis=1))[None, :, :]
+    bias = params.size_bias * max(0.0, spread - params.box_spread)
     var = spread**2 * (
         1.0 / np.maximum(hits_a, 1)[:, None] + 1.0 / np.maximum(hits_b, 1)[None, :]
-    )
+    ) + 2.0 * bias**2
     return np.asarray(np.sum((la - lb) ** 2, axis=2) / var, dtype=np.float64)
 
 
@@ -495,7 +507,7 @@ def _merge_late_moves(
         # the young one was mapped after the old one was last seen
         gate &= before.age[b][None, :] < before.since_seen[a][:, None]
         chi2 = _size_chi2(before.size[a], before.total_hits[a], before.size[b],
-                          before.total_hits[b], spread)
+                          before.total_hits[b], spread, params)
         gate &= chi2 <= params.size_chi2_gate
         dist = np.linalg.norm(before.position[a][:, None] - after.position[b][None], axis=2)
         return gate, chi2 + params.move_distance_cost * dist
@@ -586,7 +598,8 @@ def apply_session(
             tracks.size[ti][:, None, :], state.size[mi][None, :, :], params.max_size_ratio
         )
         chi2 = _size_chi2(
-            tracks.size[ti], tracks.hits[ti], state.size[mi], state.total_hits[mi], spread
+            tracks.size[ti], tracks.hits[ti], state.size[mi], state.total_hits[mi], spread,
+            params,
         )
         gate &= chi2 <= params.size_chi2_gate
         dist = np.linalg.norm(tracks.center[ti][:, None] - state.position[mi][None], axis=2)

@@ -234,3 +234,20 @@ def test_a_weak_sighting_ends_when_a_patrol_finds_its_place_empty() -> None:
     assert back.first_seen[vase] == 3
     assert ("new", "vase") in {(c.type, c.label) for c in diff(empty, back).changes}
     assert ("new", "vase") in {(c.type, c.label) for c in diff(first, back).changes}
+
+
+def test_lifted_boxes_noisier_than_box3d_get_a_wider_size_gate() -> None:
+    """Two well-observed boxes 30 % apart in every extent: one object for boxes as noisy
+    as lifted ones (spread 0.25), two for boxes as tight as a 3-D detector's (0.1)."""
+    from app.domain.map_update import _size_chi2
+
+    a = np.array([[0.45, 0.45, 0.9]])
+    b = a * 1.3
+    hits = np.array([20])
+    params = MapParams()
+    tight = _size_chi2(a, hits, b, hits, 0.1, params)[0, 0]
+    lifted = _size_chi2(a, hits, b, hits, 0.25, params)[0, 0]
+    assert tight > params.size_chi2_gate >= lifted
+    # without the bias term the lifted pair would be refused as well
+    no_bias = _size_chi2(a, hits, b, hits, 0.25, replace(params, size_bias=0.0))[0, 0]
+    assert no_bias > params.size_chi2_gate
