@@ -330,6 +330,7 @@ class _SessionView:
     sighted: BoolArray
     near_present: BoolArray
     weak_seen_empty: BoolArray
+    track_observers: FloatArray
 
 
 def _view(state: MapState, session: SessionObservations, params: MapParams) -> _SessionView:
@@ -351,9 +352,10 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
 
     # 2. permanence of the session objects, over the frames that had their place in view
     has_track = tracks.detection_track >= 0
+    track_observers = _track_observers(tracks, session)
     if n_trk:
         track_view = observe(
-            tracks.center, track_owner, _track_observers(tracks, session), frames,
+            tracks.center, track_owner, track_observers, frames,
             session.cameras, Occluders.none(), params.visibility,
         )
         _, accepted = permanence(
@@ -477,6 +479,7 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
     return _SessionView(
         session, tracks, alignment, accepted, t_match, m_match, t_other, m_other,
         expected, observed & ~sighted, sighted & observed, near_present, weak_seen_empty,
+        track_observers,
     )
 
 
@@ -685,7 +688,7 @@ def apply_session(
     weak = state.weak.update(
         session_number, tracks.label[weak_now], tracks.center[weak_now],
         tracks.size[weak_now], tracks.confidence[weak_now],
-        _track_observers(tracks, session)[weak_now], w_weak, view.weak_seen_empty,
+        view.track_observers[weak_now], w_weak, view.weak_seen_empty,
         params.place_radius, params.max_size_ratio, params.weak_memory)
 
     track_object = np.zeros(n_trk, np.int64)
