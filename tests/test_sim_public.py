@@ -14,7 +14,7 @@ from tests.conftest import shared_data
 
 FLOORS = {
     "public-a": {"sessions": 7, "change_f1": 0.93, "static_accuracy": 0.97},
-    "public-b": {"sessions": 8, "change_f1": 0.90, "static_accuracy": 0.92},
+    "public-b": {"sessions": 8, "change_f1": 0.94, "static_accuracy": 0.95},
 }
 
 

@@ -2,9 +2,9 @@
 
 The light part (boxes, probabilities, states) that every diff and listing reads is one
 numpy structured array behind a small JSON header (the labels, the next object number),
-so loading it is a single ``frombuffer``. The observer sets and the weak sightings,
-which only the next replay needs, are a separate ``.npz`` (float64, full precision, so a
-resumed replay equals a fresh one).
+so loading it is a single ``frombuffer``. The observer sets, the weak sightings and the
+patrols, which only the next replay needs, are a separate ``.npz`` (float64, full
+precision, so a resumed replay equals a fresh one).
 """
 
 from __future__ import annotations
@@ -17,9 +17,10 @@ from dataclasses import fields
 import numpy as np
 
 from app.domain.map_state import MapState
+from app.domain.patrols import Patrols
 from app.domain.weak_sightings import WeakSightings
 
-_SKIP = ("next_number", "sessions", "weak", "observers", "label")
+_SKIP = ("next_number", "sessions", "weak", "patrols", "observers", "label")
 _LIGHT_FIELDS = tuple(f.name for f in fields(MapState) if f.name not in _SKIP)
 _COUNTS = ("expected", "hits", "total_hits", "departures", "absences", "since_seen", "age",
            "merged_into", "first_seen")
@@ -27,11 +28,12 @@ _COUNTS = ("expected", "hits", "total_hits", "departures", "absences", "since_se
 reads the blob, and at 64 bits they were a fifth of its bytes."""
 _HEADER = struct.Struct("<I")
 _WEAK_FIELDS = tuple(f.name for f in fields(WeakSightings))
-VERSION = 4
+_PATROL_FIELDS = tuple(f.name for f in fields(Patrols))
+VERSION = 5
 """Bumped when the update's state gains columns whose values no default can stand for
 (3: the counters of ``absences``, ``since_seen``, ``age`` and ``merged_into``; 4:
-``first_seen``, ``sessions`` and the weak sightings): a replay never resumes from an
-older snapshot (``is_current``), it starts from the first session."""
+``first_seen``, ``sessions`` and the weak sightings; 5: the patrols): a replay never
+resumes from an older snapshot (``is_current``), it starts from the first session."""
 
 
 def _dtype(state: MapState) -> np.dtype:
@@ -45,7 +47,7 @@ def _dtype(state: MapState) -> np.dtype:
 
 def dump(state: MapState) -> tuple[bytes, bytes]:
     """(light, heavy) blobs of a map state; the heavy one, an ``.npz``, holds the observer
-    sets and the weak sightings."""
+    sets, the weak sightings and the patrols."""
     labels, codes = np.unique(np.asarray(state.label, dtype=str), return_inverse=True)
     dtype = _dtype(state)
     table = np.empty(len(state), dtype=dtype)
@@ -59,14 +61,17 @@ def dump(state: MapState) -> tuple[bytes, bytes]:
     light = _HEADER.pack(len(header)) + header + table.tobytes()
     heavy = io.BytesIO()
     weak = state.weak
+    patrols = state.patrols
     np.savez(heavy, observers=np.asarray(state.observers, dtype=np.float64),
-             **{f"weak_{name}": np.asarray(getattr(weak, name)) for name in _WEAK_FIELDS})
+             **{f"weak_{name}": np.asarray(getattr(weak, name)) for name in _WEAK_FIELDS},
+             **{f"patrol_{name}": np.asarray(getattr(patrols, name))
+                for name in _PATROL_FIELDS})
     return light, heavy.getvalue()
 
 
 def load(light: bytes, observers: bytes | None = None) -> MapState:
     """The map state; without ``observers`` (the heavy blob) the observer sets are left
-    empty (NaN) and the weak sightings forgotten: what a diff or a listing needs, not
+    empty (NaN) and the weak sightings and patrols forgotten: what a diff or a listing needs, not
     what a replay needs."""
     (size,) = _HEADER.unpack_from(light)
     header = json.loads(light[_HEADER.size:_HEADER.size + size])
@@ -84,16 +89,20 @@ def load(light: bytes, observers: bytes | None = None) -> MapState:
     label = names[table["label_code"]] if names.size else np.zeros(len(table), dtype="U1")
     k = empty.observers.shape[1:]
     weak = WeakSightings.empty()
+    patrols = Patrols.empty()
     if observers is None:
         obs = np.broadcast_to(np.float64(np.nan), (len(table), *k))
-    elif observers[:2] == b"PK":  # an .npz: observers and weak sightings
+    elif observers[:2] == b"PK":  # an .npz: observers, weak sightings (and patrols)
         with np.load(io.BytesIO(observers), allow_pickle=False) as heavy:
             obs = heavy["observers"].astype(np.float64)
             weak = WeakSightings(**{name: heavy[f"weak_{name}"] for name in _WEAK_FIELDS})
+            if "patrol_session" in heavy:  # version 5
+                patrols = Patrols(**{name: heavy[f"patrol_{name}"] for name in _PATROL_FIELDS})
     else:  # before version 4, the observers alone (read by a diff until the next replay)
         obs = np.load(io.BytesIO(observers), allow_pickle=False).astype(np.float64)
     return MapState(next_number=int(header["next_number"]), label=label, observers=obs,
-                    sessions=int(header.get("sessions", 0)), weak=weak, **values)
+                    sessions=int(header.get("sessions", 0)), weak=weak, patrols=patrols,
+                    **values)
 
 
 def dump_array(values: np.ndarray) -> bytes:

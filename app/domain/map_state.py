@@ -8,6 +8,7 @@ from enum import IntEnum
 import numpy as np
 from numpy.typing import NDArray
 
+from app.domain.patrols import Patrols
 from app.domain.visibility import MAX_OBSERVERS as MAX_OBSERVERS  # re-exported
 from app.domain.weak_sightings import WeakSightings
 
@@ -51,7 +52,7 @@ class MapState:
 
     Site-wide: ``next_number`` the number of the next new object, ``sessions`` how many
     sessions the map has seen, ``weak`` the sightings of its last sessions too weak to
-    map.
+    map, ``patrols`` where its last sessions looked.
     """
 
     number: IntArray
@@ -77,6 +78,7 @@ class MapState:
     next_number: int = 1
     sessions: int = 0
     weak: WeakSightings = field(default_factory=WeakSightings.empty)
+    patrols: Patrols = field(default_factory=Patrols.empty)
 
     def __len__(self) -> int:
         return int(self.number.shape[0])
@@ -115,7 +117,7 @@ class MapState:
 
     def concat(self, other: MapState) -> MapState:
         """This map's rows followed by ``other``'s; the larger ``next_number`` is kept,
-        and this map's site-wide ``sessions`` and ``weak``."""
+        and this map's site-wide ``sessions``, ``weak`` and ``patrols``."""
         columns: dict[str, NDArray[np.generic]] = {
             name: np.concatenate([getattr(self, name), getattr(other, name)])
             for name in _COLUMNS if name != "label"}

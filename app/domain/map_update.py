@@ -33,6 +33,9 @@
    ``max_absences`` times); after them, an object
    whose place was not observed, when it is the one present object of its label. Among
    candidates the box extents decide (a χ² on their log extents), then the distance.
+   A gone object that a patrol of the whole home found nowhere (its place empty, and
+   then or later the session object's place empty too; ``patrols``) had left: the
+   session object is another one.
 6. Update probabilities and states (seed 003 eqs. 1, 3-5, with a bound for objects that
    have left their place, ``probability.departure_cap``) and add new objects. A new object
    at the place of a sighting of an earlier session too weak to map (``weak_sightings``)
@@ -54,7 +57,12 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from app.domain.depth_visibility import observe_with_depth
-from app.domain.detection_rate import DetectionRateParams, calibrate, miss_probability
+from app.domain.detection_rate import (
+    DetectionRate,
+    DetectionRateParams,
+    calibrate,
+    miss_probability,
+)
 from app.domain.geometric_objects import UNKNOWN_LABEL
 from app.domain.geometry import ball_pairs, extents_similar, points_in_boxes
 from app.domain.map_state import MAX_OBSERVERS, MapState, ObjectState, merge_observers
@@ -122,7 +130,11 @@ class MapParams:
     finds it elsewhere is a move; after two misses it has left, and a same-looking object
     that turns up later is a new one (on 43 generated scenarios: change F1 0.830 → 0.849,
     16 → 13 false ``missing``; sim-public unchanged). ``weak_memory`` is the number of
-    sessions a sighting too weak to map is remembered after it was last made.
+    sessions a sighting too weak to map is remembered after it was last made, and
+    ``patrol_memory`` the number of latest sessions whose poses are kept (``patrols``) to
+    tell whether a gone object could have been at the place where one of its kind turns
+    up; a patrol that had at least ``full_patrol`` of the map's places in view covered
+    the whole home.
     """
 
     alpha: float = ALPHA
@@ -139,6 +151,8 @@ class MapParams:
     departure_radius: float = 0.3
     max_absences: int = 1
     weak_memory: int = 3
+    patrol_memory: int = 3
+    full_patrol: float = 0.95
     relocate_radius: float = 0.5
     max_miss_probability: float = 0.05
     permanence: PermanenceParams = field(default_factory=PermanenceParams)
@@ -331,6 +345,8 @@ class _SessionView:
     near_present: BoolArray
     weak_seen_empty: BoolArray
     track_observers: FloatArray
+    rate: DetectionRate
+    coverage: float
 
 
 def _view(state: MapState, session: SessionObservations, params: MapParams) -> _SessionView:
@@ -479,7 +495,7 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
     return _SessionView(
         session, tracks, alignment, accepted, t_match, m_match, t_other, m_other,
         expected, observed & ~sighted, sighted & observed, near_present, weak_seen_empty,
-        track_observers,
+        track_observers, rate, _coverage(state, np.asarray(views, np.float64), params),
     )
 
 
@@ -543,6 +559,56 @@ def _merge_late_moves(
     return replace(after, **cols), lookup[track_object]
 
 
+def _coverage(state: MapState, views: FloatArray, params: MapParams) -> float:
+    """The share of the map's present objects (those the detector can see) whose place
+    the session had in view: about 1 for a patrol of the whole home."""
+    mapped = state.present & (state.label != UNKNOWN_LABEL) & (state.merged_into == 0)
+    if not mapped.any():
+        return 0.0
+    return float(np.mean(views[mapped] >= params.min_expected_frames - 1e-9))
+
+
+def _left_before(state: MapState, cand_t: IntArray, cand_m: IntArray, tracks: Tracks,
+                 track_observers: FloatArray, params: MapParams) -> BoolArray:
+    """(len(cand_t), len(cand_m)): map object ``cand_m[j]`` had left, and was not at
+    session object ``cand_t[i]``'s place either, in a patrol since it was last seen
+    (``patrols``): a patrol of the whole home (``full_patrol``) looked at the object's
+    place and found it gone, and then or later one looked at the session object's place
+    and found nothing there. They are not one object that moved. A patrol of part of the
+    home is no such evidence: the object may have been in the part it skipped, and moved
+    on from there (sim-public's cups move in one session in three). Places where the
+    patrols sighted something too weak to map are not found empty."""
+    left = np.zeros((cand_t.size, cand_m.size), bool)
+    patrols = state.patrols.select(state.patrols.coverage >= params.full_patrol)
+    gone = ~state.present[cand_m]
+    labels = np.intersect1d(tracks.label[cand_t], state.label[cand_m[gone]])
+    it = np.flatnonzero(np.isin(tracks.label[cand_t], labels))
+    im = np.flatnonzero(gone & np.isin(state.label[cand_m], labels))
+    if not len(patrols) or not it.size or not im.size:
+        return left
+    ti, mi = cand_t[it], cand_m[im]
+    weak_i, _ = state.weak.pairs(tracks.label[ti], tracks.center[ti], tracks.size[ti],
+                                 params.place_radius, params.max_size_ratio)
+    it = np.delete(it, weak_i)
+    ti = cand_t[it]
+
+    def saw_empty(center: FloatArray, size: FloatArray, observers: FloatArray) -> BoolArray:
+        return patrols.saw_empty(center, size, observers, params.visibility,
+                                 params.detection, params.permanence.view_time,
+                                 params.min_expected_frames, params.max_miss_probability)
+
+    session = patrols.session
+    last_seen = (state.sessions - state.since_seen[mi])[:, None]
+    old_empty = saw_empty(state.position[mi], state.size[mi], state.observers[mi])
+    # the first remembered patrol after it was last seen that found its place empty
+    went = np.where(old_empty & (session[None, :] > last_seen), session[None, :],
+                    np.iinfo(np.int64).max).min(axis=1)
+    place_empty = saw_empty(tracks.center[ti], tracks.size[ti], track_observers[ti])
+    latest = np.where(place_empty, session[None, :], 0).max(axis=1)
+    left[np.ix_(it, im)] = latest[:, None] >= went[None, :]
+    return left
+
+
 def observed_places(
     state: MapState, session: SessionObservations, params: MapParams
 ) -> BoolArray:
@@ -594,10 +660,11 @@ def apply_session(
     cand_m = np.flatnonzero(tier >= 0)
 
     spread = size_spread(det, tracks)
+    left = _left_before(state, cand_t, cand_m, tracks, view.track_observers, params)
 
     def move_gate(it: IntArray, im: IntArray) -> tuple[BoolArray, FloatArray]:
         ti, mi = cand_t[it], cand_m[im]
-        gate = extents_similar(
+        gate = ~left[it[:, None], im[None, :]] & extents_similar(
             tracks.size[ti][:, None, :], state.size[mi][None, :, :], params.max_size_ratio
         )
         chi2 = _size_chi2(
@@ -719,6 +786,8 @@ def apply_session(
         next_number=state.next_number,
         sessions=session_number,
         weak=weak,
+        patrols=state.patrols.remember(session_number, view.coverage, frames,
+                                       session.cameras, view.rate, params.patrol_memory),
     )
     added = MapState.rows(
         t_new.size, state.next_number + int(t_new.size),

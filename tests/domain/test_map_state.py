@@ -10,7 +10,7 @@ from app.domain.map_state import _COLUMNS, MAX_OBSERVERS, MapState
 
 
 def test_the_column_table_lists_every_row_aligned_field() -> None:
-    site_wide = ("next_number", "sessions", "weak")
+    site_wide = ("next_number", "sessions", "weak", "patrols")
     assert list(_COLUMNS) == [f.name for f in fields(MapState) if f.name not in site_wide]
 
 

@@ -12,7 +12,7 @@ from app.domain.map_update import MapParams, apply_session, observed_places
 from app.domain.observations import SessionObservations
 from app.domain.tracking import track
 
-from .factories import WorldObject, loop_poses, patrol
+from .factories import FloatArray, WorldObject, loop_poses, patrol
 
 ROOM = [(0.8, 0.6), (7.2, 0.6), (7.2, 3.4), (0.8, 3.4)]
 WORLD: list[WorldObject] = [
@@ -103,13 +103,31 @@ def test_tracks_come_back_in_the_map_frame() -> None:
     assert np.all(update.detection_object > 0)
 
 
+RIGHT_PART = [(5.5, 0.6), (7.2, 0.6), (7.2, 3.4), (5.5, 3.4)]
+"""A patrol of the right part of the room only: the potted plant is out of its range."""
+
+
+def _run_poses(*sessions: tuple[list[WorldObject], list[FloatArray]]) -> list[MapState]:
+    state = MapState.empty()
+    out = []
+    for k, (world, poses) in enumerate(sessions):
+        observations = patrol(world, poses, yaw=np.radians(1.0) * (k % 2),
+                              shift=(0.03 * k, -0.02 * k))
+        state = apply_session(state, observations, MapParams()).state
+        out.append(state)
+    return out
+
+
 def test_a_gone_object_is_re_identified_after_one_vain_look_but_not_after_two() -> None:
-    """``max_absences``: the book missed once and found elsewhere is the book, moved; missed
-    twice, it has left the home, and a book that turns up later is a new one."""
+    """``max_absences``: the book missed once (by a patrol of part of the home) and found
+    elsewhere is the book, moved; missed twice, it has left the home, and a book that
+    turns up later is a new one."""
     without = [o for o in WORLD if o[0] != "book"]
     elsewhere = [*without, ("book", (3.0, 3.0, 0.5), (0.15, 0.21, 0.03))]
+    whole, part = loop_poses(ROOM), loop_poses(RIGHT_PART, look_at_point=(6.5, 2.0, 0.5))
 
-    once = _run(WORLD, without, elsewhere)
+    once = _run_poses((WORLD, whole), (without, part), (elsewhere, whole))
+    assert once[1].patrols.coverage[-1] < MapParams().full_patrol
     book = np.flatnonzero(once[2].label == "book")
     assert book.size == 1 and once[2].moved[book[0]]
     assert once[1].absences[book[0]] == 1 and once[2].absences[book[0]] == 0
@@ -127,6 +145,29 @@ def test_a_gone_object_is_re_identified_after_one_vain_look_but_not_after_two() 
     assert [(c.type, c.label) for c in diff(twice[2], twice[3]).changes] == [("new", "book")]
     assert {(c.type, c.label) for c in diff(twice[0], twice[3]).changes} == {
         ("new", "book"), ("missing", "book")}
+
+
+def test_an_object_a_whole_patrol_found_nowhere_has_left_and_one_like_it_is_new() -> None:
+    """``patrols``: the patrol that found the book gone looked at the whole home, also at
+    the place where a book turns up a session later, and found nothing there: the book
+    had left, and that one is another book. After a patrol of part of the home (the
+    test above) it is the book, moved: it may have been in the part not looked at."""
+    without = [o for o in WORLD if o[0] != "book"]
+    elsewhere = [*without, ("book", (3.0, 3.0, 0.5), (0.15, 0.21, 0.03))]
+    states = _run(WORLD, without, elsewhere)
+    assert states[1].patrols.coverage[-1] >= MapParams().full_patrol
+    books = np.flatnonzero(states[2].label == "book")
+    assert books.size == 2
+    old, new = books
+    assert not states[2].present[old] and states[2].departures[old] == 0
+    assert states[2].present[new] and not states[2].moved[new]
+    assert {(c.type, c.label) for c in diff(states[0], states[2]).changes} == {
+        ("new", "book"), ("missing", "book")}
+    assert [(c.type, c.label) for c in diff(states[1], states[2]).changes] == [("new", "book")]
+    # the patrols kept are the last ``patrol_memory`` ones, each with its frames
+    assert states[2].patrols.session.tolist() == [1, 2, 3]
+    assert np.bincount(states[2].patrols.patrol).tolist() == [
+        len(loop_poses(ROOM))] * 3
 
 
 def test_a_move_seen_at_its_new_place_first_is_found_when_the_old_place_is_seen_empty() -> None:

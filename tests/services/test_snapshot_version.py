@@ -114,3 +114,33 @@ def test_the_weak_sightings_and_the_session_count_survive_a_snapshot() -> None:
     # the light blob alone (what diffs read) keeps the count, not the sightings
     light_only = snapshots.load(snapshots.dump(state)[0])
     assert light_only.sessions == 4 and len(light_only.weak) == 0
+
+
+def test_the_patrols_survive_a_snapshot_and_a_version_4_blob_has_none() -> None:
+    """A replay resumed from a snapshot must see the patrols a fresh one would (version 5);
+    a version-4 heavy blob (observers and weak sightings only) still loads, with none."""
+    import io
+
+    import numpy as np
+
+    from app.domain.detection_rate import DetectionRate, DetectionRateParams
+    from app.domain.map_state import MapState
+    from app.domain.observations import Camera, Frames
+    from app.domain.patrols import Patrols
+
+    frames = Frames(np.array([0.0, 0.5]), np.array([0, 0]), np.tile(np.eye(4), (2, 1, 1)))
+    rate = DetectionRate(np.full((2, 4), 0.8), DetectionRateParams())
+    patrols = Patrols.empty().remember(2, 0.97, frames, (Camera(640, 480, 525, 525, 320, 240),),
+                                       rate, 3)
+    state = replace(MapState.rows(1, 2, number=np.array([1]), label=np.array(["book"])),
+                    sessions=2, patrols=patrols)
+    light, heavy = snapshots.dump(state)
+    loaded = snapshots.load(light, heavy)
+    for name in ("session", "coverage", "rate", "patrol", "t", "camera", "camera2map",
+                 "cameras"):
+        np.testing.assert_array_equal(getattr(loaded.patrols, name), getattr(patrols, name))
+    with np.load(io.BytesIO(heavy)) as arrays:
+        old = {k: arrays[k] for k in arrays.files if not k.startswith("patrol_")}
+    version_4 = io.BytesIO()
+    np.savez(version_4, **old)
+    assert len(snapshots.load(light, version_4.getvalue()).patrols) == 0

@@ -1,0 +1,137 @@
+"""Where the last few patrols looked, for the re-identification of objects that left.
+
+Seed 001's re-identification pairs a gone object with a new one of its kind elsewhere.
+Whether that is one object that moved or one that left and another that came depends on
+where the patrols looked in between: an object moved while its new place went
+unobserved is found there later, but when a patrol after the object had gone looked at
+that place and found it empty, the object was at neither place, and a same-looking
+object that turns up there afterwards is another one (a cup that left the home, and a
+new cup on the kitchen table; in sim-public's ``public-b`` the re-identification of one
+for the other made a new, static object a moved one). ``Patrols`` keeps the camera
+poses of the last ``memory`` sessions (after registration, in the map frame), their
+cameras and their detectors' calibrated rates (``detection_rate``), and answers, for
+places and gone objects, which patrol last looked at a place and found nothing there,
+with the update's test for an expected object: frustum and range, co-visibility with
+the cameras that saw the object (``visibility.keep_covisible``: a line of sight that a
+detection proved clear, so no wall of another room stands in it), and the chance that
+the detector would have missed it. Depth images are not kept: an occluder that only a
+depth image showed does not hide a place here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from app.domain.detection_rate import DetectionRate, DetectionRateParams, miss_probability
+from app.domain.observations import Camera, Frames
+from app.domain.permanence import view_weights
+from app.domain.visibility import Occluders, VisibilityParams, observe
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+CAMERA_FIELDS = ("width", "height", "fx", "fy", "cx", "cy", "depth_scale", "min_range",
+                 "max_range")
+"""The columns of ``Patrols.cameras``, in ``observations.Camera``'s order."""
+
+
+@dataclass(frozen=True)
+class Patrols:
+    """Per patrol (P,): ``session`` its ordinal (``MapState.sessions``), ``coverage`` the
+    share of the map's places it had in view, ``rate`` (P, 2, B) its detector's rate per
+    size class and range bin; per frame (F,): ``patrol`` its
+    patrol's row, ``t``, ``camera`` (a row of ``cameras``, (C, 9), ``CAMERA_FIELDS``) and
+    ``camera2map`` (F, 4, 4)."""
+
+    session: IntArray
+    coverage: FloatArray
+    rate: FloatArray
+    patrol: IntArray
+    t: FloatArray
+    camera: IntArray
+    camera2map: FloatArray
+    cameras: FloatArray
+
+    def __len__(self) -> int:
+        return int(self.session.shape[0])
+
+    @classmethod
+    def empty(cls) -> Patrols:
+        bins = len(DetectionRateParams().range_edges) + 1
+        return cls(np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 2, bins)),
+                   np.zeros(0, np.int64),
+                   np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 4, 4)),
+                   np.zeros((0, len(CAMERA_FIELDS))))
+
+    def remember(self, session: int, coverage: float, frames: Frames,
+                 cameras: tuple[Camera, ...], rate: DetectionRate, memory: int) -> Patrols:
+        """These patrols and session ``session``'s, the ``memory`` latest kept."""
+        keep = self.session > session - memory
+        rows = np.flatnonzero(keep)
+        frame_keep = keep[self.patrol] if len(self.patrol) else np.zeros(0, bool)
+        renumber = np.full(len(self), -1, np.int64)
+        renumber[rows] = np.arange(rows.size)
+        table = np.array([[float(getattr(c, name)) for name in CAMERA_FIELDS]
+                          for c in cameras], dtype=np.float64).reshape(-1, len(CAMERA_FIELDS))
+        return Patrols(
+            session=np.concatenate([self.session[rows], [session]]).astype(np.int64),
+            coverage=np.concatenate([self.coverage[rows], [coverage]]).astype(np.float64),
+            rate=np.concatenate([self.rate[rows], rate.rate[None]]),
+            patrol=np.concatenate([renumber[self.patrol[frame_keep]],
+                                   np.full(len(frames), rows.size, np.int64)]),
+            t=np.concatenate([self.t[frame_keep], frames.t]),
+            camera=np.concatenate([self.camera[frame_keep],
+                                   np.asarray(frames.camera, np.int64) + len(self.cameras)]),
+            camera2map=np.concatenate([self.camera2map[frame_keep], frames.camera2map]),
+            cameras=np.concatenate([self.cameras, table]),
+        )._without_unused_cameras()
+
+    def _without_unused_cameras(self) -> Patrols:
+        """The same patrols with each distinct camera kept once, and only those in use."""
+        if not len(self.camera):
+            return replace(self, cameras=self.cameras[:0])
+        table, camera = np.unique(self.cameras[self.camera], axis=0, return_inverse=True)
+        return Patrols(self.session, self.coverage, self.rate, self.patrol, self.t,
+                       np.asarray(camera, np.int64).reshape(-1), self.camera2map, table)
+
+    def saw_empty(self, center: FloatArray, size: FloatArray, observers: FloatArray,
+                  visibility: VisibilityParams, detection: DetectionRateParams,
+                  view_time: float, min_frames: float, max_miss: float) -> BoolArray:
+        """(N, P): patrol p looked at place n (a box of extents ``size`` at ``center``,
+        seen from ``observers`` (N, K, 3)) in at least ``min_frames`` views and would have
+        detected an object there but for a chance of at most ``max_miss``. That it found
+        nothing there is the caller's to know (a place where it found something is one
+        of the map's, or of its weak sightings)."""
+        out = np.zeros((len(center), len(self)), bool)
+        if not len(center) or not len(self):
+            return out
+        cameras = tuple(Camera(int(c[0]), int(c[1]), *(float(v) for v in c[2:]))
+                        for c in self.cameras)
+        extent = np.asarray(size, np.float64).max(axis=1)
+        owner = -np.arange(1, len(center) + 1, dtype=np.int64)
+        for p in range(len(self)):
+            rows = np.flatnonzero(self.patrol == p)
+            frames = Frames(self.t[rows], self.camera[rows], self.camera2map[rows])
+            seen = observe(center, owner, observers, frames, cameras, Occluders.none(),
+                           visibility)
+            weight = view_weights(frames.t, view_time)[seen.frame]
+            views = np.bincount(seen.point, weights=weight, minlength=len(center))
+            distance = np.linalg.norm(frames.positions[seen.frame] - center[seen.point], axis=1)
+            miss = miss_probability(DetectionRate(self.rate[p], detection), seen.point,
+                                    distance, extent[seen.point], weight, len(center))
+            out[:, p] = (views >= min_frames - 1e-9) & (miss <= max_miss)
+        return out
+
+    def select(self, keep: BoolArray) -> Patrols:
+        """The patrols picked by a boolean mask (P,), with their frames."""
+        rows = np.flatnonzero(keep)
+        renumber = np.full(len(self), -1, np.int64)
+        renumber[rows] = np.arange(rows.size)
+        frame_keep = np.asarray(keep, bool)[self.patrol]
+        return Patrols(self.session[rows], self.coverage[rows], self.rate[rows],
+                       renumber[self.patrol[frame_keep]], self.t[frame_keep],
+                       self.camera[frame_keep], self.camera2map[frame_keep], self.cameras)

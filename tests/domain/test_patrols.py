@@ -1,0 +1,63 @@
+"""``Patrols``: the poses of the last sessions, and where they found a place empty."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from app.domain.detection_rate import DetectionRate, DetectionRateParams
+from app.domain.map_state import MAX_OBSERVERS
+from app.domain.observations import Camera, Frames
+from app.domain.patrols import Patrols
+from app.domain.visibility import VisibilityParams
+
+from .factories import look_at
+
+CAMERA = (Camera(640, 480, 525.0, 525.0, 320.0, 240.0),)
+
+
+def _frames(*targets: tuple[float, float, float]) -> Frames:
+    """One frame a second from (0, 0, 1.1) towards each target."""
+    poses = np.stack([look_at((0.0, 0.0, 1.1), t) for t in targets])
+    return Frames(np.arange(len(targets), dtype=np.float64), np.zeros(len(targets), np.int64),
+                  poses)
+
+
+def _rate(p: float) -> DetectionRate:
+    return DetectionRate(np.full((2, 4), p), DetectionRateParams())
+
+
+def _saw_empty(patrols: Patrols, center: list[float],
+               observer: tuple[float, float, float] = (0.0, 0.0, 1.1)) -> list[bool]:
+    observers = np.full((1, MAX_OBSERVERS, 3), np.nan)
+    observers[0, 0] = observer
+    return patrols.saw_empty(np.array([center]), np.array([[0.08, 0.08, 0.1]]), observers,
+                             VisibilityParams(), DetectionRateParams(), 0.5, 2,
+                             0.05)[0].tolist()
+
+
+def test_the_latest_patrols_are_kept_with_their_frames_and_cameras() -> None:
+    patrols = Patrols.empty()
+    for session in range(1, 5):
+        frames = _frames(*[(2.0, float(k), 0.5) for k in range(session)])
+        patrols = patrols.remember(session, 0.5 + 0.1 * session, frames, CAMERA, _rate(0.8), 3)
+    assert patrols.session.tolist() == [2, 3, 4]
+    np.testing.assert_allclose(patrols.coverage, [0.7, 0.8, 0.9])
+    assert np.bincount(patrols.patrol).tolist() == [2, 3, 4]
+    assert len(patrols.cameras) == 1  # the same camera, kept once
+    full = patrols.select(patrols.coverage >= 0.8)
+    assert full.session.tolist() == [3, 4] and np.bincount(full.patrol).tolist() == [3, 4]
+    np.testing.assert_array_equal(full.camera2map, patrols.camera2map[2:])
+
+
+def test_a_place_in_view_of_a_patrol_with_a_good_detector_was_seen_empty() -> None:
+    ahead = [2.0, 0.0, 0.6]
+    looking = Patrols.empty().remember(1, 1.0, _frames(*[(2.0, 0.0, 0.5)] * 4), CAMERA,
+                                       _rate(0.8), 3)
+    assert _saw_empty(looking, ahead) == [True]
+    # behind the camera, or looked at by a detector that misses most of what it sees
+    assert _saw_empty(looking, [-2.0, 0.0, 0.6]) == [False]
+    poor = Patrols.empty().remember(1, 1.0, _frames(*[(2.0, 0.0, 0.5)] * 4), CAMERA,
+                                    _rate(0.3), 3)
+    assert _saw_empty(poor, ahead) == [False]
+    # in view, but along no line of sight a detection of the object proved clear
+    assert _saw_empty(looking, ahead, observer=(2.0, 3.0, 1.1)) == [False]
