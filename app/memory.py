@@ -9,8 +9,13 @@ of per-thread heaps) so that big buffers keep coming from mappings, and
 ``release_memory`` trims the heap between the steps of a job. On a 2 GB RGB-D bundle
 the server's peak went from 300.7 to 281.0 MB with the threshold pinned at 256 KiB (an
 RSS trace of ``app.bench_memory``'s bundle; the README's "Benchmarks" has the bench's own
-figures). Elsewhere than
-glibc both do nothing; a ``MALLOC_MMAP_THRESHOLD_``, ``MALLOC_TRIM_THRESHOLD_`` or
+figures). A fresh mapping costs a page fault per 4 KiB touched, though, and every diff
+reads two map snapshots (1.2 MB each for 10 000 objects) into fresh buffers: at 256 KiB
+an uncached diff over HTTP took 9.9-12.3 ms, at 2 MiB 7.9-9.2 ms (six runs each, same
+tree and database). The threshold is 2 MiB: a snapshot of up to about 16 000 objects and
+a 640x480 float32 frame come from the heap, and the same bench's processing peak was
+286.2 MB at 256 KiB and 289.4 MB at 2 MiB (goal 300). Elsewhere than glibc both do
+nothing; a ``MALLOC_MMAP_THRESHOLD_``, ``MALLOC_TRIM_THRESHOLD_`` or
 ``MALLOC_ARENA_MAX`` in the environment is the operator's choice and is left alone.
 """
 
@@ -19,7 +24,7 @@ from __future__ import annotations
 import ctypes
 import os
 
-MMAP_THRESHOLD = 256 * 1024
+MMAP_THRESHOLD = 2 * 1024 * 1024
 """Bytes: allocations this large or larger get their own mapping."""
 ARENAS = 2
 """Per-thread heaps at most (the worker, the API's thread pool)."""

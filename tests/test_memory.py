@@ -1,6 +1,7 @@
-"""app.memory: with the allocator tuned, a frame-sized buffer comes from its own mapping
-(returned when freed) even after a bigger one was freed, which by default raises glibc's
-mmap threshold and sends the next frames to the heap, which keeps them."""
+"""app.memory: with the allocator tuned, a buffer above its threshold (a 640x480 float64
+depth frame is 2.4 MB) comes from its own mapping (returned when freed) even after a
+bigger one was freed, which by default raises glibc's mmap threshold and sends the next
+such buffers to the heap, which keeps them."""
 
 from __future__ import annotations
 
@@ -22,10 +23,10 @@ if sys.argv[1] == "tuned":
     from app.memory import tune_allocator
     tune_allocator()
 import numpy as np
-big = np.ones(4 << 20, np.uint8)
+big = np.ones(8 << 20, np.uint8)
 del big
 before = libc.mallinfo2().hblkhd
-frame = np.ones(1 << 20, np.uint8)
+frame = np.ones(3 << 20, np.uint8)
 print(libc.mallinfo2().hblkhd - before)
 """
 
@@ -41,5 +42,5 @@ def _mapped_bytes(mode: str) -> int:
 @pytest.mark.skipif(not hasattr(ctypes.CDLL(None), "mallinfo2"),
                     reason="not glibc ≥ 2.33: app.memory does nothing there")
 def test_a_frame_sized_buffer_is_mapped_once_the_allocator_is_tuned() -> None:
-    assert _mapped_bytes("plain") == 0  # glibc's default, after a 4 MiB block was freed
-    assert _mapped_bytes("tuned") >= 1 << 20
+    assert _mapped_bytes("plain") == 0  # glibc's default, after an 8 MiB block was freed
+    assert _mapped_bytes("tuned") >= 3 << 20
