@@ -9,6 +9,7 @@ import struct
 from dataclasses import replace
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
+from typing import Any
 
 from sqlalchemy import select, update
 
@@ -58,6 +59,27 @@ def test_an_older_snapshot_is_not_resumed_from(tmp_path: Path, sqlite_url: str) 
         assert len(stored) == 4 and all(snapshots.is_current(b) for b in stored)
 
 
+def _row_major(state: Any, version: int, skip: tuple[str, ...] = ()) -> bytes:
+    """A light blob as versions 3 and 4 wrote it: one structured array, counters 32-bit,
+    without the fields in ``skip``."""
+    import numpy as np
+
+    columns = [name for name, _ in snapshots._columns(state) if name not in skip]
+    arrays = dict(snapshots._columns(state))
+    dtype = np.dtype([(name, arrays[name].dtype.str, arrays[name].shape[1:])
+                      for name in columns])
+    table = np.empty(len(state), dtype=dtype)
+    for name in columns:
+        table[name] = arrays[name]
+    header: dict[str, Any] = {"version": version, "dtype": dtype.descr,
+                              "labels": sorted(set(state.label.tolist())),
+                              "next_number": int(state.next_number)}
+    if version >= 4:
+        header["sessions"] = int(state.sessions)
+    raw = json.dumps(header).encode()
+    return struct.pack("<I", len(raw)) + raw + table.tobytes()
+
+
 def test_a_version_3_snapshot_still_loads() -> None:
     """Until its site's next replay, a database of an earlier version serves diffs from its
     version-3 blobs: no ``sessions`` in the header, no ``first_seen`` column, observers as
@@ -70,19 +92,7 @@ def test_a_version_3_snapshot_still_loads() -> None:
 
     state = MapState.rows(2, 3, number=np.array([1, 2]), label=np.array(["cup", "book"]),
                           first_seen=np.array([1, 2]))
-    light, _ = snapshots.dump(state)
-    (size,) = struct.unpack_from("<I", light)
-    header = json.loads(light[4:4 + size])
-    table = np.frombuffer(light, dtype=np.dtype([tuple(c) for c in header["dtype"]]),
-                          offset=4 + size)
-    old_dtype = [tuple(c) for c in header["dtype"] if c[0] != "first_seen"]
-    old_table = np.empty(len(table), dtype=np.dtype(old_dtype))
-    for name in old_table.dtype.names:
-        old_table[name] = table[name]
-    old_header = {k: v for k, v in header.items() if k != "sessions"}
-    old_header.update(version=3, dtype=np.dtype(old_dtype).descr)
-    raw = json.dumps(old_header).encode()
-    old_light = struct.pack("<I", len(raw)) + raw + old_table.tobytes()
+    old_light = _row_major(state, 3, skip=("first_seen",))
     npy = io.BytesIO()
     np.save(npy, np.full((2, 12, 3), np.nan), allow_pickle=False)
 
@@ -91,6 +101,28 @@ def test_a_version_3_snapshot_still_loads() -> None:
     assert loaded.label.tolist() == ["cup", "book"] and loaded.sessions == 0
     assert loaded.first_seen.tolist() == [0, 0] and len(loaded.weak) == 0
     assert loaded.observers.shape == (2, 12, 3)
+
+
+def test_a_version_4_row_major_snapshot_reads_as_the_columnar_one() -> None:
+    """Version 5 writes the light blob column after column; a version-4 blob (one
+    structured array) gives a diff the same map."""
+    import numpy as np
+
+    from app.domain.map_state import MapState
+
+    state = replace(MapState.rows(
+        3, 9, number=np.array([1, 4, 8]), label=np.array(["cup", "book", "cup"]),
+        position=np.arange(9.0).reshape(3, 3), probability=np.array([0.2, 0.7, 0.45]),
+        hits=np.array([3, 0, 1]), merged_into=np.array([0, 0, 4]),
+        first_seen=np.array([1, 2, 2])), sessions=5)
+    columnar = snapshots.load(snapshots.dump(state)[0])
+    row_major = snapshots.load(_row_major(state, 4))
+    for name in ("number", "label", "position", "size", "yaw", "probability", "state",
+                 "present", "hits", "total_hits", "merged_into", "first_seen"):
+        np.testing.assert_array_equal(getattr(columnar, name), getattr(row_major, name))
+        np.testing.assert_array_equal(getattr(columnar, name), getattr(state, name))
+    assert columnar.position.flags.c_contiguous and columnar.position.flags.aligned
+    assert columnar.sessions == row_major.sessions == 5 and columnar.next_number == 9
 
 
 def test_the_weak_sightings_and_the_session_count_survive_a_snapshot() -> None:
