@@ -70,24 +70,19 @@ class Patrols:
     def remember(self, session: int, coverage: float, frames: Frames,
                  cameras: tuple[Camera, ...], rate: DetectionRate, memory: int) -> Patrols:
         """These patrols and session ``session``'s, the ``memory`` latest kept."""
-        keep = self.session > session - memory
-        rows = np.flatnonzero(keep)
-        frame_keep = keep[self.patrol] if len(self.patrol) else np.zeros(0, bool)
-        renumber = np.full(len(self), -1, np.int64)
-        renumber[rows] = np.arange(rows.size)
+        kept = self.select(self.session > session - memory)
         table = np.array([[float(getattr(c, name)) for name in CAMERA_FIELDS]
                           for c in cameras], dtype=np.float64).reshape(-1, len(CAMERA_FIELDS))
         return Patrols(
-            session=np.concatenate([self.session[rows], [session]]).astype(np.int64),
-            coverage=np.concatenate([self.coverage[rows], [coverage]]).astype(np.float64),
-            rate=np.concatenate([self.rate[rows], rate.rate[None]]),
-            patrol=np.concatenate([renumber[self.patrol[frame_keep]],
-                                   np.full(len(frames), rows.size, np.int64)]),
-            t=np.concatenate([self.t[frame_keep], frames.t]),
-            camera=np.concatenate([self.camera[frame_keep],
-                                   np.asarray(frames.camera, np.int64) + len(self.cameras)]),
-            camera2map=np.concatenate([self.camera2map[frame_keep], frames.camera2map]),
-            cameras=np.concatenate([self.cameras, table]),
+            session=np.concatenate([kept.session, [session]]).astype(np.int64),
+            coverage=np.concatenate([kept.coverage, [coverage]]).astype(np.float64),
+            rate=np.concatenate([kept.rate, rate.rate[None]]),
+            patrol=np.concatenate([kept.patrol, np.full(len(frames), len(kept), np.int64)]),
+            t=np.concatenate([kept.t, frames.t]),
+            camera=np.concatenate([kept.camera,
+                                   np.asarray(frames.camera, np.int64) + len(kept.cameras)]),
+            camera2map=np.concatenate([kept.camera2map, frames.camera2map]),
+            cameras=np.concatenate([kept.cameras, table]),
         )._without_unused_cameras()
 
     def _without_unused_cameras(self) -> Patrols:
