@@ -577,7 +577,9 @@ def _left_before(state: MapState, cand_t: IntArray, cand_m: IntArray, tracks: Tr
     and found nothing there. They are not one object that moved. A patrol of part of the
     home is no such evidence: the object may have been in the part it skipped, and moved
     on from there (sim-public's cups move in one session in three). Places where the
-    patrols sighted something too weak to map are not found empty."""
+    patrols sighted something of the label, too weak to map or only partly in view
+    (within ``relocate_radius``: a lifted box may be that far off), are not found
+    empty."""
     left = np.zeros((cand_t.size, cand_m.size), bool)
     patrols = state.patrols.select(state.patrols.coverage >= params.full_patrol)
     gone = ~state.present[cand_m]
@@ -587,10 +589,6 @@ def _left_before(state: MapState, cand_t: IntArray, cand_m: IntArray, tracks: Tr
     if not len(patrols) or not it.size or not im.size:
         return left
     ti, mi = cand_t[it], cand_m[im]
-    weak_i, _ = state.weak.pairs(tracks.label[ti], tracks.center[ti], tracks.size[ti],
-                                 params.place_radius, params.max_size_ratio)
-    it = np.delete(it, weak_i)
-    ti = cand_t[it]
 
     def saw_empty(center: FloatArray, size: FloatArray, observers: FloatArray) -> BoolArray:
         return patrols.saw_empty(center, size, observers, params.visibility,
@@ -604,6 +602,8 @@ def _left_before(state: MapState, cand_t: IntArray, cand_m: IntArray, tracks: Tr
     went = np.where(old_empty & (session[None, :] > last_seen), session[None, :],
                     np.iinfo(np.int64).max).min(axis=1)
     place_empty = saw_empty(tracks.center[ti], tracks.size[ti], track_observers[ti])
+    place_empty &= ~patrols.sighted_near(tracks.label[ti], tracks.center[ti],
+                                         params.relocate_radius)
     latest = np.where(place_empty, session[None, :], 0).max(axis=1)
     left[np.ix_(it, im)] = latest[:, None] >= went[None, :]
     return left
@@ -787,7 +787,8 @@ def apply_session(
         sessions=session_number,
         weak=weak,
         patrols=state.patrols.remember(session_number, view.coverage, frames,
-                                       session.cameras, view.rate, params.patrol_memory),
+                                       session.cameras, view.rate, tracks.label,
+                                       tracks.center, params.patrol_memory),
     )
     added = MapState.rows(
         t_new.size, state.next_number + int(t_new.size),

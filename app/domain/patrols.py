@@ -45,7 +45,8 @@ class Patrols:
     share of the map's places it had in view, ``rate`` (P, 2, B) its detector's rate per
     size class and range bin; per frame (F,): ``patrol`` its
     patrol's row, ``t``, ``camera`` (a row of ``cameras``, (C, 9), ``CAMERA_FIELDS``) and
-    ``camera2map`` (F, 4, 4)."""
+    ``camera2map`` (F, 4, 4); per session object it made (S,), partial and weak ones too:
+    ``seen_patrol`` its patrol's row, ``seen_label`` and ``seen_center`` (S, 3)."""
 
     session: IntArray
     coverage: FloatArray
@@ -55,6 +56,9 @@ class Patrols:
     camera: IntArray
     camera2map: FloatArray
     cameras: FloatArray
+    seen_patrol: IntArray
+    seen_label: NDArray[np.str_]
+    seen_center: FloatArray
 
     def __len__(self) -> int:
         return int(self.session.shape[0])
@@ -65,11 +69,14 @@ class Patrols:
         return cls(np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 2, bins)),
                    np.zeros(0, np.int64),
                    np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 4, 4)),
-                   np.zeros((0, len(CAMERA_FIELDS))))
+                   np.zeros((0, len(CAMERA_FIELDS))), np.zeros(0, np.int64),
+                   np.zeros(0, dtype="U1"), np.zeros((0, 3)))
 
     def remember(self, session: int, coverage: float, frames: Frames,
-                 cameras: tuple[Camera, ...], rate: DetectionRate, memory: int) -> Patrols:
-        """These patrols and session ``session``'s, the ``memory`` latest kept."""
+                 cameras: tuple[Camera, ...], rate: DetectionRate, label: NDArray[np.str_],
+                 center: FloatArray, memory: int) -> Patrols:
+        """These patrols and session ``session``'s (with its session objects' ``label`` and
+        ``center``), the ``memory`` latest kept."""
         kept = self.select(self.session > session - memory)
         table = np.array([[float(getattr(c, name)) for name in CAMERA_FIELDS]
                           for c in cameras], dtype=np.float64).reshape(-1, len(CAMERA_FIELDS))
@@ -83,6 +90,12 @@ class Patrols:
                                    np.asarray(frames.camera, np.int64) + len(kept.cameras)]),
             camera2map=np.concatenate([kept.camera2map, frames.camera2map]),
             cameras=np.concatenate([kept.cameras, table]),
+            seen_patrol=np.concatenate([kept.seen_patrol,
+                                        np.full(len(label), len(kept), np.int64)]),
+            seen_label=np.concatenate([kept.seen_label.astype(str),
+                                       np.asarray(label, dtype=str)]),
+            seen_center=np.concatenate([kept.seen_center,
+                                        np.asarray(center, np.float64).reshape(-1, 3)]),
         )._without_unused_cameras()
 
     def _without_unused_cameras(self) -> Patrols:
@@ -90,8 +103,7 @@ class Patrols:
         if not len(self.camera):
             return replace(self, cameras=self.cameras[:0])
         table, camera = np.unique(self.cameras[self.camera], axis=0, return_inverse=True)
-        return Patrols(self.session, self.coverage, self.rate, self.patrol, self.t,
-                       np.asarray(camera, np.int64).reshape(-1), self.camera2map, table)
+        return replace(self, camera=np.asarray(camera, np.int64).reshape(-1), cameras=table)
 
     def saw_empty(self, center: FloatArray, size: FloatArray, observers: FloatArray,
                   visibility: VisibilityParams, detection: DetectionRateParams,
@@ -100,7 +112,7 @@ class Patrols:
         seen from ``observers`` (N, K, 3)) in at least ``min_frames`` views and would have
         detected an object there but for a chance of at most ``max_miss``. That it found
         nothing there is the caller's to know (a place where it found something is one
-        of the map's, or of its weak sightings)."""
+        of the map's, or of its weak sightings, or ``sighted_near``)."""
         out = np.zeros((len(center), len(self)), bool)
         if not len(center) or not len(self):
             return out
@@ -127,6 +139,22 @@ class Patrols:
         renumber = np.full(len(self), -1, np.int64)
         renumber[rows] = np.arange(rows.size)
         frame_keep = np.asarray(keep, bool)[self.patrol]
+        seen_keep = np.asarray(keep, bool)[self.seen_patrol]
         return Patrols(self.session[rows], self.coverage[rows], self.rate[rows],
                        renumber[self.patrol[frame_keep]], self.t[frame_keep],
-                       self.camera[frame_keep], self.camera2map[frame_keep], self.cameras)
+                       self.camera[frame_keep], self.camera2map[frame_keep], self.cameras,
+                       renumber[self.seen_patrol[seen_keep]], self.seen_label[seen_keep],
+                       self.seen_center[seen_keep])
+
+    def sighted_near(self, label: NDArray[np.str_], center: FloatArray,
+                     radius: float) -> BoolArray:
+        """(N, P): patrol p made a session object of label n within ``radius`` of centre
+        n (weak or partial ones too: a detection there, however poor, is not nothing)."""
+        out = np.zeros((len(center), len(self)), bool)
+        if not len(center) or not len(self.seen_patrol):
+            return out
+        near = np.linalg.norm(np.asarray(center)[:, None] - self.seen_center[None], axis=2)
+        hit = (near <= radius) & (np.asarray(label)[:, None] == self.seen_label[None])
+        i, k = np.nonzero(hit)
+        out[i, self.seen_patrol[k]] = True
+        return out

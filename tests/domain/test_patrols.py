@@ -13,6 +13,7 @@ from app.domain.visibility import VisibilityParams
 from .factories import look_at
 
 CAMERA = (Camera(640, 480, 525.0, 525.0, 320.0, 240.0),)
+NOTHING = np.zeros(0, dtype=str)
 
 
 def _frames(*targets: tuple[float, float, float]) -> Frames:
@@ -39,7 +40,9 @@ def test_the_latest_patrols_are_kept_with_their_frames_and_cameras() -> None:
     patrols = Patrols.empty()
     for session in range(1, 5):
         frames = _frames(*[(2.0, float(k), 0.5) for k in range(session)])
-        patrols = patrols.remember(session, 0.5 + 0.1 * session, frames, CAMERA, _rate(0.8), 3)
+        patrols = patrols.remember(session, 0.5 + 0.1 * session, frames, CAMERA, _rate(0.8),
+                                   np.array(["cup"] * session),
+                                   np.full((session, 3), float(session)), 3)
     assert patrols.session.tolist() == [2, 3, 4]
     np.testing.assert_allclose(patrols.coverage, [0.7, 0.8, 0.9])
     assert np.bincount(patrols.patrol).tolist() == [2, 3, 4]
@@ -47,17 +50,32 @@ def test_the_latest_patrols_are_kept_with_their_frames_and_cameras() -> None:
     full = patrols.select(patrols.coverage >= 0.8)
     assert full.session.tolist() == [3, 4] and np.bincount(full.patrol).tolist() == [3, 4]
     np.testing.assert_array_equal(full.camera2map, patrols.camera2map[2:])
+    # each patrol's session objects go with it
+    assert np.bincount(full.seen_patrol).tolist() == [3, 4]
+    np.testing.assert_array_equal(full.seen_center[:, 0], [3.0] * 3 + [4.0] * 4)
+
+
+def test_a_place_where_a_patrol_saw_something_of_the_label_was_not_empty() -> None:
+    patrols = Patrols.empty()
+    for session in (1, 2):
+        patrols = patrols.remember(session, 1.0, _frames((2.0, 0.0, 0.5)), CAMERA, _rate(0.8),
+                                   np.array(["cup" if session == 1 else "book"]),
+                                   np.array([[2.0, 0.0, 0.6]]), 3)
+    near = patrols.sighted_near(np.array(["cup", "cup", "book"]),
+                                np.array([[2.3, 0.0, 0.6], [3.0, 0.0, 0.6], [2.0, 0.1, 0.6]]),
+                                0.5)
+    assert near.tolist() == [[True, False], [False, False], [False, True]]
 
 
 def test_a_place_in_view_of_a_patrol_with_a_good_detector_was_seen_empty() -> None:
     ahead = [2.0, 0.0, 0.6]
     looking = Patrols.empty().remember(1, 1.0, _frames(*[(2.0, 0.0, 0.5)] * 4), CAMERA,
-                                       _rate(0.8), 3)
+                                       _rate(0.8), NOTHING, np.zeros((0, 3)), 3)
     assert _saw_empty(looking, ahead) == [True]
     # behind the camera, or looked at by a detector that misses most of what it sees
     assert _saw_empty(looking, [-2.0, 0.0, 0.6]) == [False]
     poor = Patrols.empty().remember(1, 1.0, _frames(*[(2.0, 0.0, 0.5)] * 4), CAMERA,
-                                    _rate(0.3), 3)
+                                    _rate(0.3), NOTHING, np.zeros((0, 3)), 3)
     assert _saw_empty(poor, ahead) == [False]
     # in view, but along no line of sight a detection of the object proved clear
     assert _saw_empty(looking, ahead, observer=(2.0, 3.0, 1.1)) == [False]

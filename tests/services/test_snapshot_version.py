@@ -163,13 +163,13 @@ def test_the_patrols_survive_a_snapshot_and_a_version_4_blob_has_none() -> None:
     frames = Frames(np.array([0.0, 0.5]), np.array([0, 0]), np.tile(np.eye(4), (2, 1, 1)))
     rate = DetectionRate(np.full((2, 4), 0.8), DetectionRateParams())
     patrols = Patrols.empty().remember(2, 0.97, frames, (Camera(640, 480, 525, 525, 320, 240),),
-                                       rate, 3)
+                                       rate, np.array(["cup"]), np.array([[1.0, 2.0, 0.8]]), 3)
     state = replace(MapState.rows(1, 2, number=np.array([1]), label=np.array(["book"])),
                     sessions=2, patrols=patrols)
     light, heavy = snapshots.dump(state)
     loaded = snapshots.load(light, heavy)
     for name in ("session", "coverage", "rate", "patrol", "t", "camera", "camera2map",
-                 "cameras"):
+                 "cameras", "seen_patrol", "seen_label", "seen_center"):
         np.testing.assert_array_equal(getattr(loaded.patrols, name), getattr(patrols, name))
     with np.load(io.BytesIO(heavy)) as arrays:
         old = {k: arrays[k] for k in arrays.files if not k.startswith("patrol_")}
