@@ -3,8 +3,9 @@
 The light part (boxes, probabilities, states) that every diff and listing reads is its
 columns one after the other, each aligned, behind a small JSON header (the labels, the
 next object number, where each column starts), so loading it is a ``frombuffer`` per
-column and the diff works on contiguous arrays without copying them (before version 5
-it was one row-major structured array, whose strided columns a diff copied first). The
+column, and the diff and the listings read contiguous columns (before version 5 it was
+one row-major structured array, whose strided columns a diff copied first; the diff
+still splits the (N, 3) positions by axis). The
 observer sets, the weak sightings and the patrols, which only the next replay needs, are
 a separate ``.npz`` (float64, full precision, so a resumed replay equals a fresh one).
 """
@@ -43,11 +44,11 @@ blob column after column): a replay never
 resumes from an older snapshot (``is_current``), it starts from the first session."""
 
 
-def _columns(state: MapState) -> list[tuple[str, np.ndarray]]:
-    """The light blob's columns: the label codes, then every light field (counters as
-    32-bit integers), each little-endian and contiguous."""
-    labels = np.asarray(state.label, dtype=str)
-    _, codes = np.unique(labels, return_inverse=True)
+def _columns(state: MapState, labels: np.ndarray) -> list[tuple[str, np.ndarray]]:
+    """The light blob's columns: the label codes (rows of the sorted, distinct
+    ``labels``), then every light field (counters as 32-bit integers), each
+    little-endian and contiguous."""
+    codes = np.searchsorted(labels, np.asarray(state.label, dtype=str))
     out: list[tuple[str, np.ndarray]] = [("label_code", np.asarray(codes, "<i4").reshape(-1))]
     for name in _LIGHT_FIELDS:
         array = np.asarray(getattr(state, name))
@@ -63,13 +64,14 @@ def _padded(size: int) -> int:
 def dump(state: MapState) -> tuple[bytes, bytes]:
     """(light, heavy) blobs of a map state; the heavy one, an ``.npz``, holds the observer
     sets, the weak sightings and the patrols."""
-    columns = _columns(state)
+    labels = np.unique(np.asarray(state.label, dtype=str))
+    columns = _columns(state, labels)
     layout, offset = [], 0
     for name, array in columns:
         layout.append([name, array.dtype.str, list(array.shape[1:]), offset])
         offset += array.nbytes + _padded(array.nbytes)
     header = json.dumps({
-        "version": VERSION, "labels": np.unique(np.asarray(state.label, dtype=str)).tolist(),
+        "version": VERSION, "labels": labels.tolist(),
         "next_number": int(state.next_number), "sessions": int(state.sessions),
         "rows": len(state), "columns": layout,
     }).encode()

@@ -561,7 +561,8 @@ def _merge_late_moves(
 
 def _coverage(state: MapState, views: FloatArray, params: MapParams) -> float:
     """The share of the map's present objects (those the detector can see) whose place
-    the session had in view: about 1 for a patrol of the whole home."""
+    the session had in view: about 1 for a patrol of the whole home. It knows the home
+    only as far as the map does: on a map of one room, a patrol of that room covers it."""
     mapped = state.present & (state.label != UNKNOWN_LABEL) & (state.merged_into == 0)
     if not mapped.any():
         return 0.0
@@ -570,42 +571,32 @@ def _coverage(state: MapState, views: FloatArray, params: MapParams) -> float:
 
 def _left_before(state: MapState, cand_t: IntArray, cand_m: IntArray, tracks: Tracks,
                  track_observers: FloatArray, params: MapParams) -> BoolArray:
-    """(len(cand_t), len(cand_m)): map object ``cand_m[j]`` had left, and was not at
-    session object ``cand_t[i]``'s place either, in a patrol since it was last seen
-    (``patrols``): a patrol of the whole home (``full_patrol``) looked at the object's
-    place and found it gone, and then or later one looked at the session object's place
-    and found nothing there. They are not one object that moved. A patrol of part of the
-    home is no such evidence: the object may have been in the part it skipped, and moved
-    on from there (sim-public's cups move in one session in three). Places where the
-    patrols sighted something of the label, too weak to map or only partly in view
-    (within ``relocate_radius``: a lifted box may be that far off), are not found
-    empty."""
+    """(len(cand_t), len(cand_m)): map object ``cand_m[j]`` had left the home, and was not
+    at session object ``cand_t[i]``'s place (``patrols``): after a patrol found it gone (or
+    in that patrol), a patrol of the whole home (``full_patrol``) looked at the session
+    object's place and found nothing of its label there, not even a sighting too weak
+    to map or only partly in view (within ``relocate_radius``: a lifted box may be that
+    far off). They are not one object that moved. A patrol of part of the home is no
+    such evidence: the object may have been in the part it skipped, and moved on from
+    there (sim-public's cups move in one session in three)."""
     left = np.zeros((cand_t.size, cand_m.size), bool)
-    patrols = state.patrols.select(state.patrols.coverage >= params.full_patrol)
     gone = ~state.present[cand_m]
     labels = np.intersect1d(tracks.label[cand_t], state.label[cand_m[gone]])
     it = np.flatnonzero(np.isin(tracks.label[cand_t], labels))
     im = np.flatnonzero(gone & np.isin(state.label[cand_m], labels))
-    if not len(patrols) or not it.size or not im.size:
+    whole = state.patrols.select(state.patrols.coverage >= params.full_patrol)
+    if not len(whole) or not it.size or not im.size:
         return left
     ti, mi = cand_t[it], cand_m[im]
-
-    def saw_empty(center: FloatArray, size: FloatArray, observers: FloatArray) -> BoolArray:
-        return patrols.saw_empty(center, size, observers, params.visibility,
-                                 params.detection, params.permanence.view_time,
-                                 params.min_expected_frames, params.max_miss_probability)
-
-    session = patrols.session
-    last_seen = (state.sessions - state.since_seen[mi])[:, None]
-    old_empty = saw_empty(state.position[mi], state.size[mi], state.observers[mi])
-    # the first remembered patrol after it was last seen that found its place empty
-    went = np.where(old_empty & (session[None, :] > last_seen), session[None, :],
-                    np.iinfo(np.int64).max).min(axis=1)
-    place_empty = saw_empty(tracks.center[ti], tracks.size[ti], track_observers[ti])
-    place_empty &= ~patrols.sighted_near(tracks.label[ti], tracks.center[ti],
-                                         params.relocate_radius)
-    latest = np.where(place_empty, session[None, :], 0).max(axis=1)
-    left[np.ix_(it, im)] = latest[:, None] >= went[None, :]
+    # the session that found it gone, after it was last seen (the update's own verdict)
+    went = state.patrols.found_gone(state.number[mi], state.sessions - state.since_seen[mi])
+    place_empty = whole.saw_empty(
+        tracks.center[ti], tracks.size[ti], track_observers[ti], params.visibility,
+        params.detection, params.permanence.view_time, params.min_expected_frames,
+        params.max_miss_probability,
+    ) & ~whole.sighted_near(tracks.label[ti], tracks.center[ti], params.relocate_radius)
+    latest = np.where(place_empty, whole.session[None, :], 0).max(axis=1)
+    left[np.ix_(it, im)] = (went[None, :] > 0) & (latest[:, None] >= went[None, :])
     return left
 
 
@@ -786,9 +777,10 @@ def apply_session(
         next_number=state.next_number,
         sessions=session_number,
         weak=weak,
-        patrols=state.patrols.remember(session_number, view.coverage, frames,
-                                       session.cameras, view.rate, tracks.label,
-                                       tracks.center, params.patrol_memory),
+        patrols=state.patrols.remember(
+            session_number, view.coverage, view.rate, state.number[inactive & state.present],
+            params.patrol_memory, keep_frames=view.coverage >= params.full_patrol,
+            frames=frames, cameras=session.cameras, label=tracks.label, center=tracks.center),
     )
     added = MapState.rows(
         t_new.size, state.next_number + int(t_new.size),

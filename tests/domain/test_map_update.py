@@ -164,10 +164,45 @@ def test_an_object_a_whole_patrol_found_nowhere_has_left_and_one_like_it_is_new(
     assert {(c.type, c.label) for c in diff(states[0], states[2]).changes} == {
         ("new", "book"), ("missing", "book")}
     assert [(c.type, c.label) for c in diff(states[1], states[2]).changes] == [("new", "book")]
-    # the patrols kept are the last ``patrol_memory`` ones, each with its frames
+    # the patrols kept are the last ``patrol_memory`` ones, with their frames when they
+    # covered the whole home (the first found an empty map: nothing to cover)
     assert states[2].patrols.session.tolist() == [1, 2, 3]
-    assert np.bincount(states[2].patrols.patrol).tolist() == [
-        len(loop_poses(ROOM))] * 3
+    np.testing.assert_array_equal(states[2].patrols.coverage, [0.0, 1.0, 1.0])
+    assert np.bincount(states[2].patrols.patrol, minlength=3).tolist() == [
+        0, *[len(loop_poses(ROOM))] * 2]
+
+
+def test_a_place_seen_empty_before_the_object_went_is_no_evidence_that_it_left() -> None:
+    """The whole patrol before the book went saw the place where it turns up empty (the
+    book was still at its own place then); the patrol that found it gone covered part of
+    the home only: the book found there next is the book, moved."""
+    without = [o for o in WORLD if o[0] != "book"]
+    elsewhere = [*without, ("book", (3.0, 3.0, 0.5), (0.15, 0.21, 0.03))]
+    whole, part = loop_poses(ROOM), loop_poses(RIGHT_PART, look_at_point=(6.5, 2.0, 0.5))
+    states = _run_poses((WORLD, whole), (WORLD, whole), (without, part), (elsewhere, whole))
+    book = np.flatnonzero(states[3].label == "book")
+    assert book.size == 1 and states[3].moved[book[0]]
+    assert states[2].patrols.found_gone(states[2].number[book], np.array([2])).tolist() == [3]
+    # the partial patrol is remembered without its frames
+    assert np.bincount(states[3].patrols.patrol).tolist() == [len(whole), 0, len(whole)]
+
+
+def test_a_replay_resumed_from_a_stored_snapshot_keeps_the_patrols() -> None:
+    """The map after each session, dumped and loaded (as the worker resumes a replay),
+    gives the next session the same map as the map kept in memory, patrols included."""
+    from app.db import snapshots
+
+    without = [o for o in WORLD if o[0] != "book"]
+    elsewhere = [*without, ("book", (3.0, 3.0, 0.5), (0.15, 0.21, 0.03))]
+    fresh = _run(WORLD, without, elsewhere)
+    resumed = snapshots.load(*snapshots.dump(fresh[1]))
+    again = apply_session(resumed, _observations(2, elsewhere), MapParams()).state
+    for name in ("number", "label", "position", "size", "probability", "state", "present",
+                 "departures", "absences", "since_seen"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(fresh[2], name))
+    for name in ("session", "coverage", "gone_number", "patrol", "camera2map", "seen_center"):
+        np.testing.assert_array_equal(getattr(again.patrols, name),
+                                      getattr(fresh[2].patrols, name))
 
 
 def test_a_move_seen_at_its_new_place_first_is_found_when_the_old_place_is_seen_empty() -> None:

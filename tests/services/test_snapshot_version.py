@@ -64,8 +64,9 @@ def _row_major(state: Any, version: int, skip: tuple[str, ...] = ()) -> bytes:
     without the fields in ``skip``."""
     import numpy as np
 
-    columns = [name for name, _ in snapshots._columns(state) if name not in skip]
-    arrays = dict(snapshots._columns(state))
+    labels = np.unique(np.asarray(state.label, dtype=str))
+    columns = [name for name, _ in snapshots._columns(state, labels) if name not in skip]
+    arrays = dict(snapshots._columns(state, labels))
     dtype = np.dtype([(name, arrays[name].dtype.str, arrays[name].shape[1:])
                       for name in columns])
     table = np.empty(len(state), dtype=dtype)
@@ -162,14 +163,16 @@ def test_the_patrols_survive_a_snapshot_and_a_version_4_blob_has_none() -> None:
 
     frames = Frames(np.array([0.0, 0.5]), np.array([0, 0]), np.tile(np.eye(4), (2, 1, 1)))
     rate = DetectionRate(np.full((2, 4), 0.8), DetectionRateParams())
-    patrols = Patrols.empty().remember(2, 0.97, frames, (Camera(640, 480, 525, 525, 320, 240),),
-                                       rate, np.array(["cup"]), np.array([[1.0, 2.0, 0.8]]), 3)
+    patrols = Patrols.empty().remember(
+        2, 0.97, rate, np.array([7]), 3, keep_frames=True, frames=frames,
+        cameras=(Camera(640, 480, 525, 525, 320, 240),), label=np.array(["cup"]),
+        center=np.array([[1.0, 2.0, 0.8]]))
     state = replace(MapState.rows(1, 2, number=np.array([1]), label=np.array(["book"])),
                     sessions=2, patrols=patrols)
     light, heavy = snapshots.dump(state)
     loaded = snapshots.load(light, heavy)
-    for name in ("session", "coverage", "rate", "patrol", "t", "camera", "camera2map",
-                 "cameras", "seen_patrol", "seen_label", "seen_center"):
+    for name in ("session", "coverage", "rate", "gone_patrol", "gone_number", "patrol", "t",
+                 "camera", "camera2map", "cameras", "seen_patrol", "seen_label", "seen_center"):
         np.testing.assert_array_equal(getattr(loaded.patrols, name), getattr(patrols, name))
     with np.load(io.BytesIO(heavy)) as arrays:
         old = {k: arrays[k] for k in arrays.files if not k.startswith("patrol_")}
