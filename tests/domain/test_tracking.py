@@ -125,3 +125,17 @@ def test_partial_detections_count_but_do_not_shape_the_box() -> None:
     plain = track(dets)
     assert not plain.partial.any()
     assert plain.center[int(np.flatnonzero(plain.label == "chair")[0]), 1] > 1.1
+
+
+def test_a_lifted_track_is_placed_at_the_median_of_its_boxes_not_dragged_by_one() -> None:
+    """Lifted boxes (``partial`` given) now and then land on the surface behind: the track's
+    centre is the weighted median of its detections' centres; 3-D boxes keep the mean."""
+    rows: list[Row] = [(f, "bowl", (2.0 + 0.01 * (f % 3), 1.0, 0.5), CUP) for f in range(6)]
+    rows.append((6, "bowl", (2.1, 1.0, 0.5), CUP))  # on the table behind, within the gate
+    box3d = _dets(rows)
+    lifted = replace(box3d, partial=np.zeros(len(rows), bool))
+    median = track(lifted)
+    mean = track(box3d)
+    assert len(median) == len(mean) == 1
+    np.testing.assert_allclose(median.center[0], (2.01, 1.0, 0.5))
+    np.testing.assert_allclose(mean.center[0], np.mean([r[2] for r in rows], axis=0))
