@@ -327,3 +327,29 @@ def test_lifted_boxes_noisier_than_box3d_get_a_wider_size_gate() -> None:
     # without the bias term the lifted pair would be refused as well
     no_bias = _size_chi2(a, hits, b, hits, 0.25, replace(params, size_bias=0.0))[0, 0]
     assert no_bias > params.size_chi2_gate
+
+
+def test_a_lifted_detection_in_an_objects_grown_box_is_a_sighting_of_it() -> None:
+    """``_lifted_sightings``: in a session of lifted boxes, a detection of the label within
+    ``lifted_margin`` of a map object's box says it is there, whichever session object it
+    went to; a 3-D detector's session, another label or a partial box say nothing."""
+    from app.domain.map_update import _lifted_sightings
+    from app.domain.observations import Detections
+
+    state = MapState.rows(2, 3, number=np.array([1, 2]), label=np.array(["chair", "chair"]),
+                          position=np.array([[1.0, 1.0, 0.45], [3.0, 1.0, 0.45]]),
+                          size=np.array([[0.45, 0.45, 0.9]] * 2), present=np.ones(2, bool))
+
+    def detections(label: str, x: float, partial: bool | None) -> Detections:
+        return Detections(
+            frame=np.array([0]), label=np.array([label]), confidence=np.array([0.8]),
+            center=np.array([[x, 1.0, 0.45]]), size=np.array([[0.45, 0.45, 0.9]]),
+            yaw=np.zeros(1), partial=None if partial is None else np.array([partial]))
+
+    params = MapParams()
+    assert _lifted_sightings(state, detections("chair", 1.45, False), params).tolist() == [
+        True, False]  # 0.45 m from the first chair's centre: 0.225 + 0.3 reaches it
+    assert not _lifted_sightings(state, detections("chair", 1.6, False), params).any()
+    assert not _lifted_sightings(state, detections("chair", 1.45, None), params).any()
+    assert not _lifted_sightings(state, detections("couch", 1.45, False), params).any()
+    assert not _lifted_sightings(state, detections("chair", 1.45, True), params).any()
