@@ -39,7 +39,8 @@
    then or later the session object's place empty too; ``patrols``) had left: the
    session object is another one.
 6. Update probabilities and states (seed 003 eqs. 1, 3-5, with a bound for objects that
-   have left their place, ``probability.departure_cap``) and add new objects. A new object
+   have left their place, ``probability.departure_cap``) and add new objects (not, in a
+   session of lifted boxes, a piece inside a mapped object of its label). A new object
    at the place of a sighting of an earlier session too weak to map (``weak_sightings``)
    was there then: it dates from that session (``first_seen``; a diff from it does not
    call the object new), and that sighting is its first (eq. 1) and this one its second
@@ -138,7 +139,8 @@ class MapParams:
     up; a patrol that had at least ``full_patrol`` of the map's places in view covered
     the whole home. ``lifted_margin`` (m) is how far a box lifted from depth may stray
     from its object (every session of the demo home rendered: false ``missing`` 4 / 4 →
-    0 / 0, change F1 0.500 / 0.720 → 0.553 / 0.754).
+    0 / 0, change F1 0.500 / 0.720 → 0.553 / 0.754 with ``_lifted_sightings``, → 0.591 /
+    0.765 with ``_inside_a_mapped_one``).
     """
 
     alpha: float = ALPHA
@@ -575,6 +577,30 @@ def _coverage(state: MapState, views: FloatArray, params: MapParams) -> float:
     return float(np.mean(views[mapped] >= params.min_expected_frames - 1e-9))
 
 
+def _inside_a_mapped_one(state: MapState, present: BoolArray, tracks: Tracks,
+                         rows: IntArray, det: Detections, margin: float) -> BoolArray:
+    """(len(rows),): in a session of lifted boxes, session objects whose centre lies in
+    the box of a present map object of their label, grown as lifted boxes stray: a piece
+    of that object (a couch or a TV lifted once whole and once cut by the image border,
+    the two pieces tracked apart), not a new one. Nothing new stands inside an object of
+    its own kind."""
+    out = np.zeros(rows.size, bool)
+    if det.partial is None or not rows.size or not len(state):
+        return out
+    # grown by half its largest extent, at most ``lifted_margin``: a TV's box is a few
+    # centimetres deep, and a cup next to a cup is still another cup
+    grow = np.minimum(0.5 * state.size.max(axis=1), margin)[:, None]
+    grown = state.size + 2.0 * grow
+    ti, mi = _near_candidates(tracks.center[rows], state.position,
+                              0.5 * np.linalg.norm(grown, axis=1))
+    keep = (tracks.label[rows][ti] == state.label[mi]) & present[mi]
+    ti, mi = ti[keep], mi[keep]
+    inside = points_in_boxes(tracks.center[rows][ti], state.position[mi], grown[mi],
+                             state.yaw[mi])
+    out[ti[inside]] = True
+    return out
+
+
 def _lifted_sightings(state: MapState, det: Detections, params: MapParams) -> BoolArray:
     """(N,): in a session whose boxes were lifted from depth, map objects with a detection
     of their label inside their box grown by ``lifted_margin``, whichever session object
@@ -755,6 +781,9 @@ def apply_session(
     # sighted weakly before (eq. 1 then, eq. 3 now)
     session_number = state.sessions + 1
     t_new = np.setdiff1d(np.flatnonzero(track_free & placing), t_move)
+    placed = replace(state, position=position, size=size, yaw=yaw)  # after this session
+    t_new = t_new[~_inside_a_mapped_one(placed, present, tracks, t_new, det,
+                                        params.lifted_margin)]
     numbers_new = state.next_number + np.arange(t_new.size, dtype=np.int64)
     p_new = initial_probability(tracks.confidence[t_new])
     first_seen = np.full(t_new.size, session_number, np.int64)

@@ -353,3 +353,32 @@ def test_a_lifted_detection_in_an_objects_grown_box_is_a_sighting_of_it() -> Non
     assert not _lifted_sightings(state, detections("chair", 1.45, None), params).any()
     assert not _lifted_sightings(state, detections("couch", 1.45, False), params).any()
     assert not _lifted_sightings(state, detections("chair", 1.45, True), params).any()
+
+
+def test_a_lifted_piece_inside_a_mapped_object_of_its_label_is_no_new_object() -> None:
+    """``_inside_a_mapped_one``: in a lifted session, a session object whose centre lies in
+    the box (grown by half its largest extent, at most ``lifted_margin``) of a present map
+    object of its label is a piece of it; a cup beside a cup, another label, an absent
+    object or a 3-D detector's session are not."""
+    from app.domain.map_update import _inside_a_mapped_one
+    from app.domain.observations import Detections
+    from app.domain.tracking import Tracks
+
+    state = MapState.rows(2, 3, number=np.array([1, 2]), label=np.array(["tv", "cup"]),
+                          position=np.array([[2.0, 4.8, 0.85], [1.0, 1.0, 0.8]]),
+                          size=np.array([[1.2, 0.08, 0.7], [0.08, 0.08, 0.1]]))
+    centers = np.array([[2.3, 4.7, 0.85], [1.0, 1.2, 0.8], [2.3, 4.7, 0.85]])
+    tracks = Tracks(label=np.array(["tv", "cup", "couch"]), center=centers,
+                    size=np.full((3, 3), 0.1), yaw=np.zeros(3), confidence=np.full(3, 0.8),
+                    hits=np.full(3, 5), detection_track=np.zeros(0, np.int64),
+                    partial=np.zeros(3, bool))
+    lifted = Detections(frame=np.zeros(1, np.int64), label=np.array(["tv"]),
+                        confidence=np.ones(1), center=np.zeros((1, 3)), size=np.ones((1, 3)),
+                        yaw=np.zeros(1), partial=np.zeros(1, bool))
+    rows = np.arange(3)
+    present = np.ones(2, bool)
+    assert _inside_a_mapped_one(state, present, tracks, rows, lifted, 0.3).tolist() == [
+        True, False, False]  # the tv 10 cm in front of its thin box; the cup 0.2 m aside
+    assert not _inside_a_mapped_one(state, ~present, tracks, rows, lifted, 0.3).any()
+    box3d = replace(lifted, partial=None)
+    assert not _inside_a_mapped_one(state, present, tracks, rows, box3d, 0.3).any()
