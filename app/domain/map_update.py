@@ -590,15 +590,22 @@ def _inside_a_mapped_one(state: MapState, present: BoolArray, tracks: Tracks,
     # grown by half its largest extent, at most ``lifted_margin``: a TV's box is a few
     # centimetres deep, and a cup next to a cup is still another cup
     grow = np.minimum(0.5 * state.size.max(axis=1), margin)[:, None]
-    grown = state.size + 2.0 * grow
-    ti, mi = _near_candidates(tracks.center[rows], state.position,
-                              0.5 * np.linalg.norm(grown, axis=1))
-    keep = (tracks.label[rows][ti] == state.label[mi]) & present[mi]
-    ti, mi = ti[keep], mi[keep]
-    inside = points_in_boxes(tracks.center[rows][ti], state.position[mi], grown[mi],
-                             state.yaw[mi])
-    out[ti[inside]] = True
+    ti, _ = _in_grown_boxes(tracks.center[rows], tracks.label[rows], np.ones(rows.size, bool),
+                            state, state.size + 2.0 * grow, present)
+    out[ti] = True
     return out
+
+
+def _in_grown_boxes(points: FloatArray, labels: NDArray[np.str_], use_point: BoolArray,
+                    state: MapState, grown: FloatArray, use_object: BoolArray
+                    ) -> tuple[IntArray, IntArray]:
+    """Pairs (point, map object) of one label, the point inside the object's box grown
+    to extents ``grown`` (N, 3), among the points and objects picked by ``use_*``."""
+    pi, mi = _near_candidates(points, state.position, 0.5 * np.linalg.norm(grown, axis=1))
+    keep = (labels[pi] == state.label[mi]) & use_point[pi] & use_object[mi]
+    pi, mi = pi[keep], mi[keep]
+    inside = points_in_boxes(points[pi], state.position[mi], grown[mi], state.yaw[mi])
+    return pi[inside], mi[inside]
 
 
 def _lifted_sightings(state: MapState, det: Detections, params: MapParams) -> BoolArray:
@@ -610,12 +617,9 @@ def _lifted_sightings(state: MapState, det: Detections, params: MapParams) -> Bo
     out = np.zeros(len(state), bool)
     if det.partial is None or not len(state) or not len(det):
         return out
-    grown = state.size + 2.0 * params.lifted_margin
-    di, mi = _near_candidates(det.center, state.position, 0.5 * np.linalg.norm(grown, axis=1))
-    same = (det.label[di] == state.label[mi]) & ~det.is_partial[di]
-    di, mi = di[same], mi[same]
-    inside = points_in_boxes(det.center[di], state.position[mi], grown[mi], state.yaw[mi])
-    out[mi[inside]] = True
+    _, mi = _in_grown_boxes(det.center, det.label, ~det.is_partial, state,
+                            state.size + 2.0 * params.lifted_margin, np.ones(len(state), bool))
+    out[mi] = True
     return out
 
 
