@@ -1,14 +1,16 @@
 """A session manifest as columns, checked column by column: the fast path of an upload.
 
 Validating 50 000 detections one pydantic model at a time costs about a second; the same
-checks run on whole columns (a list comprehension to pull a field out of every frame or
-detection, a set of its types, then numpy) cost a tenth of that. ``fast_columns`` builds
-the columns of a manifest straight from ``orjson`` and checks them against what the
-models of app.manifest accept. It is a shortcut, never a judge: as soon as it meets
-anything it cannot vouch for (a bool or a numeric string where a number goes, a missing
-key, a value out of range, a label whose whitespace pydantic might strip differently) it
-answers None, and the careful path (pydantic, then ``model_columns``) decides, wording
-the error with its field location.
+checks run on whole columns cost a tenth of that. ``fast_columns`` builds the columns of
+a manifest and checks them against what the models of app.manifest accept. A manifest of
+the contract's fields alone is decoded by msgspec straight into typed frames (field types
+and vector lengths checked in C, no dict per detection); one with fields msgspec does not
+know is parsed by orjson and its columns pulled out of the dicts, each field's types
+checked by a set of them. Either way the values are then checked on whole numpy columns.
+It is a shortcut, never a judge: as soon as it meets anything it cannot vouch for (a bool
+or a numeric string where a number goes, a missing key, a value out of range, a label
+whose whitespace pydantic might strip differently) it answers None, and the careful path
+(pydantic, then ``model_columns``) decides, wording the error with its field location.
 
 The cross-field checks (time order, known cameras, 2D boxes inside their image) and the
 capability checks (files in the bundle, server-side detection, 2D-only detections) run on
@@ -17,12 +19,13 @@ the columns, so both paths share them and word them alike.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Container, Mapping
+from collections.abc import Callable, Container, Iterable, Mapping
 from dataclasses import dataclass
 from datetime import datetime
 from itertools import chain
 from typing import Any
 
+import msgspec
 import numpy as np
 import orjson
 from numpy.typing import NDArray
@@ -98,14 +101,75 @@ def model_columns(manifest: SessionManifest) -> ManifestColumns:
 # ------------------------------------------------------------------ the fast path
 
 
+class _Box(msgspec.Struct, forbid_unknown_fields=True, gc=False):
+    center: tuple[float, float, float]
+    size: tuple[float, float, float]
+    yaw: float = 0.0
+
+
+class _Detection(msgspec.Struct, forbid_unknown_fields=True, gc=False):
+    label: str
+    confidence: float
+    bbox: tuple[float, float, float, float] | None = None
+    box3d: _Box | None = None
+
+
+class _Pose(msgspec.Struct, forbid_unknown_fields=True, gc=False):
+    position: tuple[float, float, float]
+    orientation: tuple[float, float, float, float]
+
+
+class _Frame(msgspec.Struct, forbid_unknown_fields=True, gc=False):
+    t: float
+    camera: str
+    pose: _Pose
+    rgb: str | None = None
+    depth: str | None = None
+    detections: list[_Detection] | None = None
+
+
+_Part = msgspec.Raw | msgspec.UnsetType
+
+
+class _Manifest(msgspec.Struct, forbid_unknown_fields=True, gc=False):
+    """The manifest's frames typed; everything else kept as raw JSON, for orjson and the
+    models (exactly what the careful path parses them as)."""
+
+    frames: list[_Frame]
+    format: _Part = msgspec.UNSET
+    name: _Part = msgspec.UNSET
+    robot: _Part = msgspec.UNSET
+    started_at: _Part = msgspec.UNSET
+    ended_at: _Part = msgspec.UNSET
+    cameras: _Part = msgspec.UNSET
+    cloud: _Part = msgspec.UNSET
+
+
+_DECODER = msgspec.json.Decoder(_Manifest)
+_HEADER = tuple(f for f in _Manifest.__struct_fields__ if f != "frames")
+
+
 def fast_columns(raw: bytes) -> ManifestColumns | None:
     """The columns of the manifest ``raw``, or None when the careful path must decide.
 
     Returns columns only for a manifest that ``SessionManifest.model_validate`` accepts,
-    and then exactly the columns ``model_columns`` builds from it. The cyclic collector is
-    paused: parsing allocates millions of acyclic objects (see app.gcpause).
+    and then exactly the columns ``model_columns`` builds from it. A manifest with only
+    the contract's fields is decoded by msgspec straight into typed frames (types and
+    vector lengths checked in C); one with extra fields, or anything msgspec refuses,
+    is parsed by orjson and its columns pulled out of the dicts (``columns_of``). The
+    cyclic collector is paused: parsing allocates millions of acyclic objects (see
+    app.gcpause).
     """
     with collector_paused():
+        try:
+            typed = _DECODER.decode(raw)
+        except (msgspec.ValidationError, msgspec.DecodeError):
+            typed = None
+        if typed is not None:
+            try:
+                return _checked(_typed_fields(typed))
+            except (_Unsure, orjson.JSONDecodeError):
+                return None
         try:
             data = orjson.loads(raw)
         except orjson.JSONDecodeError:
@@ -117,47 +181,137 @@ def columns_of(data: Any) -> ManifestColumns | None:
     """The columns of a parsed manifest (JSON values: dict, list, str, int, float, bool,
     None), or None when the careful path must decide; as ``fast_columns``."""
     try:
-        return _columns(data)
+        return _checked(_dict_fields(data))
     except _Unsure:
         return None
 
 
-def _columns(data: Any) -> ManifestColumns:
+@dataclass(frozen=True)
+class _Fields:
+    """A manifest's fields as columns, their types checked, their values not yet.
+
+    Detection columns hold NaN where an optional box is absent (``has_bbox``,
+    ``has_box`` say where one is given).
+    """
+
+    head: SessionManifest
+    t: FloatArray
+    camera: list[str]
+    position: FloatArray
+    orientation: FloatArray
+    rgb: list[str | None]
+    depth: list[str | None]
+    detected: NDArray[np.bool_]
+    counts: list[int]
+    label: list[str]
+    confidence: FloatArray
+    has_bbox: NDArray[np.bool_]
+    bbox: FloatArray
+    has_box: NDArray[np.bool_]
+    center: FloatArray
+    size: FloatArray
+    yaw: FloatArray
+
+
+def _header(parts: dict[str, Any]) -> SessionManifest:
+    """Everything but the frames, validated by the models themselves."""
+    try:
+        return SessionManifest.model_validate({**parts, "frames": []})
+    except ValidationError as exc:
+        raise _Unsure from exc
+
+
+def _floats(values: Iterable[float], count: int) -> FloatArray:
+    return np.fromiter(values, dtype=np.float64, count=count)
+
+
+def _typed_fields(m: _Manifest) -> _Fields:
+    """The columns of a manifest msgspec decoded (its types are already checked)."""
+    head = _header({name: orjson.loads(bytes(part)) for name in _HEADER
+                    if isinstance(part := getattr(m, name), msgspec.Raw)})
+    frames = m.frames
+    n_frames = len(frames)
+    poses = [f.pose for f in frames]
+    lists = [f.detections for f in frames]
+    dets = list(chain.from_iterable(d for d in lists if d))
+    n = len(dets)
+    bboxes = [d.bbox for d in dets]
+    boxes = [d.box3d for d in dets]
+    has_bbox = np.array([b is not None for b in bboxes], dtype=bool)
+    has_box = np.array([b is not None for b in boxes], dtype=bool)
+    given_bboxes = [b for b in bboxes if b is not None]
+    given = [b for b in boxes if b is not None]
+    bbox, center, size = np.full((n, 4), np.nan), np.full((n, 3), np.nan), np.full((n, 3), np.nan)
+    yaw = np.full(n, np.nan)
+    bbox[has_bbox] = _floats(chain.from_iterable(given_bboxes), 4 * len(given_bboxes)
+                             ).reshape(-1, 4)
+    k = len(given)
+    center[has_box] = _floats(chain.from_iterable(b.center for b in given), 3 * k).reshape(-1, 3)
+    size[has_box] = _floats(chain.from_iterable(b.size for b in given), 3 * k).reshape(-1, 3)
+    yaw[has_box] = _floats((b.yaw for b in given), k)
+    return _Fields(
+        head=head,
+        t=_floats((f.t for f in frames), n_frames),
+        camera=[f.camera for f in frames],
+        position=_floats(chain.from_iterable(p.position for p in poses),
+                         3 * n_frames).reshape(-1, 3),
+        orientation=_floats(chain.from_iterable(p.orientation for p in poses),
+                            4 * n_frames).reshape(-1, 4),
+        rgb=[f.rgb for f in frames],
+        depth=[f.depth for f in frames],
+        detected=np.array([d is not None for d in lists], dtype=bool),
+        counts=[len(d) if d is not None else 0 for d in lists],
+        label=[d.label for d in dets],
+        confidence=_floats((d.confidence for d in dets), n),
+        has_bbox=has_bbox, bbox=bbox, has_box=has_box, center=center, size=size, yaw=yaw,
+    )
+
+
+def _dict_fields(data: Any) -> _Fields:
+    """The columns of a manifest orjson parsed, each field's types checked."""
     _require(type(data) is dict)
     frames = data.get("frames")
     _require(type(frames) is list)
-    try:  # everything but the frames, by the models themselves
-        head = SessionManifest.model_validate({**data, "frames": []})
-    except ValidationError as exc:
-        raise _Unsure from exc
-    _require(set(map(type, frames)) <= {dict})
-    names, cameras = cameras_of(head)
-    frame_camera, unknown = _camera_index(_texts([f.get("camera") for f in frames], 64), names)
-    detections = [f.get("detections") for f in frames]
-    _require(set(map(type, detections)) <= _LIST_OR_NULL)
-    counts = [len(d) if d is not None else 0 for d in detections]
-    dets = list(chain.from_iterable(d for d in detections if d))
+    head = _header(data)
+    _require(_all_dicts(frames))
+    lists = [f.get("detections") for f in frames]
+    _require(set(map(type, lists)) <= _LIST_OR_NULL)
+    dets = list(chain.from_iterable(d for d in lists if d))
     _require(_all_dicts(dets))
-    position, orientation = _poses([f.get("pose") for f in frames])
-    t = _numbers([f.get("t") for f in frames])
-    _require((t >= 0).all())
-    raw_labels, labels = _labels([d.get("label") for d in dets])
-    arrays = SessionArrays(
-        camera_names=names,
-        cameras=cameras,
-        frame_t=t,
-        frame_camera=frame_camera,
-        frame_position=position,
-        frame_orientation=orientation,
-        frame_rgb=_optional_texts([f.get("rgb") for f in frames], 512),
-        frame_depth=_optional_texts([f.get("depth") for f in frames], 512),
-        frame_detected=np.array([d is not None for d in detections], dtype=bool),
-        det_frame=np.repeat(np.arange(len(frames), dtype=np.int64), counts),
-        det_label=labels,
-        det_raw_label=raw_labels,
-        **_detection_numbers(dets),
+    poses = [f.get("pose") for f in frames]
+    _require(_all_dicts(poses))
+    bboxes = [d.get("bbox") for d in dets]
+    boxes = [d.get("box3d") for d in dets]
+    _require(set(map(type, bboxes)) <= _LIST_OR_NULL)
+    _require(set(map(type, boxes)) <= _DICT_OR_NULL)
+    has_bbox = np.array([b is not None for b in bboxes], dtype=bool)
+    has_box = np.array([b is not None for b in boxes], dtype=bool)
+    n = len(dets)
+    bbox, center, size = np.full((n, 4), np.nan), np.full((n, 3), np.nan), np.full((n, 3), np.nan)
+    yaw = np.full(n, np.nan)
+    bbox[has_bbox] = _vectors([b for b in bboxes if b is not None], 4)
+    given = [b for b in boxes if b is not None]
+    center[has_box] = _vectors([b.get("center") for b in given], 3)
+    size[has_box] = _vectors([b.get("size") for b in given], 3)
+    yaw[has_box] = _numbers([b.get("yaw", 0.0) for b in given])
+    rgb, depth = [f.get("rgb") for f in frames], [f.get("depth") for f in frames]
+    _require(set(map(type, rgb)) <= _TEXT_OR_NULL and set(map(type, depth)) <= _TEXT_OR_NULL)
+    label = [d.get("label") for d in dets]
+    camera = [f.get("camera") for f in frames]
+    _require(set(map(type, label)) <= {str} and set(map(type, camera)) <= {str})
+    return _Fields(
+        head=head,
+        t=_numbers([f.get("t") for f in frames]),
+        camera=camera,
+        position=_vectors([p.get("position") for p in poses], 3),
+        orientation=_vectors([p.get("orientation") for p in poses], 4),
+        rgb=rgb, depth=depth,
+        detected=np.array([d is not None for d in lists], dtype=bool),
+        counts=[len(d) if d is not None else 0 for d in lists],
+        label=label,
+        confidence=_numbers([d.get("confidence") for d in dets]),
+        has_bbox=has_bbox, bbox=bbox, has_box=has_box, center=center, size=size, yaw=yaw,
     )
-    return ManifestColumns(ManifestHeader.of(head), arrays, unknown)
 
 
 def _all_dicts(values: list[Any]) -> bool:
@@ -165,14 +319,12 @@ def _all_dicts(values: list[Any]) -> bool:
 
 
 def _numbers(values: list[Any]) -> FloatArray:
-    """Exact ints and floats (no bool, no numeric string, no null), finite, as float64."""
+    """Exact ints and floats (no bool, no numeric string, no null) as float64."""
     _require(set(map(type, values)) <= _NUMBER)
     try:
-        out = np.array(values, dtype=np.float64)
+        return np.array(values, dtype=np.float64)
     except OverflowError as exc:
         raise _Unsure from exc
-    _require(np.isfinite(out).all())
-    return out
 
 
 def _vectors(values: list[Any], width: int) -> FloatArray:
@@ -182,17 +334,61 @@ def _vectors(values: list[Any], width: int) -> FloatArray:
     return _numbers(list(chain.from_iterable(values))).reshape(-1, width)
 
 
-def _texts(values: list[Any], max_length: int) -> list[str]:
+def _checked(f: _Fields) -> ManifestColumns:
+    """The columns, once every value is one the models accept."""
+    names, cameras = cameras_of(f.head)
+    frame_camera, unknown = _camera_index(_texts(f.camera, 64), names)
+    given = (f.t, f.position, f.orientation, f.confidence, f.bbox[f.has_bbox],
+             f.center[f.has_box], f.size[f.has_box], f.yaw[f.has_box])
+    _require(all(np.isfinite(a).all() for a in given))
+    _require((f.t >= 0).all())
+    _require(_unit(f.orientation))
+    _require(((f.confidence >= 0.0) & (f.confidence <= 1.0)).all())
+    _require((f.has_bbox | f.has_box).all())
+    u0, v0, u1, v1 = f.bbox[f.has_bbox].T
+    _require(((u0 <= u1) & (v0 <= v1)).all())
+    _require((f.size[f.has_box] > 0).all())
+    raw_labels, labels = _labels(f.label)
+    arrays = SessionArrays(
+        camera_names=names,
+        cameras=cameras,
+        frame_t=f.t,
+        frame_camera=frame_camera,
+        frame_position=f.position,
+        frame_orientation=f.orientation,
+        frame_rgb=_optional_texts(f.rgb, 512),
+        frame_depth=_optional_texts(f.depth, 512),
+        frame_detected=f.detected,
+        det_frame=np.repeat(np.arange(len(f.counts), dtype=np.int64), f.counts),
+        det_label=labels,
+        det_raw_label=raw_labels,
+        det_confidence=f.confidence,
+        det_bbox=f.bbox,
+        det_center=f.center,
+        det_size=f.size,
+        det_yaw=f.yaw,
+    )
+    return ManifestColumns(ManifestHeader.of(f.head), arrays, unknown)
+
+
+def _unit(q: FloatArray) -> bool:
+    """Unit quaternions, by the models' sum of squares in their order (same rounding);
+    norms this close to the tolerance are left to the models."""
+    with np.errstate(over="ignore"):  # a norm beyond a double is inf, and refused
+        norm = np.sqrt(((q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1]) + q[:, 2] * q[:, 2])
+                       + q[:, 3] * q[:, 3])
+    return bool((np.abs(norm - 1.0) < QUATERNION_TOLERANCE - _QUATERNION_MARGIN).all())
+
+
+def _texts(values: list[str], max_length: int) -> list[str]:
     """Strings of 1 to ``max_length`` characters (not stripped: the models do not)."""
-    _require(set(map(type, values)) <= {str})
     lengths = set(map(len, values))
     _require(not lengths or (min(lengths) >= 1 and max(lengths) <= max_length))
     return values
 
 
-def _optional_texts(values: list[Any], max_length: int) -> tuple[str | None, ...]:
+def _optional_texts(values: list[str | None], max_length: int) -> tuple[str | None, ...]:
     """Strings of 1 to ``max_length`` characters or null (a missing key is null)."""
-    _require(set(map(type, values)) <= _TEXT_OR_NULL)
     _texts([v for v in values if v is not None], max_length)
     return tuple(values)
 
@@ -205,25 +401,12 @@ def _camera_index(cameras: list[str], names: tuple[str, ...]) -> tuple[IntArray,
     return out, unknown
 
 
-def _poses(poses: list[Any]) -> tuple[FloatArray, FloatArray]:
-    """Positions (F, 3) and unit quaternions (F, 4) of the frames' poses."""
-    _require(_all_dicts(poses))
-    position = _vectors([p.get("position") for p in poses], 3)
-    q = _vectors([p.get("orientation") for p in poses], 4)
-    with np.errstate(over="ignore"):  # a norm beyond a double is inf, and refused
-        # the models' sum of squares, in their order: the same rounding
-        norm = np.sqrt(((q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1]) + q[:, 2] * q[:, 2])
-                       + q[:, 3] * q[:, 3])
-    _require((np.abs(norm - 1.0) < QUATERNION_TOLERANCE - _QUATERNION_MARGIN).all())
-    return position, q
-
-
 def _plain(char: str) -> bool:
     """Printable ASCII other than space: whitespace to no definition of it."""
     return "!" <= char <= "~"
 
 
-def _labels(values: list[Any]) -> tuple[tuple[str, ...], tuple[str, ...]]:
+def _labels(values: list[str]) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """Labels stripped as the models strip them (1 to 64 characters), and normalised.
 
     pydantic strips Unicode whitespace, Python's ``str.strip`` a slightly different set
@@ -231,7 +414,6 @@ def _labels(values: list[Any]) -> tuple[tuple[str, ...], tuple[str, ...]]:
     still begin or end with anything but printable ASCII is left to the models. Labels
     repeat (a few dozen classes), so each distinct one is looked at once.
     """
-    _require(set(map(type, values)) <= {str})
     stripped: dict[str, str] = {}
     for label in set(values):
         s = label.strip(_ASCII_SPACE)
@@ -240,35 +422,6 @@ def _labels(values: list[Any]) -> tuple[tuple[str, ...], tuple[str, ...]]:
     raw = values if all(k == v for k, v in stripped.items()) else [stripped[v] for v in values]
     canonical = {s: normalise_label(s) for s in stripped.values()}
     return tuple(raw), tuple(canonical[s] for s in raw)
-
-
-def _detection_numbers(dets: list[dict[str, Any]]) -> dict[str, FloatArray]:
-    """confidence, bbox (NaN when absent), box3d centre, size and yaw (NaN when absent)."""
-    n = len(dets)
-    confidence = _numbers([d.get("confidence") for d in dets])
-    _require(((confidence >= 0.0) & (confidence <= 1.0)).all())
-    bboxes = [d.get("bbox") for d in dets]
-    boxes = [d.get("box3d") for d in dets]
-    _require(set(map(type, bboxes)) <= _LIST_OR_NULL)
-    _require(set(map(type, boxes)) <= _DICT_OR_NULL)
-    has_bbox = np.array([b is not None for b in bboxes], dtype=bool)
-    has_box = np.array([b is not None for b in boxes], dtype=bool)
-    _require((has_bbox | has_box).all())
-    bbox = np.full((n, 4), np.nan)
-    if has_bbox.any():
-        given = _vectors([b for b in bboxes if b is not None], 4)
-        _require(((given[:, 0] <= given[:, 2]) & (given[:, 1] <= given[:, 3])).all())
-        bbox[has_bbox] = given
-    center, size, yaw = np.full((n, 3), np.nan), np.full((n, 3), np.nan), np.full(n, np.nan)
-    if has_box.any():
-        present = [b for b in boxes if b is not None]
-        center[has_box] = _vectors([b.get("center") for b in present], 3)
-        sizes = _vectors([b.get("size") for b in present], 3)
-        _require((sizes > 0).all())
-        size[has_box] = sizes
-        yaw[has_box] = _numbers([b.get("yaw", 0.0) for b in present])
-    return {"det_confidence": confidence, "det_bbox": bbox, "det_center": center,
-            "det_size": size, "det_yaw": yaw}
 
 
 # ------------------------------------------------------------------ shared checks

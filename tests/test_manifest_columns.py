@@ -22,6 +22,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
+from app import manifest_columns
 from app.errors import Problem
 from app.manifest import ManifestIssue, SessionManifest
 from app.manifest_columns import (
@@ -71,9 +72,18 @@ def careful_columns(data: Any) -> ManifestColumns | None:
         return None
 
 
+def _dumps(doc: Doc) -> bytes | None:
+    """JSON bytes, or None for what JSON cannot hold (an integer beyond 64 bits)."""
+    try:
+        return orjson.dumps(doc)
+    except orjson.JSONEncodeError:
+        return None
+
+
 def check_equivalent(data: Any) -> ManifestColumns | None:
     """The fast path's columns of ``data`` (None: it deferred), after checking them
-    against the careful path's."""
+    against the careful path's: both its routes, from the parsed dicts (``columns_of``)
+    and from the JSON bytes (``fast_columns``: msgspec's typed decode first)."""
     fast = columns_of(copy.deepcopy(data))
     careful = careful_columns(data)
     if careful is None:
@@ -81,6 +91,15 @@ def check_equivalent(data: Any) -> ManifestColumns | None:
     if fast is not None:
         assert careful is not None
         assert_same_arrays(fast, careful)
+    raw = _dumps(data)
+    if raw is not None:
+        from_bytes = fast_columns(raw)
+        careful = careful_columns(orjson.loads(raw))  # what JSON holds (NaN is null)
+        if careful is None:
+            assert from_bytes is None, "the typed decode accepted what pydantic refuses"
+        if from_bytes is not None:
+            assert careful is not None
+            assert_same_arrays(from_bytes, careful)
     return fast
 
 
@@ -175,6 +194,7 @@ def test_valid_variations_take_the_fast_path(vary: Callable[[Doc], None]) -> Non
     vary(doc)
     assert careful_columns(doc) is not None
     assert check_equivalent(doc) is not None
+    assert fast_columns(orjson.dumps(doc)) is not None
 
 
 def test_stripped_and_normalised_labels_and_default_yaw() -> None:
@@ -194,6 +214,52 @@ def test_empty_session_takes_the_fast_path() -> None:
     doc["frames"] = []
     fast = check_equivalent(doc)
     assert fast is not None and fast.arrays.n_frames == 0 == fast.arrays.n_detections
+
+
+def test_contract_fields_are_decoded_typed_and_extra_fields_through_the_dicts(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """msgspec decodes a manifest of the contract's fields straight into typed frames; a
+    field it does not know sends the manifest through orjson's dicts, still fast."""
+    routes: list[str] = []
+    through_dicts = manifest_columns.columns_of
+    monkeypatch.setattr(manifest_columns, "columns_of",
+                        lambda data: routes.append("dicts") or through_dicts(data))
+    doc = simulated(9)
+    assert fast_columns(orjson.dumps(doc)) is not None
+    assert routes == []
+    _extra_keys(doc)
+    assert fast_columns(orjson.dumps(doc)) is not None
+    assert routes == ["dicts"]
+
+
+RAW_EDITS = {
+    "number beyond a double in an extra field": (b'"t":0.0,', b'"t":0.0,"x":1e999,'),
+    "number beyond a double in a typed field": (b'"t":0.0,', b'"t":1e999,'),
+    "invalid UTF-8 in an extra field": (b'"t":0.0,', b'"t":0.0,"x":"\xff",'),
+    "encoded surrogate in a label": (b'"label":"', b'"label":"\xed\xa0\x80'),
+    "escaped lone surrogate in the name": (b'"name":"', b'"name":"\\ud800'),
+    "integer beyond 64 bits as a position": (b'"position":[0.0', b'"position":[' + b"9" * 30),
+    "integer as a time": (b'"t":0.0,', b'"t":0,'),
+    "duplicate key, the last one wins": (b'"t":0.0,', b'"t":99.5,"t":0.0,'),
+    "null where a frame's detections go": (b'"detections":[', b'"detections":null,"d":['),
+}
+
+
+@pytest.mark.parametrize("edit", RAW_EDITS.values(), ids=list(RAW_EDITS))
+def test_bytes_the_typed_decode_meets_are_answered_as_the_careful_path(
+    edit: tuple[bytes, bytes],
+) -> None:
+    old, new = edit
+    original = orjson.dumps(simulated(10))
+    assert old in original
+    raw = original.replace(old, new, 1)
+    fast = answer(lambda: ingest.parse_manifest(raw))
+    careful = answer(lambda: ingest._parse_carefully(raw))
+    if isinstance(careful, dict):
+        assert fast == careful
+    else:
+        assert_same_arrays(fast, careful)
 
 
 # ------------------------------------------------------------------ mutations
@@ -251,14 +317,6 @@ def mutated(draw: st.DrawFn) -> Doc:
 @given(mutated())
 def test_mutated_manifest_fast_path_is_the_careful_path_or_defers(doc: Doc) -> None:
     check_equivalent(doc)
-
-
-def _dumps(doc: Doc) -> bytes | None:
-    """JSON bytes, or None for what JSON cannot hold (an integer beyond 64 bits)."""
-    try:
-        return orjson.dumps(doc)
-    except orjson.JSONEncodeError:
-        return None
 
 
 @PROPERTY
