@@ -140,7 +140,12 @@ class MapParams:
     the whole home. ``lifted_margin`` (m) is how far a box lifted from depth may stray
     from its object (every session of the demo home rendered: false ``missing`` 4 / 4 →
     0 / 0, change F1 0.500 / 0.720 → 0.553 / 0.754 with ``_lifted_sightings``, → 0.591 /
-    0.765 with ``_inside_a_mapped_one``).
+    0.765 with ``_inside_a_mapped_one``, → 0.591 / 0.781 with ``_lifted_place``).
+    ``lifted_slack`` (m) is added to every extent of both boxes when re-identification
+    (step 5) weighs a lifted session's object against a map object: a lifted box is also
+    off by the depth's resolution, a factor 3 on a phone's 1 cm thickness and nothing on
+    a couch's length (same scenes: 0.591 / 0.781 → 0.714 / 0.794, the moved phones and
+    cups found; the same slack in the tracking's fragment gate cost 0.08 there).
     """
 
     alpha: float = ALPHA
@@ -160,6 +165,7 @@ class MapParams:
     patrol_memory: int = 3
     full_patrol: float = 0.95
     lifted_margin: float = 0.3
+    lifted_slack: float = 0.03
     relocate_radius: float = 0.5
     max_miss_probability: float = 0.05
     permanence: PermanenceParams = field(default_factory=PermanenceParams)
@@ -235,6 +241,25 @@ def _blend_sizes(
     w_new = new_weight[:, None]
     log_mean = (w_old * log_old + w_new * log_new) / np.maximum(w_old + w_new, 1e-9)
     return np.asarray(np.exp(log_mean), dtype=np.float64)
+
+
+def _lifted_place(state: MapState, tracks: Tracks, t: IntArray, m: IntArray,
+                  memory: int) -> FloatArray:
+    """Where an object found at its place by a lifted session now is: the running mean of
+    its place and the session object's centre, weighted by their detections (at most
+    ``memory`` for the map's), not the centre alone. A box lifted from depth moves with
+    the viewpoint (a couch seen from one end, 0.36 m), and taken as the new place each
+    time, an object that stayed "moved" between two sessions; averaged, the place settles
+    on the object. A real move farther than ``relocate_radius`` still takes the new place;
+    a nudge shorter than that is damped (in a lifted session it cannot be told from the
+    lifting's own error). Every session of the demo home rendered: change F1 0.591 / 0.765
+    → 0.591 / 0.781 (the couch no longer "moved" 0.36 m).
+    """
+    w_old = np.minimum(state.total_hits[m], memory).astype(np.float64)[:, None]
+    w_new = tracks.hits[t].astype(np.float64)[:, None]
+    place = (w_old * state.position[m] + w_new * tracks.center[t]) / np.maximum(
+        w_old + w_new, 1e-9)
+    return np.asarray(place, dtype=np.float64)
 
 
 def _near_candidates(
@@ -707,14 +732,18 @@ def apply_session(
     spread = size_spread(det, tracks)
     left = _left_before(state, cand_t, cand_m, tracks, view.track_observers, params)
 
+    # a lifted box's extents are also off by the depth's own resolution, which weighs on
+    # a phone's 1 cm thickness as a factor of 3 and on a couch's length not at all
+    slack = params.lifted_slack if det.partial is not None else 0.0
+
     def move_gate(it: IntArray, im: IntArray) -> tuple[BoolArray, FloatArray]:
         ti, mi = cand_t[it], cand_m[im]
+        size_t, size_m = tracks.size[ti] + slack, state.size[mi] + slack
         gate = ~left[it[:, None], im[None, :]] & extents_similar(
-            tracks.size[ti][:, None, :], state.size[mi][None, :, :], params.max_size_ratio
+            size_t[:, None, :], size_m[None, :, :], params.max_size_ratio
         )
         chi2 = _size_chi2(
-            tracks.size[ti], tracks.hits[ti], state.size[mi], state.total_hits[mi], spread,
-            params,
+            size_t, tracks.hits[ti], size_m, state.total_hits[mi], spread, params,
         )
         gate &= chi2 <= params.size_chi2_gate
         dist = np.linalg.norm(tracks.center[ti][:, None] - state.position[mi][None], axis=2)
@@ -755,6 +784,10 @@ def apply_session(
     size = state.size.copy()
     yaw = state.yaw.copy()
     position[m_seen] = tracks.center[t_seen]
+    if det.partial is not None:
+        steady = np.flatnonzero(shift[: t_match.size] <= params.relocate_radius)
+        position[m_match[steady]] = _lifted_place(state, tracks, t_match[steady],
+                                                  m_match[steady], params.size_memory)
     size[m_seen] = _blend_sizes(
         state.size[m_seen],
         np.minimum(state.total_hits[m_seen], params.size_memory).astype(np.float64),

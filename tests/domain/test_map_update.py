@@ -382,3 +382,63 @@ def test_a_lifted_piece_inside_a_mapped_object_of_its_label_is_no_new_object() -
     assert not _inside_a_mapped_one(state, ~present, tracks, rows, lifted, 0.3).any()
     box3d = replace(lifted, partial=None)
     assert not _inside_a_mapped_one(state, present, tracks, rows, box3d, 0.3).any()
+
+
+def _lifted(session: SessionObservations) -> SessionObservations:
+    """The same session as if its boxes had been lifted from depth (none partial)."""
+    det = session.detections
+    return replace(session, detections=replace(det, partial=np.zeros(len(det), bool)))
+
+
+def _couch_x(*worlds: list[WorldObject], lifted: bool) -> list[float]:
+    state, out = MapState.empty(), []
+    for k, world in enumerate(worlds):
+        session = _observations(k, world)
+        state = apply_session(state, _lifted(session) if lifted else session,
+                              MapParams()).state
+        out.append(float(state.position[int(np.flatnonzero(state.label == "couch")[0]), 0]))
+    return out
+
+
+def test_a_lifted_session_averages_an_objects_place_a_box3d_one_takes_it() -> None:
+    """``_lifted_place``: a lifted box moves with the viewpoint, so an object found at its
+    place in a lifted session settles at the mean of its sightings (weighted by their
+    detections); a 3-D detector's session places it where it was seen. Both are the
+    same object, not a move."""
+    nudged = [("couch", (2.2, 1.5, 0.42), o[2]) if o[0] == "couch" else o for o in WORLD]
+    lifted = _couch_x(WORLD, nudged, lifted=True)
+    box3d = _couch_x(WORLD, nudged, lifted=False)
+    assert lifted[0] == box3d[0] == 2.0
+    assert 2.05 < lifted[1] < 2.15  # half way: as many detections in either session
+    assert abs(box3d[1] - 2.2) < 0.02
+
+
+def test_lifted_extents_get_the_depths_slack_in_the_move_gate() -> None:
+    """A phone 1 cm thick that turns up elsewhere lifted 3 cm thick, its boxes as noisy as
+    lifted ones (0.2 in log extents): with ``lifted_slack`` added to both boxes the
+    extents are within the size gates and the phone moved; the same boxes from a 3-D
+    detector are a factor 3 apart in thickness: gone, and a new one."""
+    phone = ("cell phone", (6.8, 2.0, 0.5), (0.07, 0.15, 0.01))
+    thick = ("cell phone", (1.5, 2.5, 0.5), (0.07, 0.15, 0.03))
+    home = [o for o in WORLD if o[0] != "book"]
+    rng = np.random.default_rng(7)
+
+    def noisy(k: int, world: list[WorldObject]) -> SessionObservations:
+        session = _observations(k, world)
+        det = session.detections
+        size = det.size * np.exp(rng.normal(0.0, 0.2, det.size.shape))
+        return replace(session, detections=replace(det, size=size))
+
+    sessions = [noisy(0, [*home, phone]), noisy(1, [*home, thick])]
+
+    def phone_changes(lift: bool, params: MapParams) -> set[str]:
+        state = MapState.empty()
+        states = []
+        for session in sessions:
+            state = apply_session(state, _lifted(session) if lift else session, params).state
+            states.append(state)
+        return {c.type for c in diff(*states).changes if c.label == "cell phone"}
+
+    assert phone_changes(True, MapParams()) == {"moved"}
+    assert phone_changes(False, MapParams()) == {"missing", "new"}
+    assert phone_changes(True, MapParams(lifted_slack=0.0)) == {"missing", "new"}
