@@ -162,9 +162,9 @@ def fast_columns(raw: bytes) -> ManifestColumns | None:
     """
     with collector_paused():
         try:
-            typed = _DECODER.decode(raw)
-        except (msgspec.ValidationError, msgspec.DecodeError):
-            typed = None
+            typed = None if _long_number(raw) else _DECODER.decode(raw)
+        except (msgspec.ValidationError, msgspec.DecodeError, RecursionError):
+            typed = None  # msgspec nests as deep as Python's recursion limit, orjson 1024
         if typed is not None:
             try:
                 return _checked(_typed_fields(typed))
@@ -175,6 +175,18 @@ def fast_columns(raw: bytes) -> ManifestColumns | None:
         except orjson.JSONDecodeError:
             return None
         return columns_of(data)
+
+
+_DIGITS = bytes(48 if 48 <= b <= 57 else 32 for b in range(256))  # a digit stays, else " "
+_LONG_RUN = b"0" * 385
+
+
+def _long_number(raw: bytes) -> bool:
+    """Whether ``raw`` may hold a number of more than 768 significant digits (a run of
+    385 digits): orjson rounds an exact tie between two doubles written that long the
+    other way from msgspec (which is right), and the careful path parses with orjson.
+    Such a body takes the dicts' route; the test costs about 7 ms for 10 MB."""
+    return _LONG_RUN in raw.translate(_DIGITS)
 
 
 def columns_of(data: Any) -> ManifestColumns | None:

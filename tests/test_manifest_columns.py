@@ -262,6 +262,37 @@ def test_bytes_the_typed_decode_meets_are_answered_as_the_careful_path(
         assert_same_arrays(fast, careful)
 
 
+_HEAD = (b'{"format":"objmap.session/1","started_at":"2026-01-01T00:00:00Z",'
+         b'"ended_at":"2026-01-01T00:00:01Z","cameras":{"c":{"width":640,"height":480,'
+         b'"fx":500,"fy":500,"cx":320,"cy":240%s}},')
+_FRAME = (b'"frames":[{"t":0,"camera":"c","pose":{"position":[0,0,0],'
+          b'"orientation":[0,0,0,1]},"detections":[{"label":"cup","confidence":%s,'
+          b'"bbox":[0,0,1,1]}]}]}')
+_TIE = b"1.00000000000000011102230246251565404236316680908203125" + b"0" * 715
+"""1 + 2**-53, exactly half way between 1.0 and the next double, in 769 digits: orjson
+rounds it up, msgspec (rightly) to even."""
+HOSTILE_BODIES = {
+    "confidence an exact tie written in 769 digits": _HEAD % b"" + _FRAME % _TIE,
+    "a time an exact tie written in 769 digits": (_HEAD % b"" + _FRAME % b"0.5").replace(
+        b'"t":0', b'"t":' + _TIE),
+    "a camera's extra field nested 1000 deep": (
+        _HEAD % (b',"x":' + b"[" * 1000 + b"]" * 1000) + _FRAME % b"0.5"),
+    "cloud nested 1000 deep": b'{"cloud":' + b"[" * 1000 + b"]" * 1000 + b',"frames":[]}',
+}
+
+
+@pytest.mark.parametrize("raw", HOSTILE_BODIES.values(), ids=list(HOSTILE_BODIES))
+def test_hostile_bodies_are_answered_as_the_careful_path(raw: bytes) -> None:
+    """Found by a review of the typed decode: numbers long enough for orjson and msgspec
+    to round apart, and nesting deeper than msgspec's recursion but within orjson's."""
+    fast = answer(lambda: ingest.parse_manifest(raw))
+    careful = answer(lambda: ingest._parse_carefully(raw))
+    if isinstance(careful, dict):
+        assert fast == careful
+    else:
+        assert_same_arrays(fast, careful)
+
+
 # ------------------------------------------------------------------ mutations
 
 WEIRD_VALUES = [
