@@ -391,7 +391,7 @@ def _ingest_breakdown(service: Service, site: str, body: bytes, work: Path
     with gc_paused():  # as the fast path parses
         parsed = clock("orjson.loads", lambda: orjson.loads(body))
     del parsed
-    columns = clock("fast path: manifest_columns.fast_columns (orjson + header + columns)",
+    columns = clock("fast path: manifest_columns.fast_columns (msgspec + header + columns)",
                     lambda: fast_columns(body))
     if columns is None:
         raise RuntimeError("the benchmark manifest did not take the fast path")
