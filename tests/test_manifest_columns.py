@@ -115,6 +115,19 @@ def answer(call: Callable[[], Any]) -> Any:
         return problem.document()
 
 
+def assert_answered_as_the_careful_path(raw: bytes) -> None:
+    """``parse_manifest`` answers ``raw`` as the careful path does: the same problem
+    document, or the same columns."""
+    fast = answer(lambda: ingest.parse_manifest(raw))
+    careful = answer(lambda: ingest._parse_carefully(raw))
+    if isinstance(careful, dict):
+        assert fast == careful
+        assert careful["status"] in (400, 422)
+    else:
+        assert isinstance(fast, ManifestColumns)
+        assert_same_arrays(fast, careful)
+
+
 def detections(doc: Doc) -> Iterator[Doc]:
     for frame in doc["frames"]:
         yield from frame.get("detections") or ()
@@ -253,13 +266,7 @@ def test_bytes_the_typed_decode_meets_are_answered_as_the_careful_path(
     old, new = edit
     original = orjson.dumps(simulated(10))
     assert old in original
-    raw = original.replace(old, new, 1)
-    fast = answer(lambda: ingest.parse_manifest(raw))
-    careful = answer(lambda: ingest._parse_carefully(raw))
-    if isinstance(careful, dict):
-        assert fast == careful
-    else:
-        assert_same_arrays(fast, careful)
+    assert_answered_as_the_careful_path(original.replace(old, new, 1))
 
 
 _HEAD = (b'{"format":"objmap.session/1","started_at":"2026-01-01T00:00:00Z",'
@@ -285,12 +292,7 @@ HOSTILE_BODIES = {
 def test_hostile_bodies_are_answered_as_the_careful_path(raw: bytes) -> None:
     """Found by a review of the typed decode: numbers long enough for orjson and msgspec
     to round apart, and nesting deeper than msgspec's recursion but within orjson's."""
-    fast = answer(lambda: ingest.parse_manifest(raw))
-    careful = answer(lambda: ingest._parse_carefully(raw))
-    if isinstance(careful, dict):
-        assert fast == careful
-    else:
-        assert_same_arrays(fast, careful)
+    assert_answered_as_the_careful_path(raw)
 
 
 # ------------------------------------------------------------------ mutations
@@ -356,14 +358,7 @@ def test_parse_answers_a_bad_upload_as_the_careful_path(doc: Doc) -> None:
     raw = _dumps(doc)
     assume(raw is not None)
     assert raw is not None
-    doc_fast = answer(lambda: ingest.parse_manifest(raw))
-    doc_careful = answer(lambda: ingest._parse_carefully(raw))
-    if isinstance(doc_careful, dict):
-        assert doc_fast == doc_careful
-        assert doc_careful["status"] in (400, 422)
-    else:
-        assert isinstance(doc_fast, ManifestColumns)
-        assert_same_arrays(doc_fast, doc_careful)
+    assert_answered_as_the_careful_path(raw)
 
 
 @pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf, True, "0.5", None])
