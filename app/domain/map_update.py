@@ -34,13 +34,16 @@
    objects missed in an earlier session and not found since (looked for in vain at most
    ``max_absences`` times); after them, an object
    whose place was not observed, when it is the one present object of its label. Among
-   candidates the box extents decide (a χ² on their log extents), then the distance.
+   candidates the box extents decide (a χ² on their log extents), then the distance;
+   lifted boxes get ``lifted_slack`` on every extent, the depth's own resolution.
    A gone object that a patrol of the whole home found nowhere (its place empty, and
    then or later the session object's place empty too; ``patrols``) had left: the
    session object is another one.
 6. Update probabilities and states (seed 003 eqs. 1, 3-5, with a bound for objects that
    have left their place, ``probability.departure_cap``) and add new objects (not, in a
-   session of lifted boxes, a piece inside a mapped object of its label). A new object
+   session of lifted boxes, a piece inside a mapped object of its label). An object a
+   session found at its place takes the session object's centre; in a session of lifted
+   boxes, the mean of both weighted by their detections (``_lifted_place``). A new object
    at the place of a sighting of an earlier session too weak to map (``weak_sightings``)
    was there then: it dates from that session (``first_seen``; a diff from it does not
    call the object new), and that sighting is its first (eq. 1) and this one its second
