@@ -41,7 +41,8 @@
    session object is another one.
 6. Update probabilities and states (seed 003 eqs. 1, 3-5, with a bound for objects that
    have left their place, ``probability.departure_cap``) and add new objects (not, in a
-   session of lifted boxes, a piece inside a mapped object of its label). An object a
+   session of lifted boxes, a piece inside a mapped object of its label, nor a second
+   track of an object found, ``_second_track``). An object a
    session found at its place takes the session object's centre; in a session of lifted
    boxes, the mean of both weighted by their detections (``_lifted_place``). A new object
    at the place of a sighting of an earlier session too weak to map (``weak_sightings``)
@@ -149,6 +150,8 @@ class MapParams:
     off by the depth's resolution, a factor 3 on a phone's 1 cm thickness and nothing on
     a couch's length (same scenes: 0.591 / 0.781 → 0.714 / 0.794, the moved phones and
     cups found; the same slack in the tracking's fragment gate cost 0.08 there).
+    ``lifted_margin`` is also the reach of ``_second_track`` (0.714 / 0.794 → 0.750 /
+    0.794: seed 1's phone, tracked twice in one session, is no longer a new phone).
     """
 
     alpha: float = ALPHA
@@ -624,6 +627,36 @@ def _inside_a_mapped_one(state: MapState, present: BoolArray, tracks: Tracks,
     return out
 
 
+def _second_track(tracks: Tracks, det: Detections, rows: IntArray, found: IntArray,
+                  reach: float) -> BoolArray:
+    """(len(rows),): in a session of lifted boxes, session objects that are a second track
+    of an object this session found (``found``: the session objects matched or moved):
+    of its label, within ``reach`` of the one that found it, and never detected in the
+    same frame as it. The detector reports an object once per image, and a lifted box
+    moves with the viewpoint: one phone seen from two sides left two tracks, and the
+    second became a new phone. Two objects side by side are seen together."""
+    out = np.zeros(rows.size, bool)
+    if det.partial is None or not rows.size or not found.size:
+        return out
+    i, j = _near_candidates(tracks.center[rows], tracks.center[found],
+                            np.full(found.size, reach))
+    keep = tracks.label[rows[i]] == tracks.label[found[j]]
+    i, j = i[keep], j[keep]
+    if not i.size:
+        return out
+    has = tracks.detection_track >= 0
+    involved = np.union1d(rows[i], found[j])
+    mine = has & np.isin(tracks.detection_track, involved)
+    frames: dict[int, set[int]] = {int(t): set() for t in involved}
+    for t, f in zip(tracks.detection_track[mine].tolist(), det.frame[mine].tolist(),
+                    strict=True):
+        frames[t].add(f)
+    for a, b in zip(i.tolist(), j.tolist(), strict=True):
+        if frames[int(rows[a])].isdisjoint(frames[int(found[b])]):
+            out[a] = True
+    return out
+
+
 def _in_grown_boxes(points: FloatArray, labels: NDArray[np.str_], use_point: BoolArray,
                     state: MapState, grown: FloatArray, use_object: BoolArray
                     ) -> tuple[IntArray, IntArray]:
@@ -824,6 +857,7 @@ def apply_session(
     placed = replace(state, position=position, size=size, yaw=yaw)  # after this session
     t_new = t_new[~_inside_a_mapped_one(placed, present, tracks, t_new, det,
                                         params.lifted_margin)]
+    t_new = t_new[~_second_track(tracks, det, t_new, t_seen, params.lifted_margin)]
     numbers_new = state.next_number + np.arange(t_new.size, dtype=np.int64)
     p_new = initial_probability(tracks.confidence[t_new])
     first_seen = np.full(t_new.size, session_number, np.int64)

@@ -442,3 +442,33 @@ def test_lifted_extents_get_the_depths_slack_in_the_move_gate() -> None:
     assert phone_changes(True, MapParams()) == {"moved"}
     assert phone_changes(False, MapParams()) == {"missing", "new"}
     assert phone_changes(True, MapParams(lifted_slack=0.0)) == {"missing", "new"}
+
+
+def test_a_second_track_of_a_found_object_never_seen_beside_it_is_no_new_object() -> None:
+    """``_second_track``: in a lifted session, a session object within ``lifted_margin`` of
+    one that found a map object, of its label and never detected in the same frame, is
+    that object seen from elsewhere; one detected in a frame with it is another object,
+    as is one of another label; a 3-D detector's session says nothing."""
+    from app.domain.map_update import _second_track
+    from app.domain.observations import Detections
+    from app.domain.tracking import Tracks
+
+    labels = np.array(["cell phone", "cell phone", "cell phone", "cup"])
+    centers = np.array([[2.0, 1.0, 0.8], [2.15, 1.0, 0.8], [1.85, 1.0, 0.8], [2.1, 1.1, 0.8]])
+    # (track, frame) of each detection: the found phone in frames 0-2, the second one
+    # in 3-4, the third also in frame 1, the cup in frame 3
+    det_track = np.array([0, 0, 0, 1, 1, 2, 2, 3])
+    frame = np.array([0, 1, 2, 3, 4, 1, 5, 3])
+    tracks = Tracks(label=labels, center=centers, size=np.full((4, 3), 0.1),
+                    yaw=np.zeros(4), confidence=np.full(4, 0.8),
+                    hits=np.bincount(det_track).astype(np.int64), detection_track=det_track,
+                    partial=np.zeros(4, bool))
+    n = det_track.size
+    lifted = Detections(frame=frame, label=labels[det_track], confidence=np.full(n, 0.8),
+                        center=centers[det_track], size=np.full((n, 3), 0.1),
+                        yaw=np.zeros(n), partial=np.zeros(n, bool))
+    rows, found = np.array([1, 2, 3]), np.array([0])
+    assert _second_track(tracks, lifted, rows, found, 0.3).tolist() == [True, False, False]
+    assert not _second_track(tracks, lifted, rows, found, 0.1).any()  # beyond the reach
+    box3d = replace(lifted, partial=None)
+    assert not _second_track(tracks, box3d, rows, found, 0.3).any()
