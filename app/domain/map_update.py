@@ -35,7 +35,7 @@
    ``max_absences`` times); after them, an object
    whose place was not observed, when it is the one present object of its label. Among
    candidates the box extents decide (a χ² on their log extents), then the distance;
-   lifted boxes get ``lifted_slack`` on every extent, the depth's own resolution.
+   in a session of lifted boxes both boxes get ``lifted_slack`` on every extent.
    A gone object that a patrol of the whole home found nowhere (its place empty, and
    then or later the session object's place empty too; ``patrols``) had left: the
    session object is another one.
@@ -44,7 +44,8 @@
    session of lifted boxes, a piece inside a mapped object of its label, nor a second
    track of an object found, ``_second_track``). An object a
    session found at its place takes the session object's centre; in a session of lifted
-   boxes, the mean of both weighted by their detections (``_lifted_place``). A new object
+   boxes, when it is within ``relocate_radius``, the mean of both weighted by their
+   detections (``_lifted_place``). A new object
    at the place of a sighting of an earlier session too weak to map (``weak_sightings``)
    was there then: it dates from that session (``first_seen``; a diff from it does not
    call the object new), and that sighting is its first (eq. 1) and this one its second
@@ -129,7 +130,8 @@ class MapParams:
     0.500 / 0.711, on the 43 generated box3d scenarios 392 → 380 errors, sim-public and
     public-a's bundle unchanged), ``move_distance_cost`` (per metre) breaks ties between
     candidates of similar size, and ``size_memory`` caps the weight of an object's past
-    detections in its running box extents. ``departure_radius`` (m) is the displacement
+    detections in its running box extents (and the map's weight in ``_lifted_place``).
+    ``departure_radius`` (m) is the displacement
     beyond which a sighting counts as the object having left its place;
     ``relocate_radius`` (m) the one beyond which its observer set restarts.
     ``max_absences`` is how many sessions may have looked for a gone object in vain for
@@ -185,7 +187,9 @@ class SessionUpdate:
     """The map after the session, and how the session's detections relate to it.
 
     ``detection_object`` (N,) is the object number each detection was attributed to, or
-    0 for detections of rejected session objects (the pose-object edges of the graph).
+    0 for detections of rejected session objects and of lifted pieces inside a mapped
+    object (the pose-object edges of the graph); a second track of a found object
+    (``_second_track``) gives its detections to that object.
     ``alignment`` is the registration of the session to the map (``tracks`` are already
     in the map frame; ``alignment.session2map`` moves the session's poses there too).
     """
@@ -540,7 +544,7 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
 
 def _merge_late_moves(
     before: MapState, after: MapState, gone_now: BoolArray, track_object: IntArray,
-    spread: float, params: MapParams,
+    spread: float, params: MapParams, slack: float = 0.0,
 ) -> tuple[MapState, IntArray]:
     """Moves found a session late: an object that this session found gone from its place
     (``gone_now``) and a young object of its label and size that appeared while the old
@@ -550,7 +554,8 @@ def _merge_late_moves(
     takes the young one's place, sightings and probability (capped for the departure),
     and the young row is retired, ``merged_into`` the old one (``diff`` reads a map that
     still holds it as the old object). The pairs: least χ² of the box extents, then
-    distance, one to one (as in step 5)."""
+    distance, one to one (as in step 5; ``slack`` is step 5's ``lifted_slack`` in a
+    session of lifted boxes)."""
     n = len(before)
     cand_a = np.flatnonzero(gone_now & (before.label != UNKNOWN_LABEL))
     cand_b = np.flatnonzero(after.present[:n] & (before.departures == 0)
@@ -560,12 +565,12 @@ def _merge_late_moves(
 
     def gate_cost(ia: IntArray, ib: IntArray) -> tuple[BoolArray, FloatArray]:
         a, b = cand_a[ia], cand_b[ib]
-        gate = extents_similar(before.size[a][:, None, :], before.size[b][None, :, :],
-                               params.max_size_ratio)
+        size_a, size_b = before.size[a] + slack, before.size[b] + slack
+        gate = extents_similar(size_a[:, None, :], size_b[None, :, :], params.max_size_ratio)
         # the young one was mapped after the old one was last seen
         gate &= before.age[b][None, :] < before.since_seen[a][:, None]
-        chi2 = _size_chi2(before.size[a], before.total_hits[a], before.size[b],
-                          before.total_hits[b], spread, params)
+        chi2 = _size_chi2(size_a, before.total_hits[a], size_b, before.total_hits[b], spread,
+                          params)
         gate &= chi2 <= params.size_chi2_gate
         dist = np.linalg.norm(before.position[a][:, None] - after.position[b][None], axis=2)
         return gate, chi2 + params.move_distance_cost * dist
@@ -628,14 +633,15 @@ def _inside_a_mapped_one(state: MapState, present: BoolArray, tracks: Tracks,
 
 
 def _second_track(tracks: Tracks, det: Detections, rows: IntArray, found: IntArray,
-                  reach: float) -> BoolArray:
-    """(len(rows),): in a session of lifted boxes, session objects that are a second track
-    of an object this session found (``found``: the session objects matched or moved):
-    of its label, within ``reach`` of the one that found it, and never detected in the
-    same frame as it. The detector reports an object once per image, and a lifted box
-    moves with the viewpoint: one phone seen from two sides left two tracks, and the
-    second became a new phone. Two objects side by side are seen together."""
-    out = np.zeros(rows.size, bool)
+                  reach: float) -> IntArray:
+    """(len(rows),): in a session of lifted boxes, for each session object that is a second
+    track of an object this session found, the session object that found it (``found``:
+    those matched or moved), else -1. A second track is of its label, within ``reach`` of
+    it, and never detected in the same frame as it: the detector reports an object once
+    per image, and a lifted box moves with the viewpoint (one phone seen from two sides
+    left two tracks, and the second became a new phone). Two objects side by side are
+    seen together. The nearest such one when there are several."""
+    out = np.full(rows.size, -1, np.int64)
     if det.partial is None or not rows.size or not found.size:
         return out
     i, j = _near_candidates(tracks.center[rows], tracks.center[found],
@@ -651,9 +657,11 @@ def _second_track(tracks: Tracks, det: Detections, rows: IntArray, found: IntArr
     for t, f in zip(tracks.detection_track[mine].tolist(), det.frame[mine].tolist(),
                     strict=True):
         frames[t].add(f)
-    for a, b in zip(i.tolist(), j.tolist(), strict=True):
-        if frames[int(rows[a])].isdisjoint(frames[int(found[b])]):
-            out[a] = True
+    dist = np.linalg.norm(tracks.center[rows[i]] - tracks.center[found[j]], axis=1)
+    for k in np.argsort(dist, kind="stable").tolist():
+        a, b = int(i[k]), int(found[j[k]])
+        if out[a] < 0 and frames[int(rows[a])].isdisjoint(frames[b]):
+            out[a] = b
     return out
 
 
@@ -806,24 +814,26 @@ def apply_session(
     probability[m_seen] = seen_again(
         probability[m_seen], tracks.confidence[t_seen], s, params.xi
     )
-    # departures: the object was found away from its place
-    departures = state.departures.copy()
     shift = np.linalg.norm(tracks.center[t_seen] - state.position[m_seen], axis=1)
-    departures[m_seen[shift > params.departure_radius]] += 1
+    position = state.position.copy()
+    position[m_seen] = tracks.center[t_seen]
+    if det.partial is not None:
+        steady = np.flatnonzero(shift[: t_match.size] <= params.relocate_radius)
+        position[m_match[steady]] = _lifted_place(state, tracks, t_match[steady],
+                                                  m_match[steady], params.size_memory)
+    # departures: the object was found away from its place (by as much as its place
+    # moved: a lifted session's average moves it part of the way, as the diff sees it)
+    departures = state.departures.copy()
+    went = np.linalg.norm(position[m_seen] - state.position[m_seen], axis=1)
+    departures[m_seen[went > params.departure_radius]] += 1
     probability = np.minimum(probability, departure_cap(departures))
     obj_state[m_seen] = ObjectState.ACTIVE
     present[m_seen] = True
     absences[m_seen] = 0
     since_seen = state.since_seen + 1
     since_seen[m_seen] = 0
-    position = state.position.copy()
     size = state.size.copy()
     yaw = state.yaw.copy()
-    position[m_seen] = tracks.center[t_seen]
-    if det.partial is not None:
-        steady = np.flatnonzero(shift[: t_match.size] <= params.relocate_radius)
-        position[m_match[steady]] = _lifted_place(state, tracks, t_match[steady],
-                                                  m_match[steady], params.size_memory)
     size[m_seen] = _blend_sizes(
         state.size[m_seen],
         np.minimum(state.total_hits[m_seen], params.size_memory).astype(np.float64),
@@ -857,7 +867,9 @@ def apply_session(
     placed = replace(state, position=position, size=size, yaw=yaw)  # after this session
     t_new = t_new[~_inside_a_mapped_one(placed, present, tracks, t_new, det,
                                         params.lifted_margin)]
-    t_new = t_new[~_second_track(tracks, det, t_new, t_seen, params.lifted_margin)]
+    partner = _second_track(tracks, det, t_new, t_seen, params.lifted_margin)
+    t_second, t_partner = t_new[partner >= 0], partner[partner >= 0]
+    t_new = t_new[partner < 0]
     numbers_new = state.next_number + np.arange(t_new.size, dtype=np.int64)
     p_new = initial_probability(tracks.confidence[t_new])
     first_seen = np.full(t_new.size, session_number, np.int64)
@@ -879,6 +891,7 @@ def apply_session(
     track_object = np.zeros(n_trk, np.int64)
     track_object[t_seen] = state.number[m_seen]
     track_object[t_new] = numbers_new
+    track_object[t_second] = track_object[t_partner]  # their detections are its sightings
 
     updated = MapState(
         number=state.number,
@@ -927,7 +940,7 @@ def apply_session(
     new_state = updated.concat(added)
     # 7. moves found late: the gone objects and the young objects of their kind
     new_state, track_object = _merge_late_moves(state, new_state, inactive & state.present,
-                                                track_object, spread, params)
+                                                track_object, spread, params, slack)
 
     detection_object = np.zeros(len(det), np.int64)
     detection_object[has_track] = track_object[tracks.detection_track[has_track]]

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from app.domain.diff import diff
 from app.domain.map_state import MapState, ObjectState
@@ -468,7 +469,38 @@ def test_a_second_track_of_a_found_object_never_seen_beside_it_is_no_new_object(
                         center=centers[det_track], size=np.full((n, 3), 0.1),
                         yaw=np.zeros(n), partial=np.zeros(n, bool))
     rows, found = np.array([1, 2, 3]), np.array([0])
-    assert _second_track(tracks, lifted, rows, found, 0.3).tolist() == [True, False, False]
-    assert not _second_track(tracks, lifted, rows, found, 0.1).any()  # beyond the reach
+    assert _second_track(tracks, lifted, rows, found, 0.3).tolist() == [0, -1, -1]
+    assert _second_track(tracks, lifted, rows, found, 0.1).tolist() == [-1] * 3  # too far
     box3d = replace(lifted, partial=None)
-    assert not _second_track(tracks, box3d, rows, found, 0.3).any()
+    assert _second_track(tracks, box3d, rows, found, 0.3).tolist() == [-1] * 3
+
+
+def test_a_phone_tracked_twice_in_a_lifted_session_stays_one_phone(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """End to end: in a lifted session the phone's boxes jump 0.2 m half way through the
+    patrol (the viewpoint changed), leaving two tracks; the second is the mapped phone
+    seen from elsewhere: no new phone, and its detections are the phone's."""
+    import app.domain.map_update as map_update
+
+    home = [*WORLD, ("cell phone", (6.0, 1.2, 0.5), (0.07, 0.15, 0.01))]
+    first = apply_session(MapState.empty(), _lifted(_observations(0, home)), MapParams()).state
+    session = _lifted(_observations(1, home))
+    det = session.detections
+    phone = np.flatnonzero(det.label == "cell phone")
+    later = phone[det.frame[phone] > np.median(det.frame[phone])]
+    center = det.center.copy()
+    center[later, 0] += 0.2
+    session = replace(session, detections=replace(det, center=center))
+    update = apply_session(first, session, MapParams())
+    assert len(np.unique(update.tracks.detection_track[phone])) == 2
+    number = int(first.number[np.flatnonzero(first.label == "cell phone")[0]])
+    assert int((update.state.label == "cell phone").sum()) == 1
+    assert set(update.detection_object[phone].tolist()) == {number}
+    assert ("new", "cell phone") not in {(c.type, c.label)
+                                         for c in diff(first, update.state).changes}
+    # without the rule the second track is a new phone
+    monkeypatch.setattr(map_update, "_second_track",
+                        lambda tracks, det, rows, found, reach: np.full(rows.size, -1))
+    plain = apply_session(first, session, MapParams())
+    assert int((plain.state.label == "cell phone").sum()) == 2
