@@ -237,6 +237,26 @@ def _floats(values: Iterable[float], count: int) -> FloatArray:
     return np.fromiter(values, dtype=np.float64, count=count)
 
 
+def _given(values: list[Any]) -> tuple[NDArray[np.bool_], list[Any]]:
+    """Where an optional value is given (not null), and those values."""
+    return (np.array([v is not None for v in values], dtype=bool),
+            [v for v in values if v is not None])
+
+
+def _scattered(has_bbox: NDArray[np.bool_], bbox: FloatArray, has_box: NDArray[np.bool_],
+               center: FloatArray, size: FloatArray, yaw: FloatArray) -> dict[str, Any]:
+    """``_Fields``' box columns: the given boxes at their detections, NaN elsewhere."""
+    n = has_bbox.size
+
+    def at(given: NDArray[np.bool_], values: FloatArray) -> FloatArray:
+        out = np.full((n, *values.shape[1:]), np.nan)
+        out[given] = values
+        return out
+
+    return {"has_bbox": has_bbox, "bbox": at(has_bbox, bbox), "has_box": has_box,
+            "center": at(has_box, center), "size": at(has_box, size), "yaw": at(has_box, yaw)}
+
+
 def _typed_fields(m: _Manifest) -> _Fields:
     """The columns of a manifest msgspec decoded (its types are already checked)."""
     head = _header({name: orjson.loads(bytes(part)) for name in _HEADER
@@ -249,18 +269,17 @@ def _typed_fields(m: _Manifest) -> _Fields:
     n = len(dets)
     bboxes = [d.bbox for d in dets]
     boxes = [d.box3d for d in dets]
-    has_bbox = np.array([b is not None for b in bboxes], dtype=bool)
-    has_box = np.array([b is not None for b in boxes], dtype=bool)
-    given_bboxes = [b for b in bboxes if b is not None]
-    given = [b for b in boxes if b is not None]
-    bbox, center, size = np.full((n, 4), np.nan), np.full((n, 3), np.nan), np.full((n, 3), np.nan)
-    yaw = np.full(n, np.nan)
-    bbox[has_bbox] = _floats(chain.from_iterable(given_bboxes), 4 * len(given_bboxes)
-                             ).reshape(-1, 4)
+    has_bbox, given_bboxes = _given(bboxes)
+    has_box, given = _given(boxes)
     k = len(given)
-    center[has_box] = _floats(chain.from_iterable(b.center for b in given), 3 * k).reshape(-1, 3)
-    size[has_box] = _floats(chain.from_iterable(b.size for b in given), 3 * k).reshape(-1, 3)
-    yaw[has_box] = _floats((b.yaw for b in given), k)
+    boxes_at = _scattered(
+        has_bbox,
+        _floats(chain.from_iterable(given_bboxes), 4 * len(given_bboxes)).reshape(-1, 4),
+        has_box,
+        _floats(chain.from_iterable(b.center for b in given), 3 * k).reshape(-1, 3),
+        _floats(chain.from_iterable(b.size for b in given), 3 * k).reshape(-1, 3),
+        _floats((b.yaw for b in given), k),
+    )
     return _Fields(
         head=head,
         t=_floats((f.t for f in frames), n_frames),
@@ -275,7 +294,7 @@ def _typed_fields(m: _Manifest) -> _Fields:
         counts=[len(d) if d is not None else 0 for d in lists],
         label=[d.label for d in dets],
         confidence=_floats((d.confidence for d in dets), n),
-        has_bbox=has_bbox, bbox=bbox, has_box=has_box, center=center, size=size, yaw=yaw,
+        **boxes_at,
     )
 
 
@@ -296,16 +315,14 @@ def _dict_fields(data: Any) -> _Fields:
     boxes = [d.get("box3d") for d in dets]
     _require(set(map(type, bboxes)) <= _LIST_OR_NULL)
     _require(set(map(type, boxes)) <= _DICT_OR_NULL)
-    has_bbox = np.array([b is not None for b in bboxes], dtype=bool)
-    has_box = np.array([b is not None for b in boxes], dtype=bool)
-    n = len(dets)
-    bbox, center, size = np.full((n, 4), np.nan), np.full((n, 3), np.nan), np.full((n, 3), np.nan)
-    yaw = np.full(n, np.nan)
-    bbox[has_bbox] = _vectors([b for b in bboxes if b is not None], 4)
-    given = [b for b in boxes if b is not None]
-    center[has_box] = _vectors([b.get("center") for b in given], 3)
-    size[has_box] = _vectors([b.get("size") for b in given], 3)
-    yaw[has_box] = _numbers([b.get("yaw", 0.0) for b in given])
+    has_bbox, given_bboxes = _given(bboxes)
+    has_box, given = _given(boxes)
+    boxes_at = _scattered(
+        has_bbox, _vectors(given_bboxes, 4), has_box,
+        _vectors([b.get("center") for b in given], 3),
+        _vectors([b.get("size") for b in given], 3),
+        _numbers([b.get("yaw", 0.0) for b in given]),
+    )
     rgb, depth = [f.get("rgb") for f in frames], [f.get("depth") for f in frames]
     _require(set(map(type, rgb)) <= _TEXT_OR_NULL and set(map(type, depth)) <= _TEXT_OR_NULL)
     label = [d.get("label") for d in dets]
@@ -322,7 +339,7 @@ def _dict_fields(data: Any) -> _Fields:
         counts=[len(d) if d is not None else 0 for d in lists],
         label=label,
         confidence=_numbers([d.get("confidence") for d in dets]),
-        has_bbox=has_bbox, bbox=bbox, has_box=has_box, center=center, size=size, yaw=yaw,
+        **boxes_at,
     )
 
 

@@ -230,6 +230,21 @@ def _size_chi2(
     return np.asarray(np.sum((la - lb) ** 2, axis=2) / var, dtype=np.float64)
 
 
+def _same_size(
+    size_a: FloatArray, hits_a: IntArray, size_b: FloatArray, hits_b: IntArray,
+    spread: float, slack: float, params: MapParams,
+) -> tuple[BoolArray, FloatArray]:
+    """Pairwise (A, B): could the boxes be one object's (sorted extents within
+    ``max_size_ratio`` and ``_size_chi2`` within its gate), and that χ². ``slack`` (m) is
+    added to every extent of both, the depth's resolution in a session of lifted boxes
+    (``lifted_slack``); 0 otherwise."""
+    a, b = size_a + slack, size_b + slack
+    chi2 = _size_chi2(a, hits_a, b, hits_b, spread, params)
+    gate = extents_similar(a[:, None, :], b[None, :, :], params.max_size_ratio) & (
+        chi2 <= params.size_chi2_gate)
+    return gate, chi2
+
+
 def _blend_sizes(
     old_size: FloatArray,
     old_weight: FloatArray,
@@ -565,13 +580,10 @@ def _merge_late_moves(
 
     def gate_cost(ia: IntArray, ib: IntArray) -> tuple[BoolArray, FloatArray]:
         a, b = cand_a[ia], cand_b[ib]
-        size_a, size_b = before.size[a] + slack, before.size[b] + slack
-        gate = extents_similar(size_a[:, None, :], size_b[None, :, :], params.max_size_ratio)
+        gate, chi2 = _same_size(before.size[a], before.total_hits[a], before.size[b],
+                                before.total_hits[b], spread, slack, params)
         # the young one was mapped after the old one was last seen
         gate &= before.age[b][None, :] < before.since_seen[a][:, None]
-        chi2 = _size_chi2(size_a, before.total_hits[a], size_b, before.total_hits[b], spread,
-                          params)
-        gate &= chi2 <= params.size_chi2_gate
         dist = np.linalg.norm(before.position[a][:, None] - after.position[b][None], axis=2)
         return gate, chi2 + params.move_distance_cost * dist
 
@@ -782,14 +794,9 @@ def apply_session(
 
     def move_gate(it: IntArray, im: IntArray) -> tuple[BoolArray, FloatArray]:
         ti, mi = cand_t[it], cand_m[im]
-        size_t, size_m = tracks.size[ti] + slack, state.size[mi] + slack
-        gate = ~left[it[:, None], im[None, :]] & extents_similar(
-            size_t[:, None, :], size_m[None, :, :], params.max_size_ratio
-        )
-        chi2 = _size_chi2(
-            size_t, tracks.hits[ti], size_m, state.total_hits[mi], spread, params,
-        )
-        gate &= chi2 <= params.size_chi2_gate
+        similar, chi2 = _same_size(tracks.size[ti], tracks.hits[ti], state.size[mi],
+                                   state.total_hits[mi], spread, slack, params)
+        gate = ~left[it[:, None], im[None, :]] & similar
         dist = np.linalg.norm(tracks.center[ti][:, None] - state.position[mi][None], axis=2)
         return gate, _TIER * tier[mi][None, :] + chi2 + params.move_distance_cost * dist
 
