@@ -78,6 +78,7 @@ class SessionArrays:
             size=self.det_size[has_box],
             yaw=self.det_yaw[has_box],
             partial=partial,
+            bbox=None if partial is None else self.det_bbox[has_box],
         )
         return SessionObservations(
             cameras=self.cameras,

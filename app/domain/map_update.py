@@ -15,7 +15,10 @@
    from a view cut by the image border, mostly hidden, or of an implausible size) is
    treated like an unaccepted one, and when it matches it takes the map object's box:
    it confirms the object, its box does not say where the object is (so it is never
-   a new object nor a move either).
+   a new object nor a move either). In a session of lifted boxes with their 2D boxes, an
+   unaccepted or partial session object confirms only the map object that at least half
+   of its detections' images show (``image_agreement``): a lifted box strays, its 2D
+   box does not.
 4. Find the expected map objects (seed 003 section V-A): those whose place the session
    observed in at least ``min_expected_frames`` views (``visibility``: frustum, range,
    co-visibility, occlusion by boxes that arrived this session; where the frame has a
@@ -25,7 +28,8 @@
    lies within its place gate: a few weak detections of a remote 15 cm off its box, too
    few to pass permanence, say it is still there, not that it left. In a session of
    lifted boxes, so does any detection of its label inside its box grown by
-   ``lifted_margin`` (``_lifted_sightings``). Objects labelled
+   ``lifted_margin`` (``_lifted_sightings``); with 2D boxes, both only when the images
+   show that object. Objects labelled
    ``unknown`` are left to the geometric step (``geometric_objects``): the detector
    cannot see them.
 5. Re-identify moves (seed 001, cases 2 and 3): an unmatched accepted session object and
@@ -49,7 +53,10 @@
    at the place of a sighting of an earlier session too weak to map (``weak_sightings``)
    was there then: it dates from that session (``first_seen``; a diff from it does not
    call the object new), and that sighting is its first (eq. 1) and this one its second
-   (eq. 3). This session's weak sightings are remembered for ``weak_memory`` sessions.
+   (eq. 3). This session's weak sightings are remembered for ``weak_memory`` sessions;
+   in a session of lifted boxes, so are its partial session objects (a couch cut by the
+   image border in every frame), and a sighting dates an object whose box, grown by
+   ``lifted_margin``, holds its centre (``WeakSightings.pairs``).
 7. Find moves a session late (``_merge_late_moves``): a patrol that sees an object's new
    place before its old one maps it as new; when a later session finds the old place
    empty, the young object and the gone one are merged into the old one, moved.
@@ -73,6 +80,7 @@ from app.domain.detection_rate import (
 )
 from app.domain.geometric_objects import UNKNOWN_LABEL
 from app.domain.geometry import ball_pairs, extents_similar, points_in_boxes
+from app.domain.image_agreement import shown_objects
 from app.domain.map_state import MAX_OBSERVERS, MapState, ObjectState, merge_observers
 from app.domain.observations import Detections, SessionObservations
 from app.domain.permanence import PermanenceParams, permanence, view_weights
@@ -153,7 +161,15 @@ class MapParams:
     a couch's length (same scenes: 0.591 / 0.781 → 0.714 / 0.794, the moved phones and
     cups found; the same slack in the tracking's fragment gate cost 0.08 there).
     ``lifted_margin`` is also the reach of ``_second_track`` (0.714 / 0.794 → 0.750 /
-    0.794: seed 1's phone, tracked twice in one session, is no longer a new phone).
+    0.794: seed 1's phone, tracked twice in one session, is no longer a new phone) and of
+    the weak sightings' pieces (→ 0.833 / 0.806: seed 1's couch and TV, only partly in
+    view in the first two sessions, are no longer new in the third).
+    ``image_reach`` (m) and ``image_min_iou`` bound the map objects a lifted detection's
+    2D box may show (``image_agreement.shown_objects``: within that distance of its
+    lifted centre, the projected box overlapping the 2D box at least that much): weak
+    evidence confirms, and lifted detections sight, only what their images show (→
+    0.919 / 0.800: seed 1's removed bowl, kept by its neighbour's detection lifted onto
+    its place, is missing in time).
     """
 
     alpha: float = ALPHA
@@ -174,6 +190,8 @@ class MapParams:
     full_patrol: float = 0.95
     lifted_margin: float = 0.3
     lifted_slack: float = 0.03
+    image_reach: float = 1.0
+    image_min_iou: float = 0.1
     relocate_radius: float = 0.5
     max_miss_probability: float = 0.05
     permanence: PermanenceParams = field(default_factory=PermanenceParams)
@@ -416,9 +434,12 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
         state.label, state.present.astype(np.float64), params.registration,
     )
     session, tracks = align_session(session, tracks, alignment)
-    if partial is not None:
-        session = replace(session, detections=replace(session.detections, partial=partial))
     frames, det = session.frames, session.detections
+    # which map object each lifted detection's 2D box shows (``image_agreement``)
+    shows = shown_objects(
+        det, frames, session.cameras, state.label, state.position, state.size, state.yaw,
+        (state.merged_into == 0) & (state.label != UNKNOWN_LABEL), params.image_reach,
+        params.image_min_iou) if partial is not None and det.bbox is not None else None
     n_map, n_trk = len(state), len(tracks)
     track_owner = -np.arange(1, n_trk + 1, dtype=np.int64)
     weights = view_weights(frames.t, params.permanence.view_time)
@@ -475,6 +496,9 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
         placing[ti], tight | (dist <= place_reach[mi]),
         (tight | (tracks.partial[ti] & meets)) & state.present[mi],
     )
+    if shows is not None:
+        # weak evidence confirms only the object that its 2D boxes show
+        gate &= placing[ti] | (_shown_share(tracks, shows, ti, mi, n_map) >= 0.5)
     ti, mi, dist = ti[gate], mi[gate], dist[gate]
     # a present object at its place beats a remembered absent one
     cost = dist + np.where(state.present[mi], 0.0, 0.05)
@@ -545,8 +569,12 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
     free_t = ~placing
     free_t[t_match] = False
     sighted = np.zeros(n_map, bool)
-    sighted[near_m[free_t[near_t]]] = True
-    sighted |= _lifted_sightings(state, det, params)
+    weak_t, weak_m = near_t[free_t[near_t]], near_m[free_t[near_t]]
+    if shows is not None:
+        agree = _shown_share(tracks, shows, weak_t, weak_m, n_map) >= 0.5
+        weak_t, weak_m = weak_t[agree], weak_m[agree]
+    sighted[weak_m] = True
+    sighted |= _lifted_sightings(state, det, shows, params)
     # session objects at the place of a present map object of their label
     near_present = np.zeros(n_trk, bool)
     near_present[near_t[state.present[near_m]]] = True
@@ -689,19 +717,52 @@ def _in_grown_boxes(points: FloatArray, labels: NDArray[np.str_], use_point: Boo
     return pi[inside], mi[inside]
 
 
-def _lifted_sightings(state: MapState, det: Detections, params: MapParams) -> BoolArray:
+def _lifted_sightings(state: MapState, det: Detections, shows: IntArray | None,
+                      params: MapParams) -> BoolArray:
     """(N,): in a session whose boxes were lifted from depth, map objects with a detection
     of their label inside their box grown by ``lifted_margin``, whichever session object
     it went to: lifted centres stray that far, and neighbours of one kind (the chairs of
     a table) share their detections out among them, so that one of them can be in view,
-    detected, and matched by nothing."""
+    detected, and matched by nothing. With the detections' 2D boxes (``shows``,
+    ``image_agreement``) the detection must also show that object, or one whose box
+    and its own contain each other's centre (a box lifted across two chairs): a
+    neighbour's detection lifted towards an object that left is no sighting of it."""
     out = np.zeros(len(state), bool)
     if det.partial is None or not len(state) or not len(det):
         return out
-    _, mi = _in_grown_boxes(det.center, det.label, ~det.is_partial, state,
-                            state.size + 2.0 * params.lifted_margin, np.ones(len(state), bool))
-    out[mi] = True
+    di, mi = _in_grown_boxes(det.center, det.label, ~det.is_partial, state,
+                             state.size + 2.0 * params.lifted_margin,
+                             np.ones(len(state), bool))
+    if shows is None:
+        out[mi] = True
+        return out
+    shown = shows[di]
+    agree = shown == mi
+    other = np.flatnonzero(~agree & (shown >= 0))
+    if other.size:
+        # an object standing in the other's box, or the other in its box, looks the same
+        a, b = shown[other], mi[other]
+        agree[other] = points_in_boxes(state.position[a], state.position[b], state.size[b],
+                                       state.yaw[b]) | points_in_boxes(
+            state.position[b], state.position[a], state.size[a], state.yaw[a])
+    out[mi[agree]] = True
     return out
+
+
+def _shown_share(tracks: Tracks, shows: IntArray, ti: IntArray, mi: IntArray,
+                 n_map: int) -> FloatArray:
+    """(len(ti),): the share of session object ``ti[k]``'s detections whose 2D box shows
+    map object ``mi[k]`` (``image_agreement.shown_objects``)."""
+    width = max(n_map, 1)
+    has = (tracks.detection_track >= 0) & (shows >= 0)
+    found, counts = np.unique(tracks.detection_track[has] * width + shows[has],
+                              return_counts=True)
+    if not found.size:
+        return np.zeros(ti.size)
+    pair = ti * width + mi
+    at = np.minimum(np.searchsorted(found, pair), found.size - 1)
+    shown = np.where(found[at] == pair, counts[at], 0)
+    return np.asarray(shown / np.maximum(tracks.hits[ti], 1), np.float64)
 
 
 def _left_before(state: MapState, cand_t: IntArray, cand_m: IntArray, tracks: Tracks,
@@ -880,20 +941,25 @@ def apply_session(
     numbers_new = state.next_number + np.arange(t_new.size, dtype=np.int64)
     p_new = initial_probability(tracks.confidence[t_new])
     first_seen = np.full(t_new.size, session_number, np.int64)
+    # in a lifted session a sighting may be a piece of the object (``WeakSightings.pairs``)
+    lifted_reach = params.lifted_margin if det.partial is not None else None
     i_weak, w_weak = state.weak.pairs(tracks.label[t_new], tracks.center[t_new],
                                       tracks.size[t_new], params.place_radius,
-                                      params.max_size_ratio)
+                                      params.max_size_ratio, tracks.yaw[t_new], lifted_reach)
     first_seen[i_weak] = state.weak.first[w_weak]
     p_new[i_weak] = seen_again(
         initial_probability(state.weak.confidence[w_weak]), tracks.confidence[t_new[i_weak]],
         similarity(tracks.center[t_new[i_weak]], state.weak.center[w_weak]), params.xi)
-    # this session's weak sightings, but not those that confirm a present object (step 4)
-    weak_now = track_free & ~accepted & ~tracks.partial & ~view.near_present
+    # this session's weak sightings, but not those that confirm a present object (step 4);
+    # in a lifted session its pieces too (a couch cut by the border in every frame)
+    weak_now = track_free & ~view.near_present & (
+        (~accepted & ~tracks.partial) if lifted_reach is None else ~placing)
     weak = state.weak.update(
         session_number, tracks.label[weak_now], tracks.center[weak_now],
         tracks.size[weak_now], tracks.confidence[weak_now],
         view.track_observers[weak_now], w_weak, view.weak_seen_empty,
-        params.place_radius, params.max_size_ratio, params.weak_memory)
+        params.place_radius, params.max_size_ratio, params.weak_memory,
+        tracks.yaw[weak_now], lifted_reach)
 
     track_object = np.zeros(n_trk, np.int64)
     track_object[t_seen] = state.number[m_seen]

@@ -63,6 +63,10 @@ class Detections:
     for its label: ``lifting.LiftedBoxes.usable``). Such a detection says that the object
     was seen, not where its centre is: it may confirm a mapped object but never place
     one (``tracking``, ``map_update``). None means every box is whole.
+
+    ``bbox`` (N, 4) is the 2D box ``[u_min, v_min, u_max, v_max]`` (pixels) that a lifted
+    box came from (NaN where none), so that the map update can ask which map object the
+    image shows (``image_agreement``); None in a session of 3D boxes.
     """
 
     frame: IntArray
@@ -72,6 +76,7 @@ class Detections:
     size: FloatArray
     yaw: FloatArray
     partial: NDArray[np.bool_] | None = None
+    bbox: FloatArray | None = None
 
     def __len__(self) -> int:
         return int(self.frame.shape[0])

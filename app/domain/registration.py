@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from app.domain.geometry import ball_pairs
-from app.domain.observations import Detections, Frames, SessionObservations
+from app.domain.observations import Frames, SessionObservations
 from app.domain.tracking import Tracks, assign_by_label
 
 FloatArray = NDArray[np.float64]
@@ -256,14 +256,8 @@ def align_session(
     aligned = SessionObservations(
         cameras=session.cameras,
         frames=Frames(frames.t, frames.camera, camera2map),
-        detections=Detections(
-            frame=det.frame,
-            label=det.label,
-            confidence=det.confidence,
-            center=alignment.apply(det.center),
-            size=det.size,
-            yaw=det.yaw + alignment.yaw,
-        ),
+        detections=replace(det, center=alignment.apply(det.center),
+                           yaw=det.yaw + alignment.yaw),
         depth=session.depth,  # camera-frame depth: unchanged by the session's alignment
     )
     moved_tracks = replace(

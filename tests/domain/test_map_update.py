@@ -348,12 +348,43 @@ def test_a_lifted_detection_in_an_objects_grown_box_is_a_sighting_of_it() -> Non
             yaw=np.zeros(1), partial=None if partial is None else np.array([partial]))
 
     params = MapParams()
-    assert _lifted_sightings(state, detections("chair", 1.45, False), params).tolist() == [
-        True, False]  # 0.45 m from the first chair's centre: 0.225 + 0.3 reaches it
-    assert not _lifted_sightings(state, detections("chair", 1.6, False), params).any()
-    assert not _lifted_sightings(state, detections("chair", 1.45, None), params).any()
-    assert not _lifted_sightings(state, detections("couch", 1.45, False), params).any()
-    assert not _lifted_sightings(state, detections("chair", 1.45, True), params).any()
+
+    def sighted(det: Detections, shows: list[int] | None = None) -> list[bool]:
+        shown = None if shows is None else np.array(shows)
+        return _lifted_sightings(state, det, shown, params).tolist()
+
+    # 0.45 m from the first chair's centre: 0.225 + 0.3 reaches it
+    assert sighted(detections("chair", 1.45, False)) == [True, False]
+    assert not any(sighted(detections("chair", 1.6, False)))
+    assert not any(sighted(detections("chair", 1.45, None)))
+    assert not any(sighted(detections("couch", 1.45, False)))
+    assert not any(sighted(detections("chair", 1.45, True)))
+    # with 2D boxes: only when the detection's image shows that chair
+    assert sighted(detections("chair", 1.45, False), [0]) == [True, False]
+    assert not any(sighted(detections("chair", 1.45, False), [1]))  # the other chair's
+    assert not any(sighted(detections("chair", 1.45, False), [-1]))  # nothing mapped
+
+
+def test_a_detection_showing_an_object_inside_a_wide_box_sights_that_box_too() -> None:
+    """``_lifted_sightings`` with 2D boxes: a box lifted across two chairs (mapped as one
+    wide chair) cannot be told from the chair standing in it, from any viewpoint: a
+    detection that shows the chair sights the wide box as well; the chair beside it
+    that does not overlap it is not sighted."""
+    from app.domain.map_update import _lifted_sightings
+    from app.domain.observations import Detections
+
+    state = MapState.rows(
+        3, 4, number=np.array([1, 2, 3]), label=np.array(["chair"] * 3),
+        position=np.array([[1.0, 1.0, 0.45], [1.3, 1.0, 0.45], [1.9, 1.0, 0.45]]),
+        size=np.array([[0.45, 0.45, 0.9], [1.0, 0.5, 0.9], [0.45, 0.45, 0.9]]),
+        present=np.ones(3, bool))
+    det = Detections(frame=np.array([0]), label=np.array(["chair"]),
+                     confidence=np.array([0.8]), center=np.array([[1.45, 1.0, 0.45]]),
+                     size=np.array([[0.45, 0.45, 0.9]]), yaw=np.zeros(1),
+                     partial=np.zeros(1, bool))
+    # lifted within reach of all three, the detection shows the first chair
+    assert _lifted_sightings(state, det, np.array([0]), MapParams()).tolist() == [
+        True, True, False]
 
 
 def test_a_lifted_piece_inside_a_mapped_object_of_its_label_is_no_new_object() -> None:
@@ -504,3 +535,91 @@ def test_a_phone_tracked_twice_in_a_lifted_session_stays_one_phone(
                         lambda tracks, det, rows, found, reach: np.full(rows.size, -1))
     plain = apply_session(first, session, MapParams())
     assert int((plain.state.label == "cell phone").sum()) == 2
+
+
+def _with_images(session: SessionObservations) -> SessionObservations:
+    """``_lifted(session)`` with each detection's 2D box: the image of its own box."""
+    from app.domain.image_agreement import project
+
+    from .factories import CAMERA
+
+    det = _lifted(session).detections
+    n = len(det)
+    bbox, _ = project(det.center, det.size, det.yaw, session.frames.camera2map[det.frame],
+                      np.tile([CAMERA.fx, CAMERA.fy, CAMERA.cx, CAMERA.cy], (n, 1)),
+                      np.tile([float(CAMERA.width), float(CAMERA.height)], (n, 1)))
+    return replace(session, detections=replace(det, bbox=bbox))
+
+
+def test_a_neighbours_detection_lifted_onto_a_gone_bowl_does_not_keep_it() -> None:
+    """Two bowls 0.55 m apart on the table; the second leaves. One detection of the first
+    is lifted 0.45 m off, 0.1 m from where the second stood (the depth at the image's
+    edge was something in front of it). Its 2D box shows the first bowl, so it neither
+    confirms nor sights the second, which is missing; without 2D boxes (3-D association
+    alone) that stray box kept the gone bowl in the map."""
+    bowl = (0.15, 0.15, 0.07)
+    table = [o for o in WORLD if o[0] != "cup"]
+    home = [*table, ("bowl", (3.8, 1.4, 0.8), bowl), ("bowl", (4.35, 1.4, 0.8), bowl)]
+    after = [*table, ("bowl", (3.8, 1.4, 0.8), bowl)]
+
+    def stray(session: SessionObservations) -> SessionObservations:
+        det = session.detections
+        first = int(np.flatnonzero(det.label == "bowl")[0])
+        center = det.center.copy()
+        center[first] = (4.3, 1.48, 0.82)
+        return replace(session, detections=replace(det, center=center))
+
+    def bowls_after(images: bool) -> tuple[MapState, MapState]:
+        lift = _with_images if images else _lifted
+        first = apply_session(MapState.empty(), lift(_observations(0, home)),
+                              MapParams()).state
+        second = apply_session(first, stray(lift(_observations(1, after))),
+                               MapParams()).state
+        return first, second
+
+    first, second = bowls_after(images=True)
+    assert int((first.label == "bowl").sum()) == 2
+    gone = int(np.flatnonzero((first.label == "bowl") & (first.position[:, 0] > 4.0))[0])
+    assert second.state[gone] == ObjectState.INACTIVE
+    assert [(c.type, c.label) for c in diff(first, second).changes] == [("missing", "bowl")]
+    first, second = bowls_after(images=False)
+    assert second.state[gone] != ObjectState.INACTIVE
+    assert ("missing", "bowl") not in {(c.type, c.label) for c in diff(first, second).changes}
+
+
+def _couch_in_pieces(session: SessionObservations, offset: float) -> SessionObservations:
+    """The couch's detections as pieces cut by the image border: alternately its left and
+    right 0.9 m, ``offset`` metres along x from their place, partial."""
+    det = session.detections
+    couch = np.flatnonzero(det.label == "couch")
+    center, size = det.center.copy(), det.size.copy()
+    side = np.where(np.arange(couch.size) % 2 == 0, -0.5, 0.5)
+    center[couch, 0] += side + offset
+    size[couch, 0] = 0.9
+    partial = np.zeros(len(det), bool)
+    partial[couch] = True
+    return replace(session, detections=replace(det, center=center, size=size,
+                                               partial=partial))
+
+
+def test_a_couch_seen_only_in_pieces_dates_from_that_session_once_it_is_mapped() -> None:
+    """A first lifted patrol sees the couch only cut by the image border (partial pieces:
+    they place nothing); the second sees it whole and maps it. The pieces were the couch,
+    there then: it dates from the first patrol, and the diff between the two is empty.
+    Pieces seen 2 m from where the couch is mapped were something else: it is new."""
+    def couch_after(offset: float) -> tuple[MapState, MapState]:
+        first = apply_session(MapState.empty(),
+                              _couch_in_pieces(_lifted(_observations(0, WORLD)), offset),
+                              MapParams()).state
+        second = apply_session(first, _lifted(_observations(1, WORLD)), MapParams()).state
+        return first, second
+
+    first, second = couch_after(0.0)
+    assert "couch" not in first.label and np.any(first.weak.label == "couch")
+    couch = int(np.flatnonzero(second.label == "couch")[0])
+    assert second.first_seen[couch] == 1
+    assert list(diff(first, second).changes) == []
+    first, second = couch_after(2.0)
+    couch = int(np.flatnonzero(second.label == "couch")[0])
+    assert second.first_seen[couch] == 2
+    assert ("new", "couch") in {(c.type, c.label) for c in diff(first, second).changes}

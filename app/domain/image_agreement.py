@@ -1,0 +1,103 @@
+"""Which map object a lifted detection shows: its 2D box against the map's boxes projected
+into its frame.
+
+A box lifted from depth strays with the depth it was lifted from (a bowl at the image's
+edge lifted 0.43 m towards the camera onto something in front of it, the chairs of a
+dining table lifted 0.3-0.7 m off), but the detector's 2D box is where the object is in
+the image. Projected into the detection's frame (``project``), the box of the map object
+that the detection shows covers about the same pixels; a neighbour of its kind half a
+metre away does not. So in a session of lifted boxes the map update asks, of each
+detection, which map object of its label explains its 2D box best (``shown_objects``),
+and lets a detection confirm or sight only that one (``map_update``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from app.domain.geometry import ball_pairs
+from app.domain.observations import Camera, Detections, Frames
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+_CORNERS = np.array(
+    [[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (-0.5, 0.5) for sz in (-0.5, 0.5)]
+)
+# corners nearer than this (metres along the optical axis) are put at it
+_NEAREST = 0.05
+
+
+def project(center: FloatArray, size: FloatArray, yaw: FloatArray, camera2map: FloatArray,
+            intrinsics: FloatArray, image: FloatArray) -> tuple[FloatArray, BoolArray]:
+    """Image boxes ``[u_min, v_min, u_max, v_max]`` (K, 4) of K map-frame boxes, each in
+    its own view: ``camera2map`` (K, 4, 4), ``intrinsics`` (K, 4) as fx, fy, cx, cy,
+    ``image`` (K, 2) width and height. The bounds of the 8 corners' projections, clipped
+    to the image as a detector's boxes are; and whether the box's centre is in front of
+    the camera (K,)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    local = _CORNERS[None, :, :] * size[:, None, :]
+    world = np.stack([c[:, None] * local[..., 0] - s[:, None] * local[..., 1],
+                      s[:, None] * local[..., 0] + c[:, None] * local[..., 1],
+                      local[..., 2]], axis=2) + center[:, None, :]
+    rotation, origin = camera2map[:, :3, :3], camera2map[:, :3, 3]
+    rel = np.einsum("kcj,kji->kci", world - origin[:, None, :], rotation)
+    ahead = np.einsum("kj,kj->k", center - origin, rotation[:, :, 2]) > _NEAREST
+    z = np.maximum(rel[..., 2], _NEAREST)
+    u = intrinsics[:, 0, None] * rel[..., 0] / z + intrinsics[:, 2, None]
+    v = intrinsics[:, 1, None] * rel[..., 1] / z + intrinsics[:, 3, None]
+    width, height = image[:, 0, None], image[:, 1, None]
+    boxes = np.stack([u.min(axis=1), v.min(axis=1), u.max(axis=1), v.max(axis=1)], axis=1)
+    boxes = np.clip(boxes, 0.0, np.concatenate([width, height, width, height], axis=1))
+    return np.asarray(boxes, np.float64), np.asarray(ahead, bool)
+
+
+def row_iou(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Intersection over union of box ``a[k]`` with box ``b[k]`` (K, 4) → (K,); 0 for
+    empty boxes (and NaN boxes)."""
+    inter = (np.clip(np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]), 0, None)
+             * np.clip(np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]), 0, None))
+    area_a = np.clip(a[:, 2] - a[:, 0], 0, None) * np.clip(a[:, 3] - a[:, 1], 0, None)
+    area_b = np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
+    union = area_a + area_b - inter
+    iou = np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
+    return np.asarray(np.nan_to_num(iou, nan=0.0), np.float64)
+
+
+def shown_objects(det: Detections, frames: Frames, cameras: tuple[Camera, ...],
+                  label: NDArray[np.str_], center: FloatArray, size: FloatArray,
+                  yaw: FloatArray, candidate: BoolArray, reach: float,
+                  min_iou: float) -> IntArray:
+    """(N,) for each detection, the map object (a row of ``label`` / ``center`` / ``size``
+    / ``yaw``, among the ``candidate`` rows) of its label within ``reach`` metres of its
+    lifted centre whose box, projected into the detection's frame, overlaps its 2D box
+    most, with an intersection over union of at least ``min_iou``; -1 where none (and
+    for every detection without a 2D box, ``Detections.bbox`` None or NaN)."""
+    shown = np.full(len(det), -1, np.int64)
+    rows = np.flatnonzero(candidate)
+    if det.bbox is None or not len(det) or not rows.size:
+        return shown
+    d, j = ball_pairs(cKDTree(center[rows]), det.center, reach)
+    m = rows[j]
+    keep = (det.label[d] == label[m]) & np.isfinite(det.bbox[d, 0])
+    d, m = d[keep], m[keep]
+    if not d.size:
+        return shown
+    frame = det.frame[d]
+    cams = frames.camera[frame]
+    intrinsics = np.array([[c.fx, c.fy, c.cx, c.cy] for c in cameras], np.float64)[cams]
+    image = np.array([[c.width, c.height] for c in cameras], np.float64)[cams]
+    boxes, ahead = project(center[m], size[m], yaw[m], frames.camera2map[frame],
+                           intrinsics, image)
+    iou = np.where(ahead, row_iou(det.bbox[d], boxes), 0.0)
+    good = iou >= min_iou
+    d, m, iou = d[good], m[good], iou[good]
+    # per detection, the pair of the largest overlap: the last of each run sorted by it
+    order = np.lexsort((iou, d))
+    d, m = d[order], m[order]
+    last = np.concatenate([d[1:] != d[:-1], [True]]) if d.size else np.zeros(0, bool)
+    shown[d[last]] = m[last]
+    return shown
