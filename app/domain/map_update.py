@@ -46,7 +46,8 @@
 6. Update probabilities and states (seed 003 eqs. 1, 3-5, with a bound for objects that
    have left their place, ``probability.departure_cap``) and add new objects (not, in a
    session of lifted boxes, a piece inside a mapped object of its label, nor a second
-   track of an object found, ``_second_track``). An object a
+   track of an object found, ``_second_track``, nor a session object whose detections'
+   images mostly show an object found, ``_most_shown``). An object a
    session found at its place takes the session object's centre; in a session of lifted
    boxes, when it is within ``relocate_radius``, the mean of both weighted by their
    detections (``_lifted_place``). A new object
@@ -169,7 +170,9 @@ class MapParams:
     lifted centre, the projected box overlapping the 2D box at least that much): weak
     evidence confirms, and lifted detections sight, only what their images show (→
     0.919 / 0.800: seed 1's removed bowl, kept by its neighbour's detection lifted onto
-    its place, is missing in time).
+    its place, is missing in time), and a would-be new session object whose images show
+    an object that another one found is that object (→ 0.944 / 0.825: seed 2's cup,
+    twice lifted 0.5 m off onto what stood in front of its 9 × 14 pixel box).
     """
 
     alpha: float = ALPHA
@@ -422,6 +425,7 @@ class _SessionView:
     track_observers: FloatArray
     rate: DetectionRate
     coverage: float
+    shows: IntArray | None = None
 
 
 def _view(state: MapState, session: SessionObservations, params: MapParams) -> _SessionView:
@@ -582,6 +586,7 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
         session, tracks, alignment, accepted, t_match, m_match, t_other, m_other,
         expected, observed & ~sighted, sighted & observed, near_present, weak_seen_empty,
         track_observers, rate, _coverage(state, np.asarray(views, np.float64), params),
+        shows,
     )
 
 
@@ -747,6 +752,26 @@ def _lifted_sightings(state: MapState, det: Detections, shows: IntArray | None,
             state.position[b], state.position[a], state.size[a], state.yaw[a])
     out[mi[agree]] = True
     return out
+
+
+def _most_shown(tracks: Tracks, shows: IntArray, n_map: int) -> tuple[IntArray, FloatArray]:
+    """Per session object (T,): the map object its detections' 2D boxes show most often
+    (``image_agreement.shown_objects``; -1 for none) and the share of its detections that
+    show it."""
+    width = max(n_map, 1)
+    has = (tracks.detection_track >= 0) & (shows >= 0)
+    found, counts = np.unique(tracks.detection_track[has] * width + shows[has],
+                              return_counts=True)
+    shown = np.full(len(tracks), -1, np.int64)
+    share = np.zeros(len(tracks))
+    if found.size:
+        order = np.lexsort((counts, found // width))
+        found, counts = found[order], counts[order]
+        track_of = found // width
+        last = np.concatenate([track_of[1:] != track_of[:-1], [True]])
+        shown[track_of[last]] = found[last] % width
+        share[track_of[last]] = counts[last] / np.maximum(tracks.hits[track_of[last]], 1)
+    return shown, share
 
 
 def _shown_share(tracks: Tracks, shows: IntArray, ti: IntArray, mi: IntArray,
@@ -936,6 +961,13 @@ def apply_session(
     t_new = t_new[~_inside_a_mapped_one(placed, present, tracks, t_new, det,
                                         params.lifted_margin)]
     partner = _second_track(tracks, det, t_new, t_seen, params.lifted_margin)
+    if view.shows is not None:
+        # or its images show an object that another session object found
+        shown, share = _most_shown(tracks, view.shows, n_map)
+        finder = np.full(n_map + 1, -1, np.int64)
+        finder[m_seen] = t_seen
+        by_image = finder[np.where(share[t_new] >= 0.5, shown[t_new], n_map)]
+        partner = np.where(partner >= 0, partner, by_image)
     t_second, t_partner = t_new[partner >= 0], partner[partner >= 0]
     t_new = t_new[partner < 0]
     numbers_new = state.next_number + np.arange(t_new.size, dtype=np.int64)

@@ -9,7 +9,7 @@ import pytest
 
 from app.domain.diff import diff
 from app.domain.map_state import MapState, ObjectState
-from app.domain.map_update import MapParams, apply_session, observed_places
+from app.domain.map_update import MapParams, SessionUpdate, apply_session, observed_places
 from app.domain.observations import SessionObservations
 from app.domain.tracking import track
 
@@ -623,3 +623,33 @@ def test_a_couch_seen_only_in_pieces_dates_from_that_session_once_it_is_mapped()
     couch = int(np.flatnonzero(second.label == "couch")[0])
     assert second.first_seen[couch] == 2
     assert ("new", "couch") in {(c.type, c.label) for c in diff(first, second).changes}
+
+
+def test_a_second_track_whose_images_show_a_found_object_is_that_object() -> None:
+    """In a lifted session, half of the cup's detections are lifted 0.5 m off (beyond
+    ``lifted_margin``: the depth at its small 2D box was of something in front), and
+    tracked apart. Their 2D boxes are the cup's image, and the cup was found at its
+    place: they are its sightings, not a new cup. Without the 2D boxes, a second cup."""
+    home = [*WORLD[:3], *WORLD[4:], ("cup", (5.8, 1.5, 0.8), (0.08, 0.08, 0.1))]
+
+    def cups_after(images: bool) -> tuple[MapState, SessionObservations, SessionUpdate]:
+        lift = _with_images if images else _lifted
+        first = apply_session(MapState.empty(), lift(_observations(0, home)),
+                              MapParams()).state
+        session = lift(_observations(1, home))
+        det = session.detections
+        cup = np.flatnonzero(det.label == "cup")
+        center = det.center.copy()
+        center[cup[cup.size // 2:], 1] -= 0.5
+        session = replace(session, detections=replace(det, center=center))
+        return first, session, apply_session(first, session, MapParams())
+
+    first, session, update = cups_after(images=True)
+    cup = np.flatnonzero(session.detections.label == "cup")
+    assert len(np.unique(update.tracks.detection_track[cup])) == 2
+    number = int(first.number[np.flatnonzero(first.label == "cup")[0]])
+    assert int((update.state.label == "cup").sum()) == 1
+    assert set(update.detection_object[cup].tolist()) == {number}
+    assert list(diff(first, update.state).changes) == []
+    _, _, plain = cups_after(images=False)
+    assert int((plain.state.label == "cup").sum()) == 2
