@@ -29,6 +29,8 @@ _CORNERS = np.array(
 )
 # corners nearer than this (metres along the optical axis) are put at it
 _NEAREST = 0.05
+# (detection, object) pairs projected at once: about 800 bytes of temporaries each
+_BLOCK = 8192
 
 
 def project(center: FloatArray, size: FloatArray, yaw: FloatArray, camera2map: FloatArray,
@@ -86,13 +88,16 @@ def shown_objects(det: Detections, frames: Frames, cameras: tuple[Camera, ...],
     d, m = d[keep], m[keep]
     if not d.size:
         return shown
-    frame = det.frame[d]
-    cams = frames.camera[frame]
-    intrinsics = np.array([[c.fx, c.fy, c.cx, c.cy] for c in cameras], np.float64)[cams]
-    image = np.array([[c.width, c.height] for c in cameras], np.float64)[cams]
-    boxes, ahead = project(center[m], size[m], yaw[m], frames.camera2map[frame],
-                           intrinsics, image)
-    iou = np.where(ahead, row_iou(det.bbox[d], boxes), 0.0)
+    intrinsics = np.array([[c.fx, c.fy, c.cx, c.cy] for c in cameras], np.float64)
+    image = np.array([[c.width, c.height] for c in cameras], np.float64)
+    iou = np.zeros(d.size)
+    for start in range(0, d.size, _BLOCK):  # a few MB at a time, however many pairs
+        k = slice(start, start + _BLOCK)
+        frame = det.frame[d[k]]
+        cams = frames.camera[frame]
+        boxes, ahead = project(center[m[k]], size[m[k]], yaw[m[k]],
+                               frames.camera2map[frame], intrinsics[cams], image[cams])
+        iou[k] = np.where(ahead, row_iou(det.bbox[d[k]], boxes), 0.0)
     good = iou >= min_iou
     d, m, iou = d[good], m[good], iou[good]
     # per detection, the pair of the largest overlap: the last of each run sorted by it

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from app.domain.image_agreement import project, row_iou, shown_objects
 from app.domain.lifting import project_boxes
@@ -73,3 +74,19 @@ def test_a_detection_lifted_towards_a_neighbour_still_shows_its_own_object() -> 
     assert _shown(_detection([4.0, 0.45, 0.55], bbox)) == [-1]
     shifted = bbox + np.array([[8.0, 0.0, 8.0, 0.0]])
     assert _shown(_detection([1.9, 0.45, 0.55], shifted), min_iou=0.9) == [-1]
+
+
+def test_pairs_projected_a_block_at_a_time_give_the_same_answer(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import app.domain.image_agreement as image_agreement
+
+    boxes = project_boxes(BOWLS, BOWL_SIZE, np.zeros(2), CAMERA, EYE)
+    det = Detections(frame=np.zeros(2, np.int64), label=np.array(["bowl", "bowl"]),
+                     confidence=np.full(2, 0.8),
+                     center=np.array([[1.9, 0.45, 0.55], [2.0, 0.3, 0.5]]),
+                     size=BOWL_SIZE, yaw=np.zeros(2), partial=np.zeros(2, bool),
+                     bbox=boxes[::-1].copy())
+    whole = _shown(det)
+    monkeypatch.setattr(image_agreement, "_BLOCK", 1)
+    assert _shown(det) == whole == [1, 0]
