@@ -39,7 +39,9 @@
    ``max_absences`` times); after them, an object
    whose place was not observed, when it is the one present object of its label. Among
    candidates the box extents decide (a χ² on their log extents), then the distance;
-   in a session of lifted boxes both boxes get ``lifted_slack`` on every extent.
+   in a session of lifted boxes both boxes get ``lifted_slack`` on every extent, and a
+   session object whose images mostly show another map object is that one seen again,
+   no move (``_most_shown``).
    A gone object that a patrol of the whole home found nowhere (its place empty, and
    then or later the session object's place empty too; ``patrols``) had left: the
    session object is another one.
@@ -172,7 +174,9 @@ class MapParams:
     0.919 / 0.800: seed 1's removed bowl, kept by its neighbour's detection lifted onto
     its place, is missing in time), and a would-be new session object whose images show
     an object that another one found is that object (→ 0.944 / 0.825: seed 2's cup,
-    twice lifted 0.5 m off onto what stood in front of its 9 × 14 pixel box).
+    twice lifted 0.5 m off onto what stood in front of its 9 × 14 pixel box); nor is
+    one whose images show another object a move of a gone one (→ 1.000 / 0.853: seed
+    1's chair, "moved" onto a box lifted from its neighbour's images).
     """
 
     alpha: float = ALPHA
@@ -877,12 +881,18 @@ def apply_session(
     # a lifted box's extents are also off by the depth's own resolution, which weighs on
     # a phone's 1 cm thickness as a factor of 3 and on a couch's length not at all
     slack = params.lifted_slack if det.partial is not None else 0.0
+    # what the session objects' images show (a lifted session with 2D boxes)
+    shown, share = (np.full(n_trk, -1, np.int64), np.zeros(n_trk)) if view.shows is None \
+        else _most_shown(tracks, view.shows, n_map)
+    shows_other = (share >= 0.5) & (shown >= 0)
 
     def move_gate(it: IntArray, im: IntArray) -> tuple[BoolArray, FloatArray]:
         ti, mi = cand_t[it], cand_m[im]
         similar, chi2 = _same_size(tracks.size[ti], tracks.hits[ti], state.size[mi],
                                    state.total_hits[mi], spread, slack, params)
         gate = ~left[it[:, None], im[None, :]] & similar
+        # a session object whose images show another map object is that one, not a move
+        gate &= ~(shows_other[ti][:, None] & (shown[ti][:, None] != mi[None, :]))
         dist = np.linalg.norm(tracks.center[ti][:, None] - state.position[mi][None], axis=2)
         return gate, _TIER * tier[mi][None, :] + chi2 + params.move_distance_cost * dist
 
@@ -963,7 +973,6 @@ def apply_session(
     partner = _second_track(tracks, det, t_new, t_seen, params.lifted_margin)
     if view.shows is not None:
         # or its images show an object that another session object found
-        shown, share = _most_shown(tracks, view.shows, n_map)
         finder = np.full(n_map + 1, -1, np.int64)
         finder[m_seen] = t_seen
         by_image = finder[np.where(share[t_new] >= 0.5, shown[t_new], n_map)]

@@ -653,3 +653,29 @@ def test_a_second_track_whose_images_show_a_found_object_is_that_object() -> Non
     assert list(diff(first, update.state).changes) == []
     _, _, plain = cups_after(images=False)
     assert int((plain.state.label == "cup").sum()) == 2
+
+
+def test_a_session_object_whose_images_show_another_object_is_no_move_of_a_gone_one(
+) -> None:
+    """The second chair leaves; in the same lifted session, half of the first chair's
+    detections are lifted 0.6 m off and tracked apart. Their 2D boxes show the first
+    chair: that session object is the first chair seen again, not the second chair
+    moved there, which is missing. Without the 2D boxes the gone chair "moved"."""
+    chair = (0.45, 0.45, 0.9)
+    home = [*WORLD, ("chair", (6.3, 2.3, 0.45), chair)]
+
+    def chair_changes(images: bool) -> set[tuple[str, str]]:
+        lift = _with_images if images else _lifted
+        first = apply_session(MapState.empty(), lift(_observations(0, home)),
+                              MapParams()).state
+        session = lift(_observations(1, WORLD))
+        det = session.detections
+        chairs = np.flatnonzero(det.label == "chair")
+        center = det.center.copy()
+        center[chairs[chairs.size // 2:], 0] += 0.6
+        session = replace(session, detections=replace(det, center=center))
+        second = apply_session(first, session, MapParams()).state
+        return {(c.type, c.label) for c in diff(first, second).changes}
+
+    assert chair_changes(images=True) == {("missing", "chair")}
+    assert ("moved", "chair") in chair_changes(images=False)
