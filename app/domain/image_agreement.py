@@ -8,7 +8,9 @@ the image. Projected into the detection's frame (``project``), the box of the ma
 that the detection shows covers about the same pixels; a neighbour of its kind half a
 metre away does not. So in a session of lifted boxes the map update asks, of each
 detection, which map object of its label explains its 2D box best (``shown_objects``),
-and lets a detection confirm or sight only that one (``map_update``).
+and lets weak evidence confirm, and a detection sight, only what the images show
+(``map_update``; a session object's share of its detections that show an object,
+``shown_share``, and the object they show most, ``most_shown``).
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ _CORNERS = np.array(
 )
 # corners nearer than this (metres along the optical axis) are put at it
 _NEAREST = 0.05
+NO_IMAGE = -2
+"""``shown_objects`` of a detection without a 2D box."""
 # (detection, object) pairs projected at once: about 800 bytes of temporaries each
 _BLOCK = 8192
 
@@ -74,17 +78,22 @@ def shown_objects(det: Detections, frames: Frames, cameras: tuple[Camera, ...],
                   yaw: FloatArray, candidate: BoolArray, reach: float,
                   min_iou: float) -> IntArray:
     """(N,) for each detection, the map object (a row of ``label`` / ``center`` / ``size``
-    / ``yaw``, among the ``candidate`` rows) of its label within ``reach`` metres of its
-    lifted centre whose box, projected into the detection's frame, overlaps its 2D box
-    most, with an intersection over union of at least ``min_iou``; -1 where none (and
-    for every detection without a 2D box, ``Detections.bbox`` None or NaN)."""
-    shown = np.full(len(det), -1, np.int64)
+    / ``yaw``, among the ``candidate`` rows) of its label whose box comes within ``reach``
+    metres of its lifted centre (the centres within ``reach`` plus half the box's
+    diagonal: a 3 m couch seen by its end) and, projected into the detection's frame,
+    overlaps its 2D box most, with an intersection over union of at least ``min_iou``;
+    -1 where none, ``NO_IMAGE`` for a detection without a 2D box (``Detections.bbox``
+    None or NaN: the image says nothing, the 3D rules decide)."""
+    has_image = np.zeros(len(det), bool) if det.bbox is None else np.isfinite(det.bbox[:, 0])
+    shown = np.where(has_image, -1, NO_IMAGE).astype(np.int64)
     rows = np.flatnonzero(candidate)
     if det.bbox is None or not len(det) or not rows.size:
         return shown
-    d, j = ball_pairs(cKDTree(center[rows]), det.center, reach)
+    half = 0.5 * np.linalg.norm(size[rows], axis=1)
+    d, j = ball_pairs(cKDTree(center[rows]), det.center, reach + float(half.max()))
     m = rows[j]
-    keep = (det.label[d] == label[m]) & np.isfinite(det.bbox[d, 0])
+    near = np.linalg.norm(det.center[d] - center[m], axis=1) <= reach + half[j]
+    keep = near & (det.label[d] == label[m]) & has_image[d]
     d, m = d[keep], m[keep]
     if not d.size:
         return shown
@@ -106,3 +115,51 @@ def shown_objects(det: Detections, frames: Frames, cameras: tuple[Camera, ...],
     last = np.concatenate([d[1:] != d[:-1], [True]]) if d.size else np.zeros(0, bool)
     shown[d[last]] = m[last]
     return shown
+
+
+def _shown_counts(detection_track: IntArray, shows: IntArray, n_tracks: int, width: int
+                  ) -> tuple[IntArray, IntArray, IntArray]:
+    """The (session object, map object) keys ``track * width + object`` that detections
+    show (sorted), how many detections show each, and per session object how many of its
+    detections have a 2D box."""
+    tracked = detection_track >= 0
+    pictured = tracked & (shows != NO_IMAGE)
+    with_image = np.bincount(detection_track[pictured], minlength=n_tracks)
+    showing = tracked & (shows >= 0)
+    keys, counts = np.unique(detection_track[showing] * width + shows[showing],
+                             return_counts=True)
+    return keys, counts, with_image
+
+
+def shown_share(detection_track: IntArray, shows: IntArray, n_tracks: int, n_map: int,
+                ti: IntArray, mi: IntArray) -> FloatArray:
+    """(len(ti),): the share of session object ``ti[k]``'s detections with a 2D box whose
+    box shows map object ``mi[k]`` (``shown_objects``; ``detection_track`` (N,) the session
+    object of each detection, -1 for none); 1 for a session object without 2D boxes (the
+    image says nothing against it)."""
+    width = max(n_map, 1)
+    keys, counts, with_image = _shown_counts(detection_track, shows, n_tracks, width)
+    pair = ti * width + mi
+    at = np.minimum(np.searchsorted(keys, pair), max(keys.size - 1, 0))
+    shown = np.where(keys[at] == pair, counts[at], 0) if keys.size else np.zeros(ti.size)
+    share = np.where(with_image[ti] > 0, shown / np.maximum(with_image[ti], 1), 1.0)
+    return np.asarray(share, np.float64)
+
+
+def most_shown(detection_track: IntArray, shows: IntArray, n_tracks: int, n_map: int
+               ) -> tuple[IntArray, FloatArray]:
+    """Per session object (T,): the map object its detections' 2D boxes show most often
+    (``shown_objects``; -1 for none) and the share of its detections with a 2D box that
+    show it (0 without 2D boxes)."""
+    width = max(n_map, 1)
+    keys, counts, with_image = _shown_counts(detection_track, shows, n_tracks, width)
+    shown = np.full(n_tracks, -1, np.int64)
+    share = np.zeros(n_tracks)
+    if keys.size:
+        order = np.lexsort((counts, keys // width))
+        keys, counts = keys[order], counts[order]
+        track = keys // width
+        last = np.concatenate([track[1:] != track[:-1], [True]])
+        shown[track[last]] = keys[last] % width
+        share[track[last]] = counts[last] / np.maximum(with_image[track[last]], 1)
+    return shown, share

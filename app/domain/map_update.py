@@ -39,9 +39,10 @@
    ``max_absences`` times); after them, an object
    whose place was not observed, when it is the one present object of its label. Among
    candidates the box extents decide (a χ² on their log extents), then the distance;
-   in a session of lifted boxes both boxes get ``lifted_slack`` on every extent, and a
+   in a session of lifted boxes both boxes get ``lifted_slack`` on every extent (and
+   the wider ``lifted_size_ratio``), and a
    session object whose images mostly show another map object is that one seen again,
-   no move (``_most_shown``).
+   no move (``image_agreement.most_shown``).
    A gone object that a patrol of the whole home found nowhere (its place empty, and
    then or later the session object's place empty too; ``patrols``) had left: the
    session object is another one.
@@ -49,7 +50,8 @@
    have left their place, ``probability.departure_cap``) and add new objects (not, in a
    session of lifted boxes, a piece inside a mapped object of its label, nor a second
    track of an object found, ``_second_track``, nor a session object whose detections'
-   images mostly show an object found, ``_most_shown``). An object a
+   images mostly show an object found and that was never seen beside it,
+   ``image_agreement.most_shown``). An object a
    session found at its place takes the session object's centre; in a session of lifted
    boxes, when it is within ``relocate_radius``, the mean of both weighted by their
    detections (``_lifted_place``). A new object
@@ -83,7 +85,7 @@ from app.domain.detection_rate import (
 )
 from app.domain.geometric_objects import UNKNOWN_LABEL
 from app.domain.geometry import ball_pairs, extents_similar, points_in_boxes
-from app.domain.image_agreement import shown_objects
+from app.domain.image_agreement import NO_IMAGE, most_shown, shown_objects, shown_share
 from app.domain.map_state import MAX_OBSERVERS, MapState, ObjectState, merge_observers
 from app.domain.observations import Detections, SessionObservations
 from app.domain.permanence import PermanenceParams, permanence, view_weights
@@ -106,6 +108,7 @@ from app.domain.tracking import (
     assign_by_label,
     assign_sparse,
     influence_radius,
+    seen_together,
     size_spread,
     track,
 )
@@ -162,7 +165,12 @@ class MapParams:
     (step 5) weighs a lifted session's object against a map object: a lifted box is also
     off by the depth's resolution, a factor 3 on a phone's 1 cm thickness and nothing on
     a couch's length (same scenes: 0.591 / 0.781 → 0.714 / 0.794, the moved phones and
-    cups found; the same slack in the tracking's fragment gate cost 0.08 there).
+    cups found; the same slack in the tracking's fragment gate cost 0.08 there), and
+    their sorted extents may differ by ``lifted_size_ratio`` instead of
+    ``max_size_ratio`` (a phone lifted 0.1 × 0.25 m in one session and 0.2 × 0.2 m in
+    the next; the χ² gate still holds: every session of the demo home rendered, seed 3
+    0.484 → 0.644, seeds 1, 2 and 4 and public-a's L2 bundle unchanged; 2.4 gave the
+    same).
     ``lifted_margin`` is also the reach of ``_second_track`` (0.714 / 0.794 → 0.750 /
     0.794: seed 1's phone, tracked twice in one session, is no longer a new phone) and of
     the weak sightings' pieces (→ 0.833 / 0.806: seed 1's couch and TV, only partly in
@@ -176,7 +184,10 @@ class MapParams:
     an object that another one found is that object (→ 0.944 / 0.825: seed 2's cup,
     twice lifted 0.5 m off onto what stood in front of its 9 × 14 pixel box); nor is
     one whose images show another object a move of a gone one (→ 1.000 / 0.853: seed
-    1's chair, "moved" onto a box lifted from its neighbour's images).
+    1's chair, "moved" onto a box lifted from its neighbour's images). Neither rule
+    applies when the session object that found the object shown was seen in the same
+    frame (a new chair 0.6 m beside a mapped one overlaps its image from many sides:
+    → 1.000 / 0.839, seed 3 0.644 → 0.623 from chairs at the dining table).
     """
 
     alpha: float = ALPHA
@@ -197,6 +208,7 @@ class MapParams:
     full_patrol: float = 0.95
     lifted_margin: float = 0.3
     lifted_slack: float = 0.03
+    lifted_size_ratio: float = 2.0
     image_reach: float = 1.0
     image_min_iou: float = 0.1
     relocate_radius: float = 0.5
@@ -257,15 +269,17 @@ def _size_chi2(
 
 def _same_size(
     size_a: FloatArray, hits_a: IntArray, size_b: FloatArray, hits_b: IntArray,
-    spread: float, slack: float, params: MapParams,
+    spread: float, lifted: bool, params: MapParams,
 ) -> tuple[BoolArray, FloatArray]:
     """Pairwise (A, B): could the boxes be one object's (sorted extents within
-    ``max_size_ratio`` and ``_size_chi2`` within its gate), and that χ². ``slack`` (m) is
-    added to every extent of both, the depth's resolution in a session of lifted boxes
-    (``lifted_slack``); 0 otherwise."""
+    ``max_size_ratio`` and ``_size_chi2`` within its gate), and that χ². In a session of
+    ``lifted`` boxes, ``lifted_slack`` (m), the depth's resolution, is added to every
+    extent of both, and the ratio is ``lifted_size_ratio``."""
+    slack = params.lifted_slack if lifted else 0.0
+    ratio = params.lifted_size_ratio if lifted else params.max_size_ratio
     a, b = size_a + slack, size_b + slack
     chi2 = _size_chi2(a, hits_a, b, hits_b, spread, params)
-    gate = extents_similar(a[:, None, :], b[None, :, :], params.max_size_ratio) & (
+    gate = extents_similar(a[:, None, :], b[None, :, :], ratio) & (
         chi2 <= params.size_chi2_gate)
     return gate, chi2
 
@@ -506,7 +520,8 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
     )
     if shows is not None:
         # weak evidence confirms only the object that its 2D boxes show
-        gate &= placing[ti] | (_shown_share(tracks, shows, ti, mi, n_map) >= 0.5)
+        share = shown_share(tracks.detection_track, shows, n_trk, n_map, ti, mi)
+        gate &= placing[ti] | (share >= 0.5)
     ti, mi, dist = ti[gate], mi[gate], dist[gate]
     # a present object at its place beats a remembered absent one
     cost = dist + np.where(state.present[mi], 0.0, 0.05)
@@ -579,7 +594,7 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
     sighted = np.zeros(n_map, bool)
     weak_t, weak_m = near_t[free_t[near_t]], near_m[free_t[near_t]]
     if shows is not None:
-        agree = _shown_share(tracks, shows, weak_t, weak_m, n_map) >= 0.5
+        agree = shown_share(tracks.detection_track, shows, n_trk, n_map, weak_t, weak_m) >= 0.5
         weak_t, weak_m = weak_t[agree], weak_m[agree]
     sighted[weak_m] = True
     sighted |= _lifted_sightings(state, det, shows, params)
@@ -596,7 +611,7 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
 
 def _merge_late_moves(
     before: MapState, after: MapState, gone_now: BoolArray, track_object: IntArray,
-    spread: float, params: MapParams, slack: float = 0.0,
+    spread: float, params: MapParams, lifted: bool = False,
 ) -> tuple[MapState, IntArray]:
     """Moves found a session late: an object that this session found gone from its place
     (``gone_now``) and a young object of its label and size that appeared while the old
@@ -606,8 +621,8 @@ def _merge_late_moves(
     takes the young one's place, sightings and probability (capped for the departure),
     and the young row is retired, ``merged_into`` the old one (``diff`` reads a map that
     still holds it as the old object). The pairs: least χ² of the box extents, then
-    distance, one to one (as in step 5; ``slack`` is step 5's ``lifted_slack`` in a
-    session of lifted boxes)."""
+    distance, one to one (as in step 5, with its allowances for a session of ``lifted``
+    boxes)."""
     n = len(before)
     cand_a = np.flatnonzero(gone_now & (before.label != UNKNOWN_LABEL))
     cand_b = np.flatnonzero(after.present[:n] & (before.departures == 0)
@@ -618,7 +633,7 @@ def _merge_late_moves(
     def gate_cost(ia: IntArray, ib: IntArray) -> tuple[BoolArray, FloatArray]:
         a, b = cand_a[ia], cand_b[ib]
         gate, chi2 = _same_size(before.size[a], before.total_hits[a], before.size[b],
-                                before.total_hits[b], spread, slack, params)
+                                before.total_hits[b], spread, lifted, params)
         # the young one was mapped after the old one was last seen
         gate &= before.age[b][None, :] < before.since_seen[a][:, None]
         dist = np.linalg.norm(before.position[a][:, None] - after.position[b][None], axis=2)
@@ -699,18 +714,11 @@ def _second_track(tracks: Tracks, det: Detections, rows: IntArray, found: IntArr
     i, j = i[keep], j[keep]
     if not i.size:
         return out
-    has = tracks.detection_track >= 0
-    involved = np.union1d(rows[i], found[j])
-    mine = has & np.isin(tracks.detection_track, involved)
-    frames: dict[int, set[int]] = {int(t): set() for t in involved}
-    for t, f in zip(tracks.detection_track[mine].tolist(), det.frame[mine].tolist(),
-                    strict=True):
-        frames[t].add(f)
+    apart = ~seen_together(tracks.detection_track, det.frame, rows[i], found[j])
     dist = np.linalg.norm(tracks.center[rows[i]] - tracks.center[found[j]], axis=1)
     for k in np.argsort(dist, kind="stable").tolist():
-        a, b = int(i[k]), int(found[j[k]])
-        if out[a] < 0 and frames[int(rows[a])].isdisjoint(frames[b]):
-            out[a] = b
+        if out[i[k]] < 0 and apart[k]:
+            out[i[k]] = found[j[k]]
     return out
 
 
@@ -734,7 +742,7 @@ def _lifted_sightings(state: MapState, det: Detections, shows: IntArray | None,
     a table) share their detections out among them, so that one of them can be in view,
     detected, and matched by nothing. With the detections' 2D boxes (``shows``,
     ``image_agreement``) the detection must also show that object, or one whose box
-    and its own contain each other's centre (a box lifted across two chairs): a
+    and its own holds the other's centre (a box lifted across two chairs): a
     neighbour's detection lifted towards an object that left is no sighting of it."""
     out = np.zeros(len(state), bool)
     if det.partial is None or not len(state) or not len(det):
@@ -746,7 +754,7 @@ def _lifted_sightings(state: MapState, det: Detections, shows: IntArray | None,
         out[mi] = True
         return out
     shown = shows[di]
-    agree = shown == mi
+    agree = (shown == mi) | (shown == NO_IMAGE)
     other = np.flatnonzero(~agree & (shown >= 0))
     if other.size:
         # an object standing in the other's box, or the other in its box, looks the same
@@ -756,42 +764,6 @@ def _lifted_sightings(state: MapState, det: Detections, shows: IntArray | None,
             state.position[b], state.position[a], state.size[a], state.yaw[a])
     out[mi[agree]] = True
     return out
-
-
-def _most_shown(tracks: Tracks, shows: IntArray, n_map: int) -> tuple[IntArray, FloatArray]:
-    """Per session object (T,): the map object its detections' 2D boxes show most often
-    (``image_agreement.shown_objects``; -1 for none) and the share of its detections that
-    show it."""
-    width = max(n_map, 1)
-    has = (tracks.detection_track >= 0) & (shows >= 0)
-    found, counts = np.unique(tracks.detection_track[has] * width + shows[has],
-                              return_counts=True)
-    shown = np.full(len(tracks), -1, np.int64)
-    share = np.zeros(len(tracks))
-    if found.size:
-        order = np.lexsort((counts, found // width))
-        found, counts = found[order], counts[order]
-        track_of = found // width
-        last = np.concatenate([track_of[1:] != track_of[:-1], [True]])
-        shown[track_of[last]] = found[last] % width
-        share[track_of[last]] = counts[last] / np.maximum(tracks.hits[track_of[last]], 1)
-    return shown, share
-
-
-def _shown_share(tracks: Tracks, shows: IntArray, ti: IntArray, mi: IntArray,
-                 n_map: int) -> FloatArray:
-    """(len(ti),): the share of session object ``ti[k]``'s detections whose 2D box shows
-    map object ``mi[k]`` (``image_agreement.shown_objects``)."""
-    width = max(n_map, 1)
-    has = (tracks.detection_track >= 0) & (shows >= 0)
-    found, counts = np.unique(tracks.detection_track[has] * width + shows[has],
-                              return_counts=True)
-    if not found.size:
-        return np.zeros(ti.size)
-    pair = ti * width + mi
-    at = np.minimum(np.searchsorted(found, pair), found.size - 1)
-    shown = np.where(found[at] == pair, counts[at], 0)
-    return np.asarray(shown / np.maximum(tracks.hits[ti], 1), np.float64)
 
 
 def _left_before(state: MapState, cand_t: IntArray, cand_m: IntArray, tracks: Tracks,
@@ -880,16 +852,20 @@ def apply_session(
 
     # a lifted box's extents are also off by the depth's own resolution, which weighs on
     # a phone's 1 cm thickness as a factor of 3 and on a couch's length not at all
-    slack = params.lifted_slack if det.partial is not None else 0.0
-    # what the session objects' images show (a lifted session with 2D boxes)
+    lifted = det.partial is not None
+    # what the session objects' images show (a lifted session with 2D boxes), unless
+    # the session object that found that map object was seen beside it (two objects)
     shown, share = (np.full(n_trk, -1, np.int64), np.zeros(n_trk)) if view.shows is None \
-        else _most_shown(tracks, view.shows, n_map)
-    shows_other = (share >= 0.5) & (shown >= 0)
+        else most_shown(tracks.detection_track, view.shows, n_trk, n_map)
+    finder = np.full(n_map + 1, -1, np.int64)
+    finder[m_match] = t_match
+    shows_other = (share >= 0.5) & (shown >= 0) & ~seen_together(
+        tracks.detection_track, det.frame, np.arange(n_trk), finder[shown])
 
     def move_gate(it: IntArray, im: IntArray) -> tuple[BoolArray, FloatArray]:
         ti, mi = cand_t[it], cand_m[im]
         similar, chi2 = _same_size(tracks.size[ti], tracks.hits[ti], state.size[mi],
-                                   state.total_hits[mi], spread, slack, params)
+                                   state.total_hits[mi], spread, lifted, params)
         gate = ~left[it[:, None], im[None, :]] & similar
         # a session object whose images show another map object is that one, not a move
         gate &= ~(shows_other[ti][:, None] & (shown[ti][:, None] != mi[None, :]))
@@ -972,10 +948,12 @@ def apply_session(
                                         params.lifted_margin)]
     partner = _second_track(tracks, det, t_new, t_seen, params.lifted_margin)
     if view.shows is not None:
-        # or its images show an object that another session object found
+        # or its images show an object that another session object found, and the two
+        # were never seen together
         finder = np.full(n_map + 1, -1, np.int64)
         finder[m_seen] = t_seen
         by_image = finder[np.where(share[t_new] >= 0.5, shown[t_new], n_map)]
+        by_image[seen_together(tracks.detection_track, det.frame, t_new, by_image)] = -1
         partner = np.where(partner >= 0, partner, by_image)
     t_second, t_partner = t_new[partner >= 0], partner[partner >= 0]
     t_new = t_new[partner < 0]
@@ -1054,7 +1032,7 @@ def apply_session(
     new_state = updated.concat(added)
     # 7. moves found late: the gone objects and the young objects of their kind
     new_state, track_object = _merge_late_moves(state, new_state, inactive & state.present,
-                                                track_object, spread, params, slack)
+                                                track_object, spread, params, lifted)
 
     detection_object = np.zeros(len(det), np.int64)
     detection_object[has_track] = track_object[tracks.detection_track[has_track]]

@@ -424,6 +424,28 @@ def merge_fragments(
     return _summarise(detections, det_track, labels)
 
 
+def seen_together(detection_track: IntArray, frame: IntArray, a: IntArray, b: IntArray
+                  ) -> BoolArray:
+    """(len(a),): whether session objects ``a[k]`` and ``b[k]`` have a detection in one
+    frame (``detection_track`` and ``frame`` (N,): each detection's session object, -1 for
+    none, and frame). The detector reports an object once per image, so two session
+    objects seen together are two objects; -1 in ``a`` or ``b`` is never seen together."""
+    tracked = detection_track >= 0
+    out = np.zeros(len(a), bool)
+    if not tracked.any() or not len(a):
+        return out
+    n_tracks = int(detection_track.max()) + 1
+    n_frames = int(frame[tracked].max()) + 1
+    seen = coo_matrix((np.ones(int(tracked.sum())), (detection_track[tracked],
+                                                     frame[tracked])),
+                      shape=(n_tracks, n_frames)).tocsr()
+    seen.data[:] = 1.0  # a frame with two of its detections counts once
+    ok = (a >= 0) & (b >= 0) & (a < n_tracks) & (b < n_tracks)
+    both = seen[a[ok]].multiply(seen[b[ok]])
+    out[ok] = np.asarray(both.sum(axis=1)).ravel() > 0
+    return out
+
+
 def size_spread(
     detections: Detections, tracks: Tracks, default: float = 0.1, floor: float = 0.02
 ) -> float:

@@ -13,9 +13,9 @@ expected object); the map update asks it, for each object it maps, since when so
 of its label and size was sighted at its place (``pairs``), so that evidence runs
 unbroken from that session to the mapping one. They never make a map object on their
 own: a coincident false positive in two patrols would. In a session of boxes lifted
-from depth, a sighting may be a piece of the object (a couch cut by the image border in
-every frame of a patrol, tracked but never placed): such sightings are paired by place
-(the piece's centre inside the object's box, grown) rather than by size, earliest first.
+from depth a sighting may be a piece of the object (a couch cut by the image border in
+every frame of a patrol, tracked but never placed), so there every sighting is paired by
+place (its centre inside the object's box, grown) rather than by size, earliest first.
 """
 
 from __future__ import annotations

@@ -2,10 +2,19 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
-from app.domain.image_agreement import project, row_iou, shown_objects
+from app.domain.image_agreement import (
+    NO_IMAGE,
+    most_shown,
+    project,
+    row_iou,
+    shown_objects,
+    shown_share,
+)
 from app.domain.lifting import project_boxes
 from app.domain.observations import Detections, Frames
 
@@ -68,8 +77,8 @@ def test_a_detection_lifted_towards_a_neighbour_still_shows_its_own_object() -> 
     other = project_boxes(BOWLS[1:], BOWL_SIZE[1:], np.zeros(1), CAMERA, EYE)
     assert _shown(_detection([1.9, 0.45, 0.55], other)) == [1]
     # no 2D box, another label, nothing within reach, or too little overlap: nothing
-    assert _shown(_detection([1.9, 0.45, 0.55], None)) == [-1]
-    assert _shown(_detection([1.9, 0.45, 0.55], np.full((1, 4), np.nan))) == [-1]
+    assert _shown(_detection([1.9, 0.45, 0.55], None)) == [NO_IMAGE]
+    assert _shown(_detection([1.9, 0.45, 0.55], np.full((1, 4), np.nan))) == [NO_IMAGE]
     assert _shown(_detection([1.9, 0.45, 0.55], bbox, "cup")) == [-1]
     assert _shown(_detection([4.0, 0.45, 0.55], bbox)) == [-1]
     shifted = bbox + np.array([[8.0, 0.0, 8.0, 0.0]])
@@ -90,3 +99,56 @@ def test_pairs_projected_a_block_at_a_time_give_the_same_answer(
     whole = _shown(det)
     monkeypatch.setattr(image_agreement, "_BLOCK", 1)
     assert _shown(det) == whole == [1, 0]
+
+
+def test_of_two_overlapping_objects_the_one_overlapping_most_is_shown() -> None:
+    """Two bowls 0.1 m apart both overlap the 2D box: the one whose image is the box."""
+    bowls = np.array([[2.0, 0.0, 0.5], [2.0, 0.1, 0.5]])
+    frames = Frames(np.zeros(1), np.zeros(1, np.int64), EYE[None])
+    for k in (0, 1):
+        bbox = project_boxes(bowls[k:k + 1], BOWL_SIZE[:1], np.zeros(1), CAMERA, EYE)
+        shown = shown_objects(_detection([2.0, 0.05, 0.5], bbox), frames, (CAMERA,),
+                              np.array(["bowl", "bowl"]), bowls, BOWL_SIZE, np.zeros(2),
+                              np.ones(2, bool), 1.0, 0.1)
+        assert shown.tolist() == [k]
+
+
+def test_an_object_whose_centre_is_behind_the_camera_is_not_shown() -> None:
+    """A long box around the camera, its centre 0.3 m behind it and its front end 1.5 m
+    ahead, projects over most of the image; a 2D box there does not show it (the robot
+    stands in it, or it is behind)."""
+    center, size = np.array([[-0.3, 0.0, 0.6]]), np.array([[3.6, 1.0, 0.8]])
+    image, ahead = project(center, size, np.zeros(1), EYE[None], INTRINSICS, IMAGE)
+    assert ahead.tolist() == [False] and row_iou(image, image).tolist() == [1.0]
+    frames = Frames(np.zeros(1), np.zeros(1, np.int64), EYE[None])
+    shown = shown_objects(_detection([0.5, 0.0, 0.6], image), frames, (CAMERA,),
+                          np.array(["bowl"]), center, size, np.zeros(1), np.ones(1, bool),
+                          1.0, 0.1)
+    assert shown.tolist() == [-1]
+
+
+def test_the_reach_counts_from_the_objects_box_not_its_centre() -> None:
+    """The end of a 3 m couch, lifted at 1.3 m from the couch's centre, shows the couch
+    (within 1 m reach of its box); a cushion-sized box as far away does not reach."""
+    couch = np.array([[3.0, 0.0, 0.4]])
+    frames = Frames(np.zeros(1), np.zeros(1, np.int64), EYE[None])
+    for size, shown_as in (((0.9, 3.0, 0.8), 0), ((0.3, 0.3, 0.3), -1)):
+        sizes = np.array([size])
+        bbox = project_boxes(couch, sizes, np.zeros(1), CAMERA, EYE)
+        det = replace(_detection([3.0, 1.3, 0.4], bbox, "couch"), size=sizes)
+        shown = shown_objects(det, frames, (CAMERA,), np.array(["couch"]), couch, sizes,
+                              np.zeros(1), np.ones(1, bool), 1.0, 0.1)
+        assert shown.tolist() == [shown_as]
+
+
+def test_the_share_a_session_object_shows_counts_its_detections_with_a_2d_box() -> None:
+    """Session object 0: detections showing map objects 3, 3, 5 and one without a 2D box;
+    session object 1: one without a 2D box only; session object 2: one showing nothing."""
+    detection_track = np.array([0, 0, 0, 0, 1, 2, -1])
+    shows = np.array([3, 3, 5, NO_IMAGE, NO_IMAGE, -1, 3])
+    share = shown_share(detection_track, shows, 3, 6, np.array([0, 0, 0, 1, 2]),
+                        np.array([3, 5, 4, 3, 3]))
+    np.testing.assert_allclose(share, [2 / 3, 1 / 3, 0.0, 1.0, 0.0])
+    shown, most = most_shown(detection_track, shows, 3, 6)
+    assert shown.tolist() == [3, -1, -1]
+    np.testing.assert_allclose(most, [2 / 3, 0.0, 0.0])

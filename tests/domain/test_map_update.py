@@ -679,3 +679,54 @@ def test_a_session_object_whose_images_show_another_object_is_no_move_of_a_gone_
 
     assert chair_changes(images=True) == {("missing", "chair")}
     assert ("moved", "chair") in chair_changes(images=False)
+
+
+def test_lifted_extents_may_differ_by_the_lifted_size_ratio_in_the_move_gate() -> None:
+    """A phone lifted 0.10 × 0.25 m in one session and 0.23 × 0.23 m where it turns up in
+    the next (a small flat box lifted from depth is that far off), its boxes as noisy as
+    lifted ones: within ``lifted_size_ratio`` (and the χ² gate) it moved; held to
+    ``max_size_ratio`` as a 3-D detector's boxes are, it is gone and a new one (so for
+    the noise of rng seeds 3, 7 and 11 alike)."""
+    phone = ("cell phone", (6.8, 2.0, 0.5), (0.10, 0.25, 0.02))
+    square = ("cell phone", (1.5, 2.5, 0.5), (0.23, 0.23, 0.02))
+    home = [o for o in WORLD if o[0] != "book"]
+    rng = np.random.default_rng(11)
+
+    def noisy(k: int, world: list[WorldObject]) -> SessionObservations:
+        session = _lifted(_observations(k, world))
+        det = session.detections
+        size = det.size * np.exp(rng.normal(0.0, 0.2, det.size.shape))
+        return replace(session, detections=replace(det, size=size))
+
+    sessions = [noisy(0, [*home, phone]), noisy(1, [*home, square])]
+
+    def phone_changes(params: MapParams) -> set[str]:
+        states = [apply_session(MapState.empty(), sessions[0], params).state]
+        states.append(apply_session(states[0], sessions[1], params).state)
+        return {c.type for c in diff(*states).changes if c.label == "cell phone"}
+
+    assert phone_changes(MapParams()) == {"moved"}
+    assert phone_changes(MapParams(lifted_size_ratio=1.6)) == {"missing", "new"}
+
+
+@pytest.mark.parametrize("dx", [0.55, 0.6, 0.7])
+def test_a_new_chair_beside_a_found_one_stays_new_though_its_images_overlap_it(
+    dx: float,
+) -> None:
+    """A chair added 0.55-0.7 m beside the mapped one: its 2D boxes overlap the mapped
+    chair's image from many viewpoints, but the two are detected in the same frames, so
+    it is another chair, new; and the second chair of a home moved there moved."""
+    chair = (0.45, 0.45, 0.9)
+    beside = ("chair", (5.0 + dx, 2.5, 0.45), chair)
+    first = apply_session(MapState.empty(), _with_images(_observations(0, WORLD)),
+                          MapParams()).state
+    second = apply_session(first, _with_images(_observations(1, [*WORLD, beside])),
+                           MapParams()).state
+    assert int((second.label == "chair").sum()) == 2
+    assert [(c.type, c.label) for c in diff(first, second).changes] == [("new", "chair")]
+    home = [*WORLD, ("chair", (6.3, 2.3, 0.45), chair)]
+    first = apply_session(MapState.empty(), _with_images(_observations(0, home)),
+                          MapParams()).state
+    second = apply_session(first, _with_images(_observations(1, [*WORLD, beside])),
+                           MapParams()).state
+    assert [(c.type, c.label) for c in diff(first, second).changes] == [("moved", "chair")]

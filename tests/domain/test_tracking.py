@@ -139,3 +139,16 @@ def test_a_lifted_track_is_placed_at_the_median_of_its_boxes_not_dragged_by_one(
     assert len(median) == len(mean) == 1
     np.testing.assert_allclose(median.center[0], (2.01, 1.0, 0.5))
     np.testing.assert_allclose(mean.center[0], np.mean([r[2] for r in rows], axis=0))
+
+
+def test_seen_together_is_a_shared_frame() -> None:
+    """Session objects 0 and 1 share frame 2; 0 and 2 never meet; -1 is no object."""
+    from app.domain.tracking import seen_together
+
+    detection_track = np.array([0, 0, 1, 1, 2, -1])
+    frame = np.array([1, 2, 2, 3, 4, 1])
+    a, b = np.array([0, 1, 0, 2, -1, 0]), np.array([1, 0, 2, 0, 0, -1])
+    assert seen_together(detection_track, frame, a, b).tolist() == [
+        True, True, False, False, False, False]
+    assert seen_together(np.array([-1]), np.array([0]), np.array([0]),
+                         np.array([0])).tolist() == [False]
