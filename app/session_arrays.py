@@ -23,7 +23,8 @@ class SessionArrays:
 
     ``det_partial`` (N,) marks lifted boxes that are not a measurement of the whole
     object (set by the worker's perceive step, ``Detections.partial``); None when no box
-    is partial (uploaded ``box3d``).
+    was lifted (uploaded ``box3d``): a session of lifted boxes has it even when none of
+    them is partial, and the map update treats it as one.
     """
 
     camera_names: tuple[str, ...]

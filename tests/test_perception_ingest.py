@@ -11,12 +11,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import func, select
+from sqlalchemy import func, select, update
 
 from app.blobs import BlobStore
 from app.db import files
+from app.db import sessions as session_repo
 from app.db.database import Database
-from app.db.models import DetectionRecord, SessionPerception
+from app.db.models import DetectionRecord, SessionPerception, SessionRecord
 from app.evaluation_run import evaluate_scenario
 from app.services.perceive import load_grids
 from app.settings import Settings
@@ -58,6 +59,19 @@ def test_l2_bundle_is_lifted_once_and_processed(client: TestClient) -> None:
     assert len(objects) > 10
     assert client.get(f"/api/v1/jobs/{job['id']}", headers=ADMIN_HEADERS).json()[
         "status"] == "succeeded"
+    # the map update sees a lifted session (partial flags, 2D boxes) even when none of
+    # its boxes is partial
+    with database.writing() as db:
+        db.execute(update(DetectionRecord).where(DetectionRecord.session_id == session_id)
+                   .values(partial=False))
+    with database.reading() as db:
+        record = db.get(SessionRecord, session_id)
+        assert record is not None
+        arrays = session_repo.load_arrays(db, record)
+    assert arrays.det_partial is not None and not arrays.det_partial.any()
+    det = arrays.observations().detections
+    assert det.partial is not None and det.bbox is not None
+    assert np.isfinite(det.bbox).all()
 
 
 @pytest.mark.slow

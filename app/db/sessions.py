@@ -184,7 +184,7 @@ def load_arrays(db: Session, record: SessionRecord) -> SessionArrays:
             DetectionRecord.v_max,
             DetectionRecord.cx, DetectionRecord.cy, DetectionRecord.cz,
             DetectionRecord.sx, DetectionRecord.sy, DetectionRecord.sz, DetectionRecord.yaw,
-            DetectionRecord.partial,
+            DetectionRecord.partial, DetectionRecord.lifted,
         )
         .where(DetectionRecord.session_id == record.id)
         .order_by(DetectionRecord.idx)
@@ -193,6 +193,8 @@ def load_arrays(db: Session, record: SessionRecord) -> SessionArrays:
                  dtype=np.float64).reshape(-1, 8)
     d = np.array([r[3:15] for r in dets], dtype=np.float64).reshape(-1, 12)
     partial = np.array([bool(r[15]) for r in dets], dtype=np.bool_)
+    # a session with lifted boxes is one, even where none of them is partial
+    lifted = any(bool(r[16]) for r in dets)
     return SessionArrays(
         camera_names=names,
         cameras=cameras,
@@ -211,5 +213,5 @@ def load_arrays(db: Session, record: SessionRecord) -> SessionArrays:
         det_center=d[:, 5:8].copy(),
         det_size=d[:, 8:11].copy(),
         det_yaw=d[:, 11].copy(),
-        det_partial=partial if partial.any() else None,
+        det_partial=partial if lifted or partial.any() else None,
     )

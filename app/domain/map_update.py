@@ -741,9 +741,9 @@ def _lifted_sightings(state: MapState, det: Detections, shows: IntArray | None,
     it went to: lifted centres stray that far, and neighbours of one kind (the chairs of
     a table) share their detections out among them, so that one of them can be in view,
     detected, and matched by nothing. With the detections' 2D boxes (``shows``,
-    ``image_agreement``) the detection must also show that object, or one whose box
-    and its own holds the other's centre (a box lifted across two chairs): a
-    neighbour's detection lifted towards an object that left is no sighting of it."""
+    ``image_agreement``) the detection must also show that object, or an object such
+    that one of the two boxes holds the other's centre (a box lifted across two chairs):
+    a neighbour's detection lifted towards an object that left is no sighting of it."""
     out = np.zeros(len(state), bool)
     if det.partial is None or not len(state) or not len(det):
         return out
@@ -854,7 +854,8 @@ def apply_session(
     # a phone's 1 cm thickness as a factor of 3 and on a couch's length not at all
     lifted = det.partial is not None
     # what the session objects' images show (a lifted session with 2D boxes), unless
-    # the session object that found that map object was seen beside it (two objects)
+    # the session object that found that map object was seen beside it (two objects);
+    # ``finder`` has a last slot of -1 for the -1 of "shows nothing"
     shown, share = (np.full(n_trk, -1, np.int64), np.zeros(n_trk)) if view.shows is None \
         else most_shown(tracks.detection_track, view.shows, n_trk, n_map)
     finder = np.full(n_map + 1, -1, np.int64)
@@ -961,7 +962,7 @@ def apply_session(
     p_new = initial_probability(tracks.confidence[t_new])
     first_seen = np.full(t_new.size, session_number, np.int64)
     # in a lifted session a sighting may be a piece of the object (``WeakSightings.pairs``)
-    lifted_reach = params.lifted_margin if det.partial is not None else None
+    lifted_reach = params.lifted_margin if lifted else None
     i_weak, w_weak = state.weak.pairs(tracks.label[t_new], tracks.center[t_new],
                                       tracks.size[t_new], params.place_radius,
                                       params.max_size_ratio, tracks.yaw[t_new], lifted_reach)

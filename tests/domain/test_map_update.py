@@ -625,6 +625,17 @@ def test_a_couch_seen_only_in_pieces_dates_from_that_session_once_it_is_mapped()
     assert ("new", "couch") in {(c.type, c.label) for c in diff(first, second).changes}
 
 
+def _half_lifted_off(session: SessionObservations, label: str, axis: int,
+                     offset: float) -> SessionObservations:
+    """``session`` with the later half of ``label``'s detections lifted ``offset`` metres
+    off along map ``axis`` (their 2D boxes unchanged)."""
+    det = session.detections
+    rows = np.flatnonzero(det.label == label)
+    center = det.center.copy()
+    center[rows[rows.size // 2:], axis] += offset
+    return replace(session, detections=replace(det, center=center))
+
+
 def test_a_second_track_whose_images_show_a_found_object_is_that_object() -> None:
     """In a lifted session, half of the cup's detections are lifted 0.5 m off (beyond
     ``lifted_margin``: the depth at its small 2D box was of something in front), and
@@ -636,12 +647,7 @@ def test_a_second_track_whose_images_show_a_found_object_is_that_object() -> Non
         lift = _with_images if images else _lifted
         first = apply_session(MapState.empty(), lift(_observations(0, home)),
                               MapParams()).state
-        session = lift(_observations(1, home))
-        det = session.detections
-        cup = np.flatnonzero(det.label == "cup")
-        center = det.center.copy()
-        center[cup[cup.size // 2:], 1] -= 0.5
-        session = replace(session, detections=replace(det, center=center))
+        session = _half_lifted_off(lift(_observations(1, home)), "cup", 1, -0.5)
         return first, session, apply_session(first, session, MapParams())
 
     first, session, update = cups_after(images=True)
@@ -668,12 +674,7 @@ def test_a_session_object_whose_images_show_another_object_is_no_move_of_a_gone_
         lift = _with_images if images else _lifted
         first = apply_session(MapState.empty(), lift(_observations(0, home)),
                               MapParams()).state
-        session = lift(_observations(1, WORLD))
-        det = session.detections
-        chairs = np.flatnonzero(det.label == "chair")
-        center = det.center.copy()
-        center[chairs[chairs.size // 2:], 0] += 0.6
-        session = replace(session, detections=replace(det, center=center))
+        session = _half_lifted_off(lift(_observations(1, WORLD)), "chair", 0, 0.6)
         second = apply_session(first, session, MapParams()).state
         return {(c.type, c.label) for c in diff(first, second).changes}
 
