@@ -121,10 +121,13 @@ def _shown_counts(detection_track: IntArray, shows: IntArray, n_tracks: int, wid
                   ) -> tuple[IntArray, IntArray, IntArray]:
     """The (session object, map object) keys ``track * width + object`` that detections
     show (sorted), how many detections show each, and per session object how many of its
-    detections have a 2D box."""
+    detections have a 2D box: 0 when fewer than half of them have one (in a session of
+    uploaded 3D boxes and a few lifted ones, a single 2D box does not speak for all)."""
     tracked = detection_track >= 0
     pictured = tracked & (shows != NO_IMAGE)
     with_image = np.bincount(detection_track[pictured], minlength=n_tracks)
+    total = np.bincount(detection_track[tracked], minlength=n_tracks)
+    with_image[2 * with_image < total] = 0
     showing = tracked & (shows >= 0)
     keys, counts = np.unique(detection_track[showing] * width + shows[showing],
                              return_counts=True)
@@ -135,8 +138,8 @@ def shown_share(detection_track: IntArray, shows: IntArray, n_tracks: int, n_map
                 ti: IntArray, mi: IntArray) -> FloatArray:
     """(len(ti),): the share of session object ``ti[k]``'s detections with a 2D box whose
     box shows map object ``mi[k]`` (``shown_objects``; ``detection_track`` (N,) the session
-    object of each detection, -1 for none); 1 for a session object without 2D boxes (the
-    image says nothing against it)."""
+    object of each detection, -1 for none); 1 for a session object with 2D boxes for
+    fewer than half of its detections (the image says nothing against it)."""
     width = max(n_map, 1)
     keys, counts, with_image = _shown_counts(detection_track, shows, n_tracks, width)
     pair = ti * width + mi
@@ -150,7 +153,7 @@ def most_shown(detection_track: IntArray, shows: IntArray, n_tracks: int, n_map:
                ) -> tuple[IntArray, FloatArray]:
     """Per session object (T,): the map object its detections' 2D boxes show most often
     (``shown_objects``; -1 for none) and the share of its detections with a 2D box that
-    show it (0 without 2D boxes)."""
+    show it (0 when fewer than half of its detections have one)."""
     width = max(n_map, 1)
     keys, counts, with_image = _shown_counts(detection_track, shows, n_tracks, width)
     shown = np.full(n_tracks, -1, np.int64)
@@ -162,4 +165,5 @@ def most_shown(detection_track: IntArray, shows: IntArray, n_tracks: int, n_map:
         last = np.concatenate([track[1:] != track[:-1], [True]])
         shown[track[last]] = keys[last] % width
         share[track[last]] = counts[last] / np.maximum(with_image[track[last]], 1)
+    shown[with_image == 0], share[with_image == 0] = -1, 0.0
     return shown, share

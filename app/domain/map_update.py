@@ -17,8 +17,8 @@
    it confirms the object, its box does not say where the object is (so it is never
    a new object nor a move either). In a session of lifted boxes with their 2D boxes, an
    unaccepted or partial session object confirms only the map object that at least half
-   of its detections' images show (``image_agreement``): a lifted box strays, its 2D
-   box does not.
+   of its detections with a 2D box show (``image_agreement``): a lifted box strays, its
+   2D box does not.
 4. Find the expected map objects (seed 003 section V-A): those whose place the session
    observed in at least ``min_expected_frames`` views (``visibility``: frustum, range,
    co-visibility, occlusion by boxes that arrived this session; where the frame has a
@@ -176,8 +176,8 @@ class MapParams:
     the weak sightings' pieces (→ 0.833 / 0.806: seed 1's couch and TV, only partly in
     view in the first two sessions, are no longer new in the third).
     ``image_reach`` (m) and ``image_min_iou`` bound the map objects a lifted detection's
-    2D box may show (``image_agreement.shown_objects``: within that distance of its
-    lifted centre, the projected box overlapping the 2D box at least that much): weak
+    2D box may show (``image_agreement.shown_objects``: its box within that distance of
+    the lifted centre, the projected box overlapping the 2D box at least that much): weak
     evidence confirms, and lifted detections sight, only what their images show (→
     0.919 / 0.800: seed 1's removed bowl, kept by its neighbour's detection lifted onto
     its place, is missing in time), and a would-be new session object whose images show

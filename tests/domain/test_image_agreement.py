@@ -152,3 +152,9 @@ def test_the_share_a_session_object_shows_counts_its_detections_with_a_2d_box() 
     shown, most = most_shown(detection_track, shows, 3, 6)
     assert shown.tolist() == [3, -1, -1]
     np.testing.assert_allclose(most, [2 / 3, 0.0, 0.0])
+    # one 2D box among three detections does not speak for the session object
+    mixed_track, mixed = np.array([0, 0, 0]), np.array([3, NO_IMAGE, NO_IMAGE])
+    assert shown_share(mixed_track, mixed, 1, 6, np.array([0]), np.array([5])).tolist() == [
+        1.0]
+    shown, most = most_shown(mixed_track, mixed, 1, 6)
+    assert most.tolist() == [0.0]

@@ -363,6 +363,10 @@ def test_a_lifted_detection_in_an_objects_grown_box_is_a_sighting_of_it() -> Non
     assert sighted(detections("chair", 1.45, False), [0]) == [True, False]
     assert not any(sighted(detections("chair", 1.45, False), [1]))  # the other chair's
     assert not any(sighted(detections("chair", 1.45, False), [-1]))  # nothing mapped
+    # a detection without a 2D box (uploaded in 3D): the 3D rule decides
+    from app.domain.image_agreement import NO_IMAGE
+
+    assert sighted(detections("chair", 1.45, False), [NO_IMAGE]) == [True, False]
 
 
 def test_a_detection_showing_an_object_inside_a_wide_box_sights_that_box_too() -> None:

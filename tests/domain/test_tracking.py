@@ -152,3 +152,8 @@ def test_seen_together_is_a_shared_frame() -> None:
         True, True, False, False, False, False]
     assert seen_together(np.array([-1]), np.array([0]), np.array([0]),
                          np.array([0])).tolist() == [False]
+    # -1 (no object) does not wrap to the last session object, which shares frame 1
+    # with object 0; indices past the last object are never seen together either
+    last = np.array([0, 1, 2])
+    assert seen_together(last, np.array([1, 5, 1]), np.array([0, -1, 0, 7]),
+                         np.array([-1, 0, 2, 0])).tolist() == [False, False, True, False]
