@@ -12,8 +12,9 @@ partial) for two seeds; ``L2_SESSIONS`` are rendered, the others stay box3d (as 
 sim-public public-a, whose L2 bundle is its partial session 5). The geometric step
 (issue 4, scored on its own by ``app.evaluation_geometry``) is off.
 
-Measured (depth test on): change F1 box3d 1.000 and 1.000, L2 1.000 and 0.952 for seeds
-1 and 2 (mean gap 0.024), no false ``missing``; 1.000 and 0.938 before the lifting took
+Measured (depth test on): change F1 box3d 1.000 and 1.000, L2 1.000 and 0.984 for seeds
+1 and 2 (mean gap 0.008; 0.952 for seed 2 before the map update looked at the 2D boxes,
+``image_agreement``), no false ``missing``; 1.000 and 0.938 before the lifting took
 the 2D box's bounds (``app.domain.lifting``: the box of the depth piece that ends within
 the 2D box, as tall as the 2D box where the depth misses a chair's back). Before the
 lifting looked beyond each 2D box (a depth region that runs on beyond the box is a
@@ -40,7 +41,7 @@ from app.simulator import demo_config, simulate, write_scenario
 SEEDS = (1, 2)
 L2_SESSIONS = (5,)
 L2_GAP = 0.05  # issue 3
-L2_FLOOR = 0.1  # per seed; measured gaps 0.000 and 0.048 (the bar is on their mean)
+L2_FLOOR = 0.1  # per seed; measured gaps 0.000 and 0.016 (the bar is on their mean)
 _CACHE: dict[int, tuple[Path, dict[str, Any], dict[str, Any]]] = {}
 
 
