@@ -165,20 +165,44 @@ def ball_pairs(
     return i, j
 
 
-def box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
-    """Intersection over union of every box of ``boxes_a`` (n, 4) with every box of
-    ``boxes_b`` (m, 4): (n, m) float64, 0 where both areas are empty."""
-    a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 1, 4)
-    b = np.asarray(boxes_b, dtype=np.float64).reshape(1, -1, 4)
-    inter_w = np.clip(np.minimum(a[..., 2], b[..., 2]) - np.maximum(a[..., 0], b[..., 0]),
-                      0.0, None)
-    inter_h = np.clip(np.minimum(a[..., 3], b[..., 3]) - np.maximum(a[..., 1], b[..., 1]),
-                      0.0, None)
-    inter = inter_w * inter_h
+def box_corners(center: FloatArray, size: FloatArray, yaw: FloatArray) -> FloatArray:
+    """The 8 corners of yawed boxes: (..., 3) centres/sizes, (...) yaws -> (..., 8, 3)."""
+    center = np.asarray(center, dtype=float)
+    half = np.asarray(size, dtype=float) / 2.0
+    local = _CORNER_SIGNS * half[..., None, :]
+    c, s = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
+    x = c * local[..., 0] - s * local[..., 1]
+    y = s * local[..., 0] + c * local[..., 1]
+    return np.asarray(center[..., None, :] + np.stack([x, y, local[..., 2]], axis=-1),
+                      dtype=np.float64)
+
+
+_CORNER_SIGNS = np.array(
+    [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float
+)
+
+
+def row_iou(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Intersection over union of image boxes ``[u_min, v_min, u_max, v_max]``, element
+    by element over broadcast leading axes ((..., 4) -> (...)); 0 where the union is
+    empty (and for NaN boxes)."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    inter = (np.clip(np.minimum(a[..., 2], b[..., 2]) - np.maximum(a[..., 0], b[..., 0]),
+                     0.0, None)
+             * np.clip(np.minimum(a[..., 3], b[..., 3]) - np.maximum(a[..., 1], b[..., 1]),
+                       0.0, None))
     area_a = np.clip(a[..., 2] - a[..., 0], 0.0, None) * np.clip(a[..., 3] - a[..., 1], 0.0,
                                                                    None)
     area_b = np.clip(b[..., 2] - b[..., 0], 0.0, None) * np.clip(b[..., 3] - b[..., 1], 0.0,
                                                                    None)
     union = area_a + area_b - inter
-    iou: np.ndarray = np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
-    return iou
+    iou = np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
+    return np.asarray(iou, dtype=np.float64)
+
+
+def box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
+    """Intersection over union of every box of ``boxes_a`` (n, 4) with every box of
+    ``boxes_b`` (m, 4): (n, m) float64, 0 where both areas are empty."""
+    a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 1, 4)
+    b = np.asarray(boxes_b, dtype=np.float64).reshape(1, -1, 4)
+    return row_iou(a, b)

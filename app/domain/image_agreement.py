@@ -19,16 +19,13 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from app.domain.geometry import ball_pairs
+from app.domain.geometry import ball_pairs, box_corners, row_iou
 from app.domain.observations import Camera, Detections, Frames
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
-_CORNERS = np.array(
-    [[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (-0.5, 0.5) for sz in (-0.5, 0.5)]
-)
 # corners nearer than this (metres along the optical axis) are put at it
 _NEAREST = 0.05
 NO_IMAGE = -2
@@ -44,11 +41,7 @@ def project(center: FloatArray, size: FloatArray, yaw: FloatArray, camera2map: F
     ``image`` (K, 2) width and height. The bounds of the 8 corners' projections, clipped
     to the image as a detector's boxes are; and whether the box's centre is in front of
     the camera (K,)."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    local = _CORNERS[None, :, :] * size[:, None, :]
-    world = np.stack([c[:, None] * local[..., 0] - s[:, None] * local[..., 1],
-                      s[:, None] * local[..., 0] + c[:, None] * local[..., 1],
-                      local[..., 2]], axis=2) + center[:, None, :]
+    world = box_corners(center, size, yaw)
     rotation, origin = camera2map[:, :3, :3], camera2map[:, :3, 3]
     rel = np.einsum("kcj,kji->kci", world - origin[:, None, :], rotation)
     ahead = np.einsum("kj,kj->k", center - origin, rotation[:, :, 2]) > _NEAREST
@@ -59,18 +52,6 @@ def project(center: FloatArray, size: FloatArray, yaw: FloatArray, camera2map: F
     boxes = np.stack([u.min(axis=1), v.min(axis=1), u.max(axis=1), v.max(axis=1)], axis=1)
     boxes = np.clip(boxes, 0.0, np.concatenate([width, height, width, height], axis=1))
     return np.asarray(boxes, np.float64), np.asarray(ahead, bool)
-
-
-def row_iou(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Intersection over union of box ``a[k]`` with box ``b[k]`` (K, 4) → (K,); 0 for
-    empty boxes (and NaN boxes)."""
-    inter = (np.clip(np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]), 0, None)
-             * np.clip(np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]), 0, None))
-    area_a = np.clip(a[:, 2] - a[:, 0], 0, None) * np.clip(a[:, 3] - a[:, 1], 0, None)
-    area_b = np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
-    union = area_a + area_b - inter
-    iou = np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
-    return np.asarray(np.nan_to_num(iou, nan=0.0), np.float64)
 
 
 def shown_objects(det: Detections, frames: Frames, cameras: tuple[Camera, ...],

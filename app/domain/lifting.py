@@ -108,7 +108,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from app.domain.geometry import box_iou
+from app.domain.geometry import box_corners, box_iou
 from app.domain.observations import Camera, Detections
 
 FloatArray = NDArray[np.float64]
@@ -842,11 +842,7 @@ def project_boxes(
     """The image boxes ``[u_min, v_min, u_max, v_max]`` (K, 4) of K map-frame boxes:
     the bounds of their 8 corners' projections (corners behind the camera are put just
     in front of it)."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    local = _CORNER_SIGNS[None, :, :] * size[:, None, :]  # (K, 8, 3)
-    world = np.stack([c[:, None] * local[..., 0] - s[:, None] * local[..., 1],
-                      s[:, None] * local[..., 0] + c[:, None] * local[..., 1],
-                      local[..., 2]], axis=2) + center[:, None, :]
+    world = box_corners(center, size, yaw)  # (K, 8, 3)
     rel = (world - camera2map[:3, 3]) @ camera2map[:3, :3]
     z = np.maximum(rel[..., 2], 1e-3)
     u = camera.fx * rel[..., 0] / z + camera.cx

@@ -766,6 +766,15 @@ def _lifted_sightings(state: MapState, det: Detections, shows: IntArray | None,
     return out
 
 
+def _finders(n_map: int, t: IntArray, m: IntArray) -> IntArray:
+    """(n_map + 1,): the session object that found each map object (pairs ``t``, ``m``),
+    -1 for none; the last slot, -1, answers the -1 of a session object that shows
+    nothing (``image_agreement.most_shown``)."""
+    finder = np.full(n_map + 1, -1, np.int64)
+    finder[m] = t
+    return finder
+
+
 def _left_before(state: MapState, cand_t: IntArray, cand_m: IntArray, tracks: Tracks,
                  track_observers: FloatArray, params: MapParams) -> BoolArray:
     """(len(cand_t), len(cand_m)): map object ``cand_m[j]`` had left the home, and was not
@@ -854,12 +863,10 @@ def apply_session(
     # a phone's 1 cm thickness as a factor of 3 and on a couch's length not at all
     lifted = det.partial is not None
     # what the session objects' images show (a lifted session with 2D boxes), unless
-    # the session object that found that map object was seen beside it (two objects);
-    # ``finder`` has a last slot of -1 for the -1 of "shows nothing"
+    # the session object that found that map object was seen beside it (two objects)
     shown, share = (np.full(n_trk, -1, np.int64), np.zeros(n_trk)) if view.shows is None \
         else most_shown(tracks.detection_track, view.shows, n_trk, n_map)
-    finder = np.full(n_map + 1, -1, np.int64)
-    finder[m_match] = t_match
+    finder = _finders(n_map, t_match, m_match)
     shows_other = (share >= 0.5) & (shown >= 0) & ~seen_together(
         tracks.detection_track, det.frame, np.arange(n_trk), finder[shown])
 
@@ -951,8 +958,7 @@ def apply_session(
     if view.shows is not None:
         # or its images show an object that another session object found, and the two
         # were never seen together
-        finder = np.full(n_map + 1, -1, np.int64)
-        finder[m_seen] = t_seen
+        finder = _finders(n_map, t_seen, m_seen)
         by_image = finder[np.where(share[t_new] >= 0.5, shown[t_new], n_map)]
         by_image[seen_together(tracks.detection_track, det.frame, t_new, by_image)] = -1
         partner = np.where(partner >= 0, partner, by_image)

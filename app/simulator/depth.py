@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from app.domain.geometry import box_corners
 from app.domain.observations import Camera
-from app.simulator.geometry import box_corners
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

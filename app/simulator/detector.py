@@ -17,11 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from app.domain.geometry import box_corners
 from app.simulator.geometry import (
     BoolArray,
     FloatArray,
     IntArray,
-    box_corners,
     project_points,
     rot_z,
     segments_blocked,

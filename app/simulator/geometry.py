@@ -73,20 +73,6 @@ def matrix_from_quat(quat: FloatArray) -> FloatArray:
     )
 
 
-def box_corners(center: FloatArray, size: FloatArray, yaw: FloatArray) -> FloatArray:
-    """The 8 corners of yawed boxes: (..., 3) centres/sizes, (...) yaws -> (..., 8, 3)."""
-    center = np.asarray(center, dtype=float)
-    half = np.asarray(size, dtype=float) / 2.0
-    signs = np.array(
-        [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float
-    )
-    local = signs * half[..., None, :]
-    c, s = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
-    x = c * local[..., 0] - s * local[..., 1]
-    y = s * local[..., 0] + c * local[..., 1]
-    return center[..., None, :] + np.stack([x, y, local[..., 2]], axis=-1)
-
-
 def segments_blocked(
     starts: FloatArray,
     ends: FloatArray,

@@ -38,13 +38,13 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from app.domain.geometry import box_corners
 from app.domain.observations import Camera
 from app.simulator.depth import kinect_noise, render_boxes
 from app.simulator.detector import SLAB
 from app.simulator.geometry import (
     FloatArray,
     IntArray,
-    box_corners,
     matrix_from_quat,
     rot_z,
 )

@@ -14,12 +14,12 @@ from typing import Any
 
 import numpy as np
 
+from app.domain.geometry import box_corners
 from app.simulator.detector import CameraConfig
 from app.simulator.geometry import (
     BoolArray,
     FloatArray,
     IntArray,
-    box_corners,
     camera_rotation,
     project_points,
     quat_from_matrix,
