@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 from app.domain.depth_visibility import DepthGrids
 from app.domain.geometry import rotations_from_quaternions
 from app.domain.labels import normalise_label
-from app.domain.observations import Camera, Detections, Frames, SessionObservations
+from app.domain.observations import Camera, Detections, Frames, Glimpses, SessionObservations
 from app.manifest import SessionManifest
 
 FloatArray = NDArray[np.float64]
@@ -86,7 +86,16 @@ class SessionArrays:
             frames=Frames(self.frame_t[kept], self.frame_camera[kept], camera2map),
             detections=detections,
             depth=None if depth is None else _kept_grids(depth, kept),
+            glimpses=None if partial is None else self._glimpses(has_box, labels, renumber),
         )
+
+    def _glimpses(self, has_box: NDArray[np.bool_], labels: NDArray[np.str_],
+                  renumber: IntArray) -> Glimpses:
+        """The 2D boxes of kept frames that gave no 3D box (``Glimpses``)."""
+        frame = renumber[self.det_frame]
+        rows = np.flatnonzero(~has_box & np.isfinite(self.det_bbox).all(axis=1) & (frame >= 0))
+        return Glimpses(frame=frame[rows], label=labels[rows],
+                        confidence=self.det_confidence[rows], bbox=self.det_bbox[rows])
 
 
 def cameras_of(manifest: SessionManifest) -> tuple[tuple[str, ...], tuple[Camera, ...]]:

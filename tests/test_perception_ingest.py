@@ -69,9 +69,13 @@ def test_l2_bundle_is_lifted_once_and_processed(client: TestClient) -> None:
         assert record is not None
         arrays = session_repo.load_arrays(db, record)
     assert arrays.det_partial is not None and not arrays.det_partial.any()
-    det = arrays.observations().detections
+    observations = arrays.observations()
+    det = observations.detections
     assert det.partial is not None and det.bbox is not None
     assert np.isfinite(det.bbox).all()
+    # and the 2D boxes the lifting left out (low confidence) as its glimpses
+    assert observations.glimpses is not None
+    assert len(observations.glimpses) == arrays.n_detections - len(det) > 0
 
 
 @pytest.mark.slow

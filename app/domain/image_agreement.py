@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from app.domain.geometry import ball_pairs, box_corners, row_iou
-from app.domain.observations import Camera, Detections, Frames
+from app.domain.observations import Camera, Detections, Frames, Glimpses
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -75,7 +75,44 @@ def shown_objects(det: Detections, frames: Frames, cameras: tuple[Camera, ...],
     m = rows[j]
     near = np.linalg.norm(det.center[d] - center[m], axis=1) <= reach + half[j]
     keep = near & (det.label[d] == label[m]) & has_image[d]
-    d, m = d[keep], m[keep]
+    best = _best_overlap(det.bbox, det.frame, d[keep], m[keep], center, size, yaw, frames,
+                         cameras, min_iou, len(det))
+    return np.where(has_image, best, NO_IMAGE).astype(np.int64)
+
+
+def glimpsed(glimpses: Glimpses, frames: Frames, cameras: tuple[Camera, ...],
+             view_frame: IntArray, view_row: IntArray, label: NDArray[np.str_],
+             center: FloatArray, size: FloatArray, yaw: FloatArray,
+             min_iou: float) -> IntArray:
+    """(G,) for each glimpse (a 2D box that gave no 3D box), the row of ``label`` /
+    ``center`` / ``size`` / ``yaw`` of its label, in view in its frame (the pairs
+    ``view_frame`` / ``view_row``, from the visibility model), whose box projected into
+    that frame overlaps its 2D box most, with an intersection over union of at least
+    ``min_iou``; -1 where none. Without a 3D box of its own, a glimpse is placed by the
+    view alone: what the frame had in view of its label, and where in the image."""
+    out = np.full(len(glimpses), -1, np.int64)
+    if not len(glimpses) or not view_frame.size:
+        return out
+    # the (glimpse, row) pairs of one frame and one label: a join on the frame
+    by_frame = np.argsort(view_frame, kind="stable")
+    vf = view_frame[by_frame]
+    lo = np.searchsorted(vf, glimpses.frame, side="left")
+    hi = np.searchsorted(vf, glimpses.frame, side="right")
+    counts = hi - lo
+    g = np.repeat(np.arange(len(glimpses)), counts)
+    starts = np.repeat(lo - np.cumsum(counts) + counts, counts)
+    m = view_row[by_frame[starts + np.arange(g.size)]] if g.size else np.zeros(0, np.int64)
+    same = glimpses.label[g] == label[m]
+    return _best_overlap(glimpses.bbox, glimpses.frame, g[same], m[same], center, size, yaw,
+                         frames, cameras, min_iou, len(glimpses))
+
+
+def _best_overlap(bbox: FloatArray, frame_of: IntArray, d: IntArray, m: IntArray,
+                  center: FloatArray, size: FloatArray, yaw: FloatArray, frames: Frames,
+                  cameras: tuple[Camera, ...], min_iou: float, n: int) -> IntArray:
+    """(n,) per 2D box (rows of ``bbox`` / ``frame_of``), the candidate ``m`` of the pairs
+    ``(d, m)`` whose projected box overlaps it most, at IoU >= ``min_iou``; -1 where none."""
+    shown = np.full(n, -1, np.int64)
     if not d.size:
         return shown
     intrinsics = np.array([[c.fx, c.fy, c.cx, c.cy] for c in cameras], np.float64)
@@ -83,14 +120,14 @@ def shown_objects(det: Detections, frames: Frames, cameras: tuple[Camera, ...],
     iou = np.zeros(d.size)
     for start in range(0, d.size, _BLOCK):  # a few MB at a time, however many pairs
         k = slice(start, start + _BLOCK)
-        frame = det.frame[d[k]]
+        frame = frame_of[d[k]]
         cams = frames.camera[frame]
         boxes, ahead = project(center[m[k]], size[m[k]], yaw[m[k]],
                                frames.camera2map[frame], intrinsics[cams], image[cams])
-        iou[k] = np.where(ahead, row_iou(det.bbox[d[k]], boxes), 0.0)
+        iou[k] = np.where(ahead, row_iou(bbox[d[k]], boxes), 0.0)
     good = iou >= min_iou
     d, m, iou = d[good], m[good], iou[good]
-    # per detection, the pair of the largest overlap: the last of each run sorted by it
+    # per box, the pair of the largest overlap: the last of each run sorted by it
     order = np.lexsort((iou, d))
     d, m = d[order], m[order]
     last = np.concatenate([d[1:] != d[:-1], [True]]) if d.size else np.zeros(0, bool)

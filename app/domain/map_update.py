@@ -85,7 +85,13 @@ from app.domain.detection_rate import (
 )
 from app.domain.geometric_objects import UNKNOWN_LABEL
 from app.domain.geometry import ball_pairs, extents_similar, points_in_boxes
-from app.domain.image_agreement import NO_IMAGE, most_shown, shown_objects, shown_share
+from app.domain.image_agreement import (
+    NO_IMAGE,
+    glimpsed,
+    most_shown,
+    shown_objects,
+    shown_share,
+)
 from app.domain.map_state import MAX_OBSERVERS, MapState, ObjectState, merge_observers
 from app.domain.observations import Detections, SessionObservations
 from app.domain.permanence import PermanenceParams, permanence, view_weights
@@ -188,6 +194,13 @@ class MapParams:
     applies when the session object that found the object shown was seen in the same
     frame (a new chair 0.6 m beside a mapped one overlaps its image from many sides:
     → 1.000 / 0.839, seed 3 0.644 → 0.623 from chairs at the dining table).
+    ``glimpse_min_iou`` is how much of a glimpse's 2D box (one the lifting left out, at
+    or below its confidence threshold) a session object's projected box must cover for
+    the glimpse to count as its detection in the permanence filter (every session of
+    the demo home rendered, seeds 1-4: 1.000 / 0.839 / 0.623 / 0.739 → 1.000 / 0.903 /
+    0.623 / 0.806, seed 2's cup lifted once from six detections mapped; 0.3-0.37 give
+    the same, 0.25 costs seed 1 a chair, 0.45 loses seed 2's cup). Glimpses showing a
+    map object, taken as sightings of it too, changed none of the four seeds: not used.
     """
 
     alpha: float = ALPHA
@@ -211,6 +224,7 @@ class MapParams:
     lifted_size_ratio: float = 2.0
     image_reach: float = 1.0
     image_min_iou: float = 0.1
+    glimpse_min_iou: float = 0.35
     relocate_radius: float = 0.5
     max_miss_probability: float = 0.05
     permanence: PermanenceParams = field(default_factory=PermanenceParams)
@@ -474,15 +488,20 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
             tracks.center, track_owner, track_observers, frames,
             session.cameras, Occluders.none(), params.visibility,
         )
+        # the glimpses (2D boxes not lifted) that show a session object count as its
+        # detections: a cup lifted once from six detections of confidence <= 0.7
+        g_frame, g_track, g_conf = _glimpses_of(session, track_view.frame, track_view.point,
+                                                tracks.label, tracks.center, tracks.size,
+                                                tracks.yaw, params.glimpse_min_iou)
         _, accepted = permanence(
             n_trk,
-            det.frame[has_track],
-            tracks.detection_track[has_track],
+            np.concatenate([det.frame[has_track], g_frame]),
+            np.concatenate([tracks.detection_track[has_track], g_track]),
             track_view.frame,
             track_view.point,
             frames.t,
             params.permanence,
-            det.confidence[has_track],
+            np.concatenate([det.confidence[has_track], g_conf]),
         )
     else:
         accepted = np.zeros(0, bool)
@@ -607,6 +626,20 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
         track_observers, rate, _coverage(state, np.asarray(views, np.float64), params),
         shows,
     )
+
+
+def _glimpses_of(session: SessionObservations, view_frame: IntArray, view_row: IntArray,
+                 label: NDArray[np.str_], center: FloatArray, size: FloatArray,
+                 yaw: FloatArray, min_iou: float) -> tuple[IntArray, IntArray, FloatArray]:
+    """The session's glimpses that show one of the boxes in view (``glimpsed``): their
+    frames, the rows they show and their confidences."""
+    glimpses = session.glimpses
+    if glimpses is None or not len(glimpses):
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    row = glimpsed(glimpses, session.frames, session.cameras, view_frame, view_row, label,
+                   center, size, yaw, min_iou)
+    shows = row >= 0
+    return glimpses.frame[shows], row[shows], glimpses.confidence[shows]
 
 
 def _merge_late_moves(

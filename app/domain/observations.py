@@ -101,6 +101,36 @@ class Detections:
 
 
 @dataclass(frozen=True)
+class Glimpses:
+    """The 2D boxes of a lifted session that gave no 3D box, one row per detection.
+
+    Seed 003 lifts only detections above a confidence of 0.7 (``lifting``): a fifth of a
+    simulated patrol's true detections, and most of its false ones, fall below it. Their
+    2D boxes still say that the image shows an object of their label there, which a
+    false detection (a random class somewhere) almost never agrees with: the map update
+    takes a glimpse as a sighting of a session object or map object whose box, projected
+    into the glimpse's frame, covers its 2D box (``image_agreement.glimpsed``), never as
+    a place.
+
+    ``frame`` (G,) indexes ``Frames``, ``label`` (G,) normalised names, ``confidence``
+    (G,), ``bbox`` (G, 4) ``[u_min, v_min, u_max, v_max]`` pixels.
+    """
+
+    frame: IntArray
+    label: NDArray[np.str_]
+    confidence: FloatArray
+    bbox: FloatArray
+
+    def __len__(self) -> int:
+        return int(self.frame.shape[0])
+
+    @classmethod
+    def empty(cls) -> Glimpses:
+        return cls(frame=np.zeros(0, dtype=np.int64), label=np.zeros(0, dtype="U1"),
+                   confidence=np.zeros(0), bbox=np.zeros((0, 4)))
+
+
+@dataclass(frozen=True)
 class SessionObservations:
     """Everything the map update needs from one session.
 
@@ -108,9 +138,11 @@ class SessionObservations:
     ``frames``) when the session sent depth images: the map update then expects an
     object only where the depth does not show something nearer in front of it
     (``depth_visibility``); None keeps the box-occluder rules of ``visibility``.
+    ``glimpses`` are a lifted session's 2D boxes that were not lifted (None otherwise).
     """
 
     cameras: tuple[Camera, ...]
     frames: Frames
     detections: Detections
     depth: DepthGrids | None = None
+    glimpses: Glimpses | None = None

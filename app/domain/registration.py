@@ -259,6 +259,7 @@ def align_session(
         detections=replace(det, center=alignment.apply(det.center),
                            yaw=det.yaw + alignment.yaw),
         depth=session.depth,  # camera-frame depth: unchanged by the session's alignment
+        glimpses=session.glimpses,  # image boxes, likewise
     )
     moved_tracks = replace(
         tracks, center=alignment.apply(tracks.center), yaw=tracks.yaw + alignment.yaw

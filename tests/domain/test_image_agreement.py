@@ -9,6 +9,7 @@ import pytest
 
 from app.domain.image_agreement import (
     NO_IMAGE,
+    glimpsed,
     most_shown,
     project,
     row_iou,
@@ -16,7 +17,7 @@ from app.domain.image_agreement import (
     shown_share,
 )
 from app.domain.lifting import project_boxes
-from app.domain.observations import Detections, Frames
+from app.domain.observations import Detections, Frames, Glimpses
 
 from .factories import CAMERA, look_at
 
@@ -158,3 +159,25 @@ def test_the_share_a_session_object_shows_counts_its_detections_with_a_2d_box() 
         1.0]
     shown, most = most_shown(mixed_track, mixed, 1, 6)
     assert most.tolist() == [0.0]
+
+
+def test_a_glimpse_shows_the_box_in_view_of_its_label_whose_image_covers_it_most() -> None:
+    """Two bowls and a cup at the second bowl's place in view of frame 0, only the first
+    bowl in view of frame 1: the second bowl's glimpse in frame 0 shows that bowl, not its
+    neighbour nor the cup at the same pixels; the same glimpse in frame 1 shows nothing,
+    and a box covering too little of the bowl's image shows nothing."""
+    centers = np.array([*BOWLS, BOWLS[1]])
+    sizes = np.array([*BOWL_SIZE, BOWL_SIZE[0]])
+    labels = np.array(["bowl", "bowl", "cup"])
+    frames = Frames(np.zeros(2), np.zeros(2, np.int64), np.stack([EYE, EYE]))
+    image = project_boxes(centers[1:2], sizes[1:2], np.zeros(1), CAMERA, EYE)[0]
+    sliver = [image[0], image[1], image[0] + 0.2 * (image[2] - image[0]), image[3]]
+    glimpses = Glimpses(frame=np.array([0, 1, 0]), label=np.array(["bowl"] * 3),
+                        confidence=np.full(3, 0.6), bbox=np.array([image, image, sliver]))
+    view_frame, view_row = np.array([0, 1, 0, 0]), np.array([0, 0, 1, 2])
+    shown = glimpsed(glimpses, frames, (CAMERA,), view_frame, view_row, labels, centers,
+                     sizes, np.zeros(3), 0.35)
+    assert shown.tolist() == [1, -1, -1]
+    assert glimpsed(glimpses, frames, (CAMERA,), np.zeros(0, np.int64),
+                    np.zeros(0, np.int64), labels, centers, sizes, np.zeros(3),
+                    0.35).tolist() == [-1, -1, -1]

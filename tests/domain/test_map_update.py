@@ -10,7 +10,7 @@ import pytest
 from app.domain.diff import diff
 from app.domain.map_state import MapState, ObjectState
 from app.domain.map_update import MapParams, SessionUpdate, apply_session, observed_places
-from app.domain.observations import SessionObservations
+from app.domain.observations import Glimpses, SessionObservations
 from app.domain.tracking import track
 
 from .factories import FloatArray, WorldObject, loop_poses, patrol
@@ -735,3 +735,43 @@ def test_a_new_chair_beside_a_found_one_stays_new_though_its_images_overlap_it(
     second = apply_session(first, _with_images(_observations(1, [*WORLD, beside])),
                            MapParams()).state
     assert [(c.type, c.label) for c in diff(first, second).changes] == [("moved", "chair")]
+
+
+def _glimpsed(session: SessionObservations, label: str, kept: int,
+              as_label: str | None = None) -> SessionObservations:
+    """``session`` (with 2D boxes) with all but ``kept`` of ``label``'s detections turned
+    into glimpses of confidence 0.6 (2D boxes the lifting left out), named ``as_label``."""
+    det = session.detections
+    assert det.bbox is not None
+    rows = np.flatnonzero(det.label == label)
+    keep = np.ones(len(det), bool)
+    keep[rows[kept:]] = False
+    out = rows[kept:]
+    glimpses = Glimpses(frame=det.frame[out],
+                        label=np.full(out.size, as_label or label, dtype=det.label.dtype),
+                        confidence=np.full(out.size, 0.6), bbox=det.bbox[out])
+    kept_det = replace(det, frame=det.frame[keep], label=det.label[keep],
+                       confidence=det.confidence[keep], center=det.center[keep],
+                       size=det.size[keep], yaw=det.yaw[keep], partial=det.is_partial[keep],
+                       bbox=det.bbox[keep])
+    return replace(session, detections=kept_det, glimpses=glimpses)
+
+
+def test_glimpses_of_an_object_lifted_once_count_as_its_detections() -> None:
+    """A cup whose detections but one fell below the lifting's confidence threshold:
+    one lifted box is too little evidence for a new object, but the 2D boxes left out
+    (glimpses) cover that box's image in their frames, and with them the cup is
+    mapped; glimpses of another label, or none, leave it unmapped."""
+    session = _with_images(_observations(0, WORLD))
+    assert int((session.detections.label == "cup").sum()) >= 4
+
+    def cups(glimpse_label: str | None) -> int:
+        glimpsed = _glimpsed(session, "cup", 1, glimpse_label)
+        if glimpse_label is None:
+            glimpsed = replace(glimpsed, glimpses=None)
+        state = apply_session(MapState.empty(), glimpsed, MapParams()).state
+        return int((state.label == "cup").sum())
+
+    assert cups("cup") == 1
+    assert cups(None) == 0
+    assert cups("bowl") == 0
