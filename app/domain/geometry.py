@@ -151,6 +151,16 @@ def extents_similar(a: FloatArray, b: FloatArray, ratio: float) -> NDArray[np.bo
     return close
 
 
+def extents_within(a: FloatArray, b: FloatArray, ratio: float) -> NDArray[np.bool_]:
+    """Whether boxes of extents ``a`` are no larger than ``ratio`` times boxes ``b``,
+    sorted extent by sorted extent (a piece of an object against the object; broadcasts
+    as ``extents_similar``)."""
+    sa = np.sort(np.maximum(np.asarray(a, dtype=np.float64), 1e-3), axis=-1)
+    sb = np.sort(np.maximum(np.asarray(b, dtype=np.float64), 1e-3), axis=-1)
+    within: NDArray[np.bool_] = np.all(sa <= ratio * sb, axis=-1)
+    return within
+
+
 def ball_pairs(
     tree: cKDTree, queries: FloatArray, radius: float | FloatArray
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:

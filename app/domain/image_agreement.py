@@ -115,6 +115,38 @@ def _best_overlap(bbox: FloatArray, frame_of: IntArray, d: IntArray, m: IntArray
     shown = np.full(n, -1, np.int64)
     if not d.size:
         return shown
+    iou = _overlaps(bbox, frame_of, d, center, size, yaw, m, frames, cameras)
+    good = iou >= min_iou
+    d, m, iou = d[good], m[good], iou[good]
+    # per box, the pair of the largest overlap: the last of each run sorted by it
+    order = np.lexsort((iou, d))
+    d, m = d[order], m[order]
+    last = np.concatenate([d[1:] != d[:-1], [True]]) if d.size else np.zeros(0, bool)
+    shown[d[last]] = m[last]
+    return shown
+
+
+def own_fit(det: Detections, frames: Frames, cameras: tuple[Camera, ...]) -> FloatArray:
+    """(N,) how well each lifted box's own image fits the 2D box it was lifted from
+    (intersection over union; NaN without a 2D box). A box that measured its object
+    projects onto about the detector's box (0.7-1.0 on the rendered homes), even when
+    the border cut it; one lifted onto something else, behind a wall or across two
+    objects, does not (0.2-0.3 for a chair lifted below the floor)."""
+    if det.bbox is None:
+        return np.full(len(det), np.nan)
+    has_image = np.isfinite(det.bbox[:, 0])
+    rows = np.arange(len(det))
+    fit = _overlaps(det.bbox, det.frame, rows, det.center, det.size, det.yaw, rows, frames,
+                    cameras)
+    return np.where(has_image, fit, np.nan)
+
+
+def _overlaps(bbox: FloatArray, frame_of: IntArray, d: IntArray, center: FloatArray,
+              size: FloatArray, yaw: FloatArray, m: IntArray, frames: Frames,
+              cameras: tuple[Camera, ...]) -> FloatArray:
+    """(K,) for the pairs ``(d, m)``, the IoU of 2D box ``bbox[d]`` (of frame
+    ``frame_of[d]``) with the image of box ``m`` (``center`` / ``size`` / ``yaw``) in that
+    frame; 0 for a box whose centre is behind the camera."""
     intrinsics = np.array([[c.fx, c.fy, c.cx, c.cy] for c in cameras], np.float64)
     image = np.array([[c.width, c.height] for c in cameras], np.float64)
     iou = np.zeros(d.size)
@@ -125,14 +157,7 @@ def _best_overlap(bbox: FloatArray, frame_of: IntArray, d: IntArray, m: IntArray
         boxes, ahead = project(center[m[k]], size[m[k]], yaw[m[k]],
                                frames.camera2map[frame], intrinsics[cams], image[cams])
         iou[k] = np.where(ahead, row_iou(bbox[d[k]], boxes), 0.0)
-    good = iou >= min_iou
-    d, m, iou = d[good], m[good], iou[good]
-    # per box, the pair of the largest overlap: the last of each run sorted by it
-    order = np.lexsort((iou, d))
-    d, m = d[order], m[order]
-    last = np.concatenate([d[1:] != d[:-1], [True]]) if d.size else np.zeros(0, bool)
-    shown[d[last]] = m[last]
-    return shown
+    return iou
 
 
 def _shown_counts(detection_track: IntArray, shows: IntArray, n_tracks: int, width: int

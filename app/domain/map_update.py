@@ -84,11 +84,12 @@ from app.domain.detection_rate import (
     miss_probability,
 )
 from app.domain.geometric_objects import UNKNOWN_LABEL
-from app.domain.geometry import ball_pairs, extents_similar, points_in_boxes
+from app.domain.geometry import ball_pairs, extents_similar, extents_within, points_in_boxes
 from app.domain.image_agreement import (
     NO_IMAGE,
     glimpsed,
     most_shown,
+    own_fit,
     shown_objects,
     shown_share,
 )
@@ -194,13 +195,19 @@ class MapParams:
     applies when the session object that found the object shown was seen in the same
     frame (a new chair 0.6 m beside a mapped one overlaps its image from many sides:
     → 1.000 / 0.839, seed 3 0.644 → 0.623 from chairs at the dining table).
-    ``glimpse_min_iou`` is how much of a glimpse's 2D box (one the lifting left out, at
-    or below its confidence threshold) a session object's projected box must cover for
-    the glimpse to count as its detection in the permanence filter (every session of
-    the demo home rendered, seeds 1-4: 1.000 / 0.839 / 0.623 / 0.739 → 1.000 / 0.903 /
-    0.623 / 0.806, seed 2's cup lifted once from six detections mapped; 0.3-0.37 give
-    the same, 0.25 costs seed 1 a chair, 0.45 loses seed 2's cup). Glimpses showing a
-    map object, taken as sightings of it too, changed none of the four seeds: not used.
+    ``image_fit`` is the intersection over union at which a box's image fits a 2D box.
+    A glimpse (a 2D box the lifting left out, at or below its confidence threshold)
+    whose box a session object's projected box fits counts as that object's detection
+    in the permanence filter (every session of the demo home rendered, seeds 1-4: 1.000
+    / 0.839 / 0.623 / 0.739 → 1.000 / 0.903 / 0.623 / 0.806, seed 2's cup lifted once
+    from six detections mapped; 0.3-0.37 give the same, 0.25 costs seed 1 a chair, 0.45
+    loses seed 2's cup; glimpses taken as sightings of map objects too changed none of
+    the four: not used). And a partial session object (cut by the border in every
+    frame) at least half of whose lifted boxes fit their own 2D boxes may be where a
+    gone object went (step 5; no larger than it, and at its old size): → 1.000 / 0.952
+    / 0.700 / 0.806, seed 3's chair and seed 2's phone seen at their new places only at
+    the image's edge; 0.3-0.45 give the same, 0.6 loses seed 2's phone, and without the
+    fit a gone chair of seed 1 "moved" onto a chair lifted below the floor (fit 0.2).
     """
 
     alpha: float = ALPHA
@@ -224,7 +231,7 @@ class MapParams:
     lifted_size_ratio: float = 2.0
     image_reach: float = 1.0
     image_min_iou: float = 0.1
-    glimpse_min_iou: float = 0.35
+    image_fit: float = 0.35
     relocate_radius: float = 0.5
     max_miss_probability: float = 0.05
     permanence: PermanenceParams = field(default_factory=PermanenceParams)
@@ -492,7 +499,7 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
         # detections: a cup lifted once from six detections of confidence <= 0.7
         g_frame, g_track, g_conf = _glimpses_of(session, track_view.frame, track_view.point,
                                                 tracks.label, tracks.center, tracks.size,
-                                                tracks.yaw, params.glimpse_min_iou)
+                                                tracks.yaw, params.image_fit)
         _, accepted = permanence(
             n_trk,
             np.concatenate([det.frame[has_track], g_frame]),
@@ -626,6 +633,18 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
         track_observers, rate, _coverage(state, np.asarray(views, np.float64), params),
         shows,
     )
+
+
+def _fitting(tracks: Tracks, session: SessionObservations, min_fit: float) -> BoolArray:
+    """(T,) session objects at least half of whose lifted boxes project onto their 2D
+    boxes with an IoU of ``min_fit`` or more (``image_agreement.own_fit``)."""
+    fit = np.nan_to_num(own_fit(session.detections, session.frames, session.cameras),
+                        nan=-1.0)
+    track = tracks.detection_track
+    n = np.bincount(track[track >= 0], minlength=len(tracks))
+    good = np.bincount(track[(track >= 0) & (fit >= min_fit)], minlength=len(tracks))
+    out: BoolArray = (n > 0) & (2 * good >= n)
+    return out
 
 
 def _glimpses_of(session: SessionObservations, view_frame: IntArray, view_row: IntArray,
@@ -886,15 +905,21 @@ def apply_session(
     unseen_single = map_free & state.present & ~in_view & single
     tier = np.select([gone, unseen_single], [0.0, 1.0], default=-1.0)
     placing = accepted & ~tracks.partial
-    cand_t = np.flatnonzero(track_free & placing)
+    # a lifted box's extents are also off by the depth's own resolution, which weighs on
+    # a phone's 1 cm thickness as a factor of 3 and on a couch's length not at all
+    lifted = det.partial is not None
+    # a piece of an object (a partial session object: the border cut it in every frame)
+    # may be where a gone object went, if its boxes' images fit its 2D boxes
+    pieces = track_free & accepted & tracks.partial
+    if lifted and pieces.any():
+        pieces &= _fitting(tracks, session, params.image_fit)
+    else:
+        pieces[:] = False
+    cand_t = np.flatnonzero(track_free & (placing | pieces))
     cand_m = np.flatnonzero(tier >= 0)
 
     spread = size_spread(det, tracks)
     left = _left_before(state, cand_t, cand_m, tracks, view.track_observers, params)
-
-    # a lifted box's extents are also off by the depth's own resolution, which weighs on
-    # a phone's 1 cm thickness as a factor of 3 and on a couch's length not at all
-    lifted = det.partial is not None
     # what the session objects' images show (a lifted session with 2D boxes), unless
     # the session object that found that map object was seen beside it (two objects)
     shown, share = (np.full(n_trk, -1, np.int64), np.zeros(n_trk)) if view.shows is None \
@@ -907,6 +932,15 @@ def apply_session(
         ti, mi = cand_t[it], cand_m[im]
         similar, chi2 = _same_size(tracks.size[ti], tracks.hits[ti], state.size[mi],
                                    state.total_hits[mi], spread, lifted, params)
+        # a piece measures part of the object: no larger than it, and the last choice;
+        # and it is no evidence against an object at its place (only a gone one moved)
+        piece = pieces[ti][:, None]
+        if piece.any():
+            within = extents_within(tracks.size[ti][:, None], state.size[mi][None],
+                                    params.lifted_size_ratio)
+            chi2 = np.where(piece & ~similar, params.size_chi2_gate, chi2)
+            similar = np.where(piece, (similar | within) & (tier[mi] == 0)[None, :],
+                               similar)
         gate = ~left[it[:, None], im[None, :]] & similar
         # a session object whose images show another map object is that one, not a move
         gate &= ~(shows_other[ti][:, None] & (shown[ti][:, None] != mi[None, :]))
@@ -915,6 +949,12 @@ def apply_session(
 
     r, c = assign_by_label(tracks.label[cand_t], state.label[cand_m], move_gate)
     t_move, m_move = cand_t[r], cand_m[c]
+    moved_piece = pieces[t_move]
+    if moved_piece.any():  # a piece says where the object went, not how big it is
+        size, yaw = tracks.size.copy(), tracks.yaw.copy()
+        size[t_move[moved_piece]] = state.size[m_move[moved_piece]]
+        yaw[t_move[moved_piece]] = state.yaw[m_move[moved_piece]]
+        tracks = replace(tracks, size=size, yaw=yaw)
 
     # 6. probabilities, states, places (seed 003 eqs. 3-5)
     t_seen = np.concatenate([t_match, t_move])
@@ -1011,6 +1051,7 @@ def apply_session(
         similarity(tracks.center[t_new[i_weak]], state.weak.center[w_weak]), params.xi)
     # this session's weak sightings, but not those that confirm a present object (step 4);
     # in a lifted session its pieces too (a couch cut by the border in every frame)
+    track_free[t_move] = False  # the pieces that found a gone object too
     weak_now = track_free & ~view.near_present & (
         (~accepted & ~tracks.partial) if lifted_reach is None else ~placing)
     weak = state.weak.update(

@@ -11,6 +11,7 @@ from app.domain.image_agreement import (
     NO_IMAGE,
     glimpsed,
     most_shown,
+    own_fit,
     project,
     row_iou,
     shown_objects,
@@ -181,3 +182,21 @@ def test_a_glimpse_shows_the_box_in_view_of_its_label_whose_image_covers_it_most
     assert glimpsed(glimpses, frames, (CAMERA,), np.zeros(0, np.int64),
                     np.zeros(0, np.int64), labels, centers, sizes, np.zeros(3),
                     0.35).tolist() == [-1, -1, -1]
+
+
+def test_a_lifted_box_fits_its_own_2d_box_unless_it_was_lifted_off_it() -> None:
+    """A bowl's box projected into its frame is its 2D box (fit 1); the same box lifted
+    at twice the distance (the depth in its 2D box was of the wall behind) images about
+    a quarter of it; a detection without a 2D box has no fit."""
+    bbox = project_boxes(BOWLS[:1], BOWL_SIZE[:1], np.zeros(1), CAMERA, EYE)
+    frames = Frames(np.zeros(1), np.zeros(1, np.int64), EYE[None])
+    behind = EYE[:3, 3] + 2.0 * (BOWLS[0] - EYE[:3, 3])
+    det = Detections(frame=np.zeros(3, np.int64), label=np.array(["bowl"] * 3),
+                     confidence=np.full(3, 0.9), center=np.array([BOWLS[0], behind, BOWLS[0]]),
+                     size=np.array([BOWL_SIZE[0]] * 3), yaw=np.zeros(3),
+                     partial=np.zeros(3, bool),
+                     bbox=np.array([bbox[0], bbox[0], [np.nan] * 4]))
+    fit = own_fit(det, frames, (CAMERA,))
+    assert fit[0] == pytest.approx(1.0)
+    assert fit[1] < 0.35
+    assert np.isnan(fit[2])

@@ -775,3 +775,63 @@ def test_glimpses_of_an_object_lifted_once_count_as_its_detections() -> None:
     assert cups("cup") == 1
     assert cups(None) == 0
     assert cups("bowl") == 0
+
+
+def _cut(session: SessionObservations, label: str, stray: float = 0.0) -> SessionObservations:
+    """``session`` lifted, with ``label``'s detections partial (cut by the image border:
+    the box and its image measure two thirds of the object), their lifted boxes then
+    moved ``stray`` metres along map x (off their images)."""
+    det = session.detections
+    rows = det.label == label
+    size = det.size.copy()
+    size[rows, 0] *= 2 / 3
+    cut = _with_images(replace(session, detections=replace(det, size=size)))
+    det = cut.detections
+    center = det.center.copy()
+    center[rows, 0] += stray
+    return replace(cut, detections=replace(det, partial=det.is_partial | rows,
+                                           center=center))
+
+
+@pytest.mark.parametrize(("stray", "changes"), [
+    (0.0, {("moved", "chair")}),
+    (1.0, {("missing", "chair")}),
+])
+def test_a_gone_object_seen_only_in_pieces_where_it_went_moved_if_their_images_fit(
+    stray: float, changes: set[tuple[str, str]],
+) -> None:
+    """The chair moves 2 m and, at its new place, is seen only cut by the image border
+    (partial boxes, which never place an object). Pieces whose lifted boxes project onto
+    their 2D boxes say where the gone chair went: moved, at its old size. Pieces lifted
+    1 m off their images (onto a wall behind) say nothing: missing."""
+    chair = (0.45, 0.45, 0.9)
+    home = [o for o in WORLD if o[0] != "chair"]
+    first = apply_session(MapState.empty(),
+                          _with_images(_observations(0, [*home, ("chair", (5.0, 2.5, 0.45),
+                                                                  chair)])),
+                          MapParams()).state
+    moved = [*home, ("chair", (6.6, 1.3, 0.45), chair)]
+    session = _cut(_observations(1, moved), "chair", stray)
+    update = apply_session(first, session, MapParams())
+    assert {(c.type, c.label) for c in diff(first, update.state).changes} == changes
+    row = int(np.flatnonzero(update.state.label == "chair")[0])
+    if stray == 0.0:
+        np.testing.assert_allclose(update.state.position[row, :2], (6.6, 1.3), atol=0.05)
+        np.testing.assert_allclose(update.state.size[row], first.size[row])
+
+
+def test_pieces_never_move_an_object_out_of_view_at_its_place() -> None:
+    """The home's one potted plant is out of the patrol's range; another is seen whole
+    elsewhere: the plant moved, as a single object of its kind not seen at its place
+    may have. Seen only in pieces there, it is no such evidence: it is unobserved."""
+    plant = next(o for o in WORLD if o[0] == "potted plant")
+    elsewhere = [*WORLD, ("potted plant", (6.0, 1.2, 0.45), plant[2])]
+    first = apply_session(MapState.empty(), _with_images(_observations(0, WORLD)),
+                          MapParams()).state
+    part = patrol(elsewhere, loop_poses(RIGHT_PART, look_at_point=(6.5, 2.0, 0.5)))
+    whole = apply_session(first, _with_images(part), MapParams()).state
+    assert [(c.type, c.label) for c in diff(first, whole).changes] == [
+        ("moved", "potted plant")]
+    pieces = apply_session(first, _cut(part, "potted plant"), MapParams()).state
+    assert [(c.type, c.label) for c in diff(first, pieces).changes] == [
+        ("unobserved", "potted plant")]
