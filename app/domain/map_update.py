@@ -143,7 +143,14 @@ class MapParams:
     of influence for the residual misalignment. ``min_expected_frames`` is the number of
     views of its place after which a map object that was not seen may be ``inactive``
     (not ``unknown``), and ``max_miss_probability`` the largest chance, given the
-    session's detection rates, that the detector missed it although it was there.
+    session's detection rates, that the detector missed it although it was there. In a
+    lifted session, whose rates come from fewer detections (glimpses showing a found
+    object count as its detections for them too: seed 3 0.724 → 0.780), an object in
+    view for that many frames but not observed may have gone where one of its kind
+    turns up, as a single object out of view may (step 5, tier 1: seed 3 → 0.828, a
+    book seen in six frames of its old place, with or without the glimpses' share of
+    the rates; on the 43 generated box3d scenarios the same rule gave 371 errors
+    instead of 370, so it is kept to lifted sessions).
     ``max_size_ratio`` and ``size_chi2_gate`` bound how different the boxes of a
     re-identified object may be (``box_spread`` and ``size_bias``: see ``_size_chi2``;
     a 3-D detector's boxes vary about 0.10 in log extents, lifted ones 0.17-0.27; on every
@@ -591,6 +598,12 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
     found = track_of[map_view.point] >= 0
     hit_keys = np.unique(tracks.detection_track[has_track] * len(frames) + det.frame[has_track])
     detected = np.isin(track_of[map_view.point] * len(frames) + map_view.frame, hit_keys)
+    # the frames where only a glimpse showed the object found were detections too
+    g_frame, g_object, _ = _glimpses_of(session, map_view.frame, map_view.point, state.label,
+                                        state.position, state.size, state.yaw,
+                                        params.image_fit)
+    detected |= np.isin(map_view.point * len(frames) + map_view.frame,
+                        g_object * len(frames) + g_frame)
     rate = calibrate(
         distance[found], extent[found], detected[found], view_w[found], params.detection
     )
@@ -654,8 +667,9 @@ def _fitting(tracks: Tracks, session: SessionObservations, min_fit: float) -> Bo
 def _glimpses_of(session: SessionObservations, view_frame: IntArray, view_row: IntArray,
                  label: NDArray[np.str_], center: FloatArray, size: FloatArray,
                  yaw: FloatArray, min_iou: float) -> tuple[IntArray, IntArray, FloatArray]:
-    """The session's glimpses that show one of the boxes in view (``glimpsed``): their
-    frames, the rows they show and their confidences."""
+    """The session's glimpses that show one of the boxes in view (the pairs
+    ``view_frame`` / ``view_row``; ``glimpsed``): their frames, the rows they show and
+    their confidences."""
     glimpses = session.glimpses
     if glimpses is None or not len(glimpses):
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
@@ -906,12 +920,13 @@ def apply_session(
                           & (state.merged_into == 0)))
     labels_present, label_counts = np.unique(state.label[state.present], return_counts=True)
     single = np.isin(state.label, labels_present[label_counts == 1])
-    unseen_single = map_free & state.present & ~in_view & single
-    tier = np.select([gone, unseen_single], [0.0, 1.0], default=-1.0)
-    placing = accepted & ~tracks.partial
-    # a lifted box's extents are also off by the depth's own resolution, which weighs on
-    # a phone's 1 cm thickness as a factor of 3 and on a couch's length not at all
     lifted = det.partial is not None
+    # or possibly gone: the only one of its kind, out of view; or, in a lifted session,
+    # in view too briefly to tell (its detection rates come from fewer detections)
+    glanced = (view.expected >= params.min_expected_frames) & lifted
+    unseen = map_free & state.present & ~in_view & (single | glanced)
+    tier = np.select([gone, unseen], [0.0, 1.0], default=-1.0)
+    placing = accepted & ~tracks.partial
     # a piece of an object (a partial session object: the border cut it in every frame)
     # may be where a gone object went, if its boxes' images fit its 2D boxes
     pieces = track_free & accepted & tracks.partial
@@ -934,6 +949,8 @@ def apply_session(
 
     def move_gate(it: IntArray, im: IntArray) -> tuple[BoolArray, FloatArray]:
         ti, mi = cand_t[it], cand_m[im]
+        # a lifted box's extents are also off by the depth's own resolution, which weighs
+        # on a phone's 1 cm thickness as a factor of 3 and on a couch's length not at all
         similar, chi2 = _same_size(tracks.size[ti], tracks.hits[ti], state.size[mi],
                                    state.total_hits[mi], spread, lifted, params)
         # a piece measures part of the object: no larger than it, and the last choice;

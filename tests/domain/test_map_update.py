@@ -863,3 +863,41 @@ def test_a_lifted_session_finding_an_object_a_nudge_away_has_not_moved_it(
     assert bool(second.moved[row]) == moved
     went = float(second.position[row, 1] - first.position[row, 1])
     assert went == pytest.approx(shift, abs=0.05) if moved else 0.0 < went < shift - 0.1
+
+
+@pytest.mark.parametrize(("lifted", "changes"), [
+    (True, {("moved", "book")}),
+    (False, {("new", "book"), ("unobserved", "book")}),
+])
+def test_a_lifted_session_glancing_at_a_place_may_find_its_object_moved(
+    lifted: bool, changes: set[tuple[str, str]],
+) -> None:
+    """One of two books turns up elsewhere. The patrol had its old place in view, but
+    too briefly to call it gone (no place is, with ``max_miss_probability`` 0). A single
+    object of its kind out of view may have moved; in a lifted session, whose detection
+    rates come from fewer detections, so may one glanced at: the book moved. From 3D
+    boxes such a glance leaves it unobserved, and the other book is new."""
+    book = (0.15, 0.21, 0.03)
+    home = [*WORLD, ("book", (1.2, 1.0, 0.5), book)]
+    moved = [*WORLD, ("book", (6.0, 3.0, 0.5), book)]
+    lift = _with_images if lifted else (lambda s: s)
+    params = MapParams(max_miss_probability=0.0)
+    first = apply_session(MapState.empty(), lift(_observations(0, home)), params).state
+    second = apply_session(first, lift(_observations(1, moved)), params).state
+    assert {(c.type, c.label) for c in diff(first, second).changes} == changes
+
+
+def test_glimpses_of_a_found_object_count_as_detections_for_the_detection_rate() -> None:
+    """The cup is found at its place, most of its 2D boxes not lifted: the frames where
+    only a glimpse showed it were still frames where the detector saw it, and the
+    session's calibrated rate for small objects counts them."""
+    first = apply_session(MapState.empty(), _with_images(_observations(0, WORLD)),
+                          MapParams()).state
+    session = _glimpsed(_with_images(_observations(1, WORLD)), "cup", 2)
+
+    def small_rate(glimpses: bool) -> float:
+        seen = session if glimpses else replace(session, glimpses=None)
+        state = apply_session(first, seen, MapParams()).state
+        return float(state.patrols.rate[-1][0].sum())
+
+    assert small_rate(True) > small_rate(False)
