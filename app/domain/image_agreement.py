@@ -21,7 +21,6 @@ from scipy.spatial import cKDTree
 
 from app.domain.geometry import ball_pairs, box_corners, row_iou
 from app.domain.observations import Camera, Detections, Frames, Glimpses
-from app.domain.tracking import ImageGate
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -140,27 +139,6 @@ def own_fit(det: Detections, frames: Frames, cameras: tuple[Camera, ...]) -> Flo
     fit = _overlaps(det.bbox, det.frame, rows, det.center, det.size, det.yaw, rows, frames,
                     cameras)
     return np.where(has_image, fit, np.nan)
-
-
-def image_gate(det: Detections, frames: Frames, cameras: tuple[Camera, ...],
-               min_fit: float) -> ImageGate:
-    """The tracking's image gate (``tracking.ImageGate``) for a session's detections
-    (with their 2D boxes): detection ``rows[i]`` may join box ``k`` when the box's image
-    in the detection's frame overlaps its 2D box with an IoU of at least ``min_fit``; a
-    detection without a 2D box may join any."""
-    if det.bbox is None:
-        raise ValueError("an image gate needs the detections' 2D boxes")
-    bbox = det.bbox
-
-    def gate(rows: IntArray, center: FloatArray, size: FloatArray, yaw: FloatArray
-             ) -> BoolArray:
-        k = len(center)
-        d, m = np.repeat(rows, k), np.tile(np.arange(k, dtype=np.int64), rows.size)
-        fit = _overlaps(bbox, det.frame, d, center, size, yaw, m, frames, cameras)
-        out: BoolArray = ((fit >= min_fit) | ~np.isfinite(bbox[d, 0])).reshape(rows.size, k)
-        return out
-
-    return gate
 
 
 def _overlaps(bbox: FloatArray, frame_of: IntArray, d: IntArray, center: FloatArray,

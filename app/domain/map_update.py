@@ -88,7 +88,6 @@ from app.domain.geometry import ball_pairs, extents_similar, extents_within, poi
 from app.domain.image_agreement import (
     NO_IMAGE,
     glimpsed,
-    image_gate,
     most_shown,
     own_fit,
     shown_objects,
@@ -220,11 +219,6 @@ class MapParams:
     / 0.700 / 0.806, seed 3's chair and seed 2's phone seen at their new places only at
     the image's edge; 0.3-0.45 give the same, 0.6 loses seed 2's phone, and without the
     fit a gone chair of seed 1 "moved" onto a chair lifted below the floor (fit 0.2).
-    ``track_image_fit`` is the looser fit of the tracking's image gate (a detection
-    joins a track only where the track's box, a running mean of lifted boxes, images
-    over its 2D box; ``tracking.track``): → 1.000 / 0.952 / 0.828 / 0.871, seed 4's two
-    cups 0.14 m apart no longer tracked as one; 0.2-0.25 give the same, 0.1-0.15 change
-    nothing, 0.35 (and 0.3 for objects under 0.3 m) cost seed 2 a false ``missing``.
     """
 
     alpha: float = ALPHA
@@ -249,7 +243,6 @@ class MapParams:
     image_reach: float = 1.0
     image_min_iou: float = 0.1
     image_fit: float = 0.35
-    track_image_fit: float = 0.2
     relocate_radius: float = 0.5
     max_miss_probability: float = 0.05
     permanence: PermanenceParams = field(default_factory=PermanenceParams)
@@ -487,10 +480,8 @@ class _SessionView:
 
 def _view(state: MapState, session: SessionObservations, params: MapParams) -> _SessionView:
     """Track, register, accept, match at the same place and find the expected objects."""
-    partial, det = session.detections.partial, session.detections
-    gate = image_gate(det, session.frames, session.cameras, params.track_image_fit) if (
-        partial is not None and det.bbox is not None) else None
-    tracks = track(det, params.alpha, gate)
+    tracks = track(session.detections, params.alpha)
+    partial = session.detections.partial
     # partial tracks' boxes are no evidence of where the session's frame is
     alignment = estimate_alignment(
         replace(tracks, hits=np.where(tracks.partial, 0, tracks.hits)), state.position,

@@ -63,10 +63,6 @@ MAX_INFLUENCE = 0.3
 UNASSIGNABLE = 1e9
 FRAGMENT_SIZE_RATIO = 1.6
 PARTIAL_WEIGHT = 1e-3
-ImageGate = Callable[[IntArray, FloatArray, FloatArray, FloatArray], BoolArray]
-"""``gate(rows, center, size, yaw)``: (len(rows), K) which detections (``rows`` of the
-session's detections) may join which of K tracks (their boxes), by the image
-(``image_agreement.image_gate``)."""
 
 
 @dataclass(frozen=True)
@@ -370,9 +366,7 @@ def merge_fragments(
     when it passes the stronger track's merge gate, its box has similar extents, and the
     stronger track has no detection in that frame. Detections that fail stay where they
     are, so a fragment that mixes two neighbours is split between them. Candidate pairs
-    come from a k-d tree over the centroids; the work per pair is vectorised. (The
-    tracking's image gate does not apply here: on every session of the demo home
-    rendered it cost seed 1 a false ``missing`` and seed 3 0.05 of change F1.)
+    come from a k-d tree over the centroids; the work per pair is vectorised.
     """
     n = len(tracks)
     if n < 2:
@@ -485,18 +479,12 @@ def size_spread(
     return max(float(np.sqrt(np.sum(resid * resid) / (3.0 * dof))), floor)
 
 
-def track(detections: Detections, alpha: float = ALPHA,
-          image_gate: ImageGate | None = None) -> Tracks:
+def track(detections: Detections, alpha: float = ALPHA) -> Tracks:
     """Group a session's detections (in frame order) into session objects.
 
     Per frame, the detections are gated against the tracks within reach and assigned
     one-to-one (all labels in one assignment: pairs of different labels are not allowed,
-    so the result is that of one assignment per label). With ``image_gate`` (a session
-    of lifted boxes with their 2D boxes), a detection joins a track only where the
-    track's box, projected into the detection's frame, overlaps its 2D box: two cups
-    0.14 m apart, seldom detected in the same frame and lifted a few centimetres off,
-    passed each other's merge gates and were tracked as one, while their 2D boxes lie a
-    cup's width apart.
+    so the result is that of one assignment per label).
     """
     n = len(detections)
     buffer = _TrackBuffer(n)
@@ -525,9 +513,6 @@ def track(detections: Detections, alpha: float = ALPHA,
                     centers, buffer.center[known], buffer.size[known], buffer.yaw[known], alpha
                 )
                 gate &= near[:, keep]
-                if image_gate is not None:
-                    gate &= image_gate(group, buffer.center[known], buffer.size[known],
-                                       buffer.yaw[known])
                 r, c = assign(gate, dist)
                 rows, cols = r, known[c]
         if rows.size:

@@ -157,36 +157,3 @@ def test_seen_together_is_a_shared_frame() -> None:
     last = np.array([0, 1, 2])
     assert seen_together(last, np.array([1, 5, 1]), np.array([0, -1, 0, 7]),
                          np.array([-1, 0, 2, 0])).tolist() == [False, False, True, False]
-
-
-def test_an_image_gate_keeps_two_cups_apart_that_their_lifted_boxes_would_join() -> None:
-    """Two cups 0.14 m apart, never detected in the same frame, their lifted boxes 4 cm
-    off towards each other (the second's a little long, too unlike the first's to join
-    it as a fragment): each passes the other's merge gate, and they are tracked as one.
-    Their 2D boxes lie a cup's width apart in the images: with the image gate, two
-    tracks, each of its own cup's detections."""
-    from app.domain.image_agreement import image_gate, project
-    from app.domain.observations import Frames
-
-    from .factories import CAMERA, look_at
-
-    cups = np.array([[2.0, 0.0, 0.8], [2.0, 0.14, 0.8]])
-    poses = [look_at((0.2 * k, -0.1 + 0.05 * k, 1.1), (2.0, 0.07, 0.8)) for k in range(8)]
-    frames = Frames(np.arange(8.0), np.zeros(8, np.int64), np.stack(poses))
-    which = np.arange(8) % 2  # cup 0 in even frames, cup 1 in odd ones
-    toward = np.where(which == 0, 0.04, -0.04)
-    center = cups[which] + np.stack([np.zeros(8), toward, np.zeros(8)], axis=1)
-    size = np.tile(CUP, (8, 1))
-    bbox, _ = project(cups[which], size, np.zeros(8), frames.camera2map,
-                      np.tile([CAMERA.fx, CAMERA.fy, CAMERA.cx, CAMERA.cy], (8, 1)),
-                      np.tile([float(CAMERA.width), float(CAMERA.height)], (8, 1)))
-    lifted = size.copy()
-    lifted[which == 1, 1] = 0.2
-    det = Detections(frame=np.arange(8), label=np.array(["cup"] * 8),
-                     confidence=np.full(8, 0.8), center=center, size=lifted, yaw=np.zeros(8),
-                     partial=np.zeros(8, bool), bbox=bbox)
-    assert len(track(det)) == 1
-    tracks = track(det, image_gate=image_gate(det, frames, (CAMERA,), 0.2))
-    assert len(tracks) == 2
-    assert len(np.unique(tracks.detection_track[which == 0])) == 1
-    assert set(tracks.detection_track[which == 0]).isdisjoint(tracks.detection_track[which == 1])
