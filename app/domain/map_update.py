@@ -161,11 +161,7 @@ class MapParams:
     detections in its running box extents (and the map's weight in ``_lifted_place``).
     ``departure_radius`` (m) is the displacement
     beyond which a sighting counts as the object having left its place;
-    ``relocate_radius`` (m) the one beyond which its observer set restarts, and within
-    which, in a lifted session, a re-identified object (step 5) is its place seen again,
-    averaged (``_lifted_place``), not a move (every session of the demo home rendered:
-    seed 3 0.700 → 0.724, its chairs at the dining table "moved" 0.45 m; seeds 1, 2, 4
-    unchanged).
+    ``relocate_radius`` (m) the one beyond which its observer set restarts.
     ``max_absences`` is how many sessions may have looked for a gone object in vain for
     it still to be re-identified elsewhere: one patrol that misses it and the next that
     finds it elsewhere is a move; after two misses it has left, and a same-looking object
@@ -998,13 +994,10 @@ def apply_session(
     shift = np.linalg.norm(tracks.center[t_seen] - state.position[m_seen], axis=1)
     position = state.position.copy()
     position[m_seen] = tracks.center[t_seen]
-    # in a lifted session a shift within relocate_radius cannot be told from the
-    # lifting's error, whether found at the place (step 3) or re-identified (step 5)
-    nudged = (shift <= params.relocate_radius) if lifted else np.zeros(shift.size, bool)
-    if lifted:
-        steady = np.flatnonzero(nudged)
-        position[m_seen[steady]] = _lifted_place(state, tracks, t_seen[steady],
-                                                 m_seen[steady], params.size_memory)
+    if det.partial is not None:
+        steady = np.flatnonzero(shift[: t_match.size] <= params.relocate_radius)
+        position[m_match[steady]] = _lifted_place(state, tracks, t_match[steady],
+                                                  m_match[steady], params.size_memory)
     # departures: the object was found away from its place (by as much as its place
     # moved: a lifted session's average moves it part of the way, as the diff sees it)
     departures = state.departures.copy()
@@ -1030,7 +1023,7 @@ def apply_session(
     hits = np.zeros(n_map, np.int64)
     hits[m_seen] = tracks.hits[t_seen]
     moved = np.zeros(n_map, bool)
-    moved[m_move[~nudged[t_match.size:]]] = True
+    moved[m_move] = True
     total_hits = state.total_hits.copy()
     total_hits[m_seen] += tracks.hits[t_seen]
     # an object seen under another name: the name with more detections behind it wins

@@ -837,34 +837,6 @@ def test_pieces_never_move_an_object_out_of_view_at_its_place() -> None:
         ("unobserved", "potted plant")]
 
 
-@pytest.mark.parametrize(("shift", "lifted", "moved"), [
-    (0.45, True, False), (0.45, False, True), (1.0, True, True),
-])
-def test_a_lifted_session_finding_an_object_a_nudge_away_has_not_moved_it(
-    shift: float, lifted: bool, moved: bool,
-) -> None:
-    """Every box of the chair lands 0.45 m off its place, beyond the place gate: it is
-    re-identified there (step 5). From 3D boxes that is a move; in a lifted session it
-    cannot be told from the lifting's error, so the place is averaged as when found at
-    it, no move (a chair at a dining table lifted 0.45 m off had "moved"). A metre away
-    it moved in either."""
-    lift = _with_images if lifted else (lambda s: s)
-    first = apply_session(MapState.empty(), lift(_observations(0, WORLD)),
-                          MapParams()).state
-    session = lift(_observations(1, WORLD))
-    det = session.detections
-    center = det.center.copy()
-    center[det.label == "chair", 1] += shift
-    session = replace(session, detections=replace(det, center=center))
-    second = apply_session(first, session, MapParams()).state
-    changes = {(c.type, c.label) for c in diff(first, second).changes}
-    assert changes == ({("moved", "chair")} if moved else set())
-    row = int(np.flatnonzero(second.label == "chair")[0])
-    assert bool(second.moved[row]) == moved
-    went = float(second.position[row, 1] - first.position[row, 1])
-    assert went == pytest.approx(shift, abs=0.05) if moved else 0.0 < went < shift - 0.1
-
-
 @pytest.mark.parametrize(("lifted", "changes"), [
     (True, {("moved", "book")}),
     (False, {("new", "book"), ("unobserved", "book")}),
