@@ -144,13 +144,15 @@ class MapParams:
     views of its place after which a map object that was not seen may be ``inactive``
     (not ``unknown``), and ``max_miss_probability`` the largest chance, given the
     session's detection rates, that the detector missed it although it was there. In a
-    lifted session, whose rates come from fewer detections (glimpses showing a found
-    object count as its detections for them too: seed 3 0.724 → 0.780), an object in
-    view for that many frames but not observed may have gone where one of its kind
-    turns up, as a single object out of view may (step 5, tier 1: seed 3 → 0.828, a
-    book seen in six frames of its old place, with or without the glimpses' share of
-    the rates; on the 43 generated box3d scenarios the same rule gave 371 errors
-    instead of 370, so it is kept to lifted sessions).
+    lifted session, whose rates come from fewer detections, an object in view for that
+    many frames but not observed may have gone where one of its kind turns up, as a
+    single object out of view may (step 5, tier 1; every session of the demo home
+    rendered, seeds 3 and 8: 0.733 → 0.800 and 0.696 → 0.725, a book seen in six frames
+    of its old place; seeds 1, 2, 4-7 unchanged; on the 43 generated box3d scenarios the
+    same rule gave 371 errors instead of 370, so it is kept to lifted sessions).
+    Counting the glimpses of a found object as its detections in the session's
+    detection rates cost seed 6 a false ``missing`` (0.882 → 0.870) and changed no
+    other seed: not done.
     ``max_size_ratio`` and ``size_chi2_gate`` bound how different the boxes of a
     re-identified object may be (``box_spread`` and ``size_bias``: see ``_size_chi2``;
     a 3-D detector's boxes vary about 0.10 in log extents, lifted ones 0.17-0.27; on every
@@ -594,12 +596,6 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
     found = track_of[map_view.point] >= 0
     hit_keys = np.unique(tracks.detection_track[has_track] * len(frames) + det.frame[has_track])
     detected = np.isin(track_of[map_view.point] * len(frames) + map_view.frame, hit_keys)
-    # the frames where only a glimpse showed the object found were detections too
-    g_frame, g_object, _ = _glimpses_of(session, map_view.frame, map_view.point, state.label,
-                                        state.position, state.size, state.yaw,
-                                        params.image_fit)
-    detected |= np.isin(map_view.point * len(frames) + map_view.frame,
-                        g_object * len(frames) + g_frame)
     rate = calibrate(
         distance[found], extent[found], detected[found], view_w[found], params.detection
     )

@@ -857,19 +857,3 @@ def test_a_lifted_session_glancing_at_a_place_may_find_its_object_moved(
     first = apply_session(MapState.empty(), lift(_observations(0, home)), params).state
     second = apply_session(first, lift(_observations(1, moved)), params).state
     assert {(c.type, c.label) for c in diff(first, second).changes} == changes
-
-
-def test_glimpses_of_a_found_object_count_as_detections_for_the_detection_rate() -> None:
-    """The cup is found at its place, most of its 2D boxes not lifted: the frames where
-    only a glimpse showed it were still frames where the detector saw it, and the
-    session's calibrated rate for small objects counts them."""
-    first = apply_session(MapState.empty(), _with_images(_observations(0, WORLD)),
-                          MapParams()).state
-    session = _glimpsed(_with_images(_observations(1, WORLD)), "cup", 2)
-
-    def small_rate(glimpses: bool) -> float:
-        seen = session if glimpses else replace(session, glimpses=None)
-        state = apply_session(first, seen, MapParams()).state
-        return float(state.patrols.rate[-1][0].sum())
-
-    assert small_rate(True) > small_rate(False)
