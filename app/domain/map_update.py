@@ -203,7 +203,11 @@ class MapParams:
     1's chair, "moved" onto a box lifted from its neighbour's images). Neither rule
     applies when the session object that found the object shown was seen in the same
     frame (a new chair 0.6 m beside a mapped one overlaps its image from many sides:
-    → 1.000 / 0.839, seed 3 0.644 → 0.623 from chairs at the dining table).
+    → 1.000 / 0.839, seed 3 0.644 → 0.623 from chairs at the dining table). Nor is a
+    would-be new one whose images show a stronger new one better than its own box
+    (``_shown_as_another_new``: in the first session there is no map for them to show;
+    every session of the demo home rendered, seeds 2, 3 and 8: 0.952 → 0.984, 0.800 →
+    0.857, 0.725 → 0.769, seeds 1 and 4-7 unchanged).
     ``image_fit`` is the intersection over union at which a box's image fits a 2D box.
     A glimpse (a 2D box the lifting left out, at or below its confidence threshold)
     whose box a session object's projected box fits counts as that object's detection
@@ -784,6 +788,34 @@ def _second_track(tracks: Tracks, det: Detections, rows: IntArray, found: IntArr
     return out
 
 
+def _shown_as_another_new(tracks: Tracks, session: SessionObservations, t_new: IntArray,
+                          partner: IntArray, params: MapParams) -> IntArray:
+    """(len(t_new),) for each would-be new session object, the stronger new one (more
+    detections, itself staying new: ``partner`` -1) whose box, projected into its
+    frames, shows most of its detections' 2D boxes better than its own box does, and
+    with which it was never seen in one frame: the same object, its detections lifted
+    off (the first session has no map whose objects the images could show); -1 else."""
+    out = np.full(t_new.size, -1, np.int64)
+    if t_new.size < 2:
+        return out
+    det = session.detections
+    new = np.zeros(len(tracks), bool)
+    new[t_new] = True
+    shows = shown_objects(det, session.frames, session.cameras, tracks.label, tracks.center,
+                          tracks.size, tracks.yaw, new, params.image_reach,
+                          params.image_min_iou)
+    best, share = most_shown(tracks.detection_track, shows, len(tracks), len(tracks))
+    other = best[t_new]
+    stays = np.zeros(len(tracks), bool)
+    stays[t_new[partner < 0]] = True
+    ok = (share[t_new] >= 0.5) & (other >= 0) & (other != t_new) & (partner < 0)
+    ok &= stays[np.maximum(other, 0)] & (tracks.hits[np.maximum(other, 0)] > tracks.hits[t_new])
+    out[ok] = other[ok]
+    out[seen_together(tracks.detection_track, det.frame, t_new, out)] = -1
+    out[np.isin(out, t_new[out >= 0])] = -1  # no chains: the partner stays new itself
+    return out
+
+
 def _in_grown_boxes(points: FloatArray, labels: NDArray[np.str_], use_point: BoolArray,
                     state: MapState, grown: FloatArray, use_object: BoolArray
                     ) -> tuple[IntArray, IntArray]:
@@ -1048,6 +1080,8 @@ def apply_session(
         by_image = finder[np.where(share[t_new] >= 0.5, shown[t_new], n_map)]
         by_image[seen_together(tracks.detection_track, det.frame, t_new, by_image)] = -1
         partner = np.where(partner >= 0, partner, by_image)
+        partner = np.where(partner >= 0, partner,
+                           _shown_as_another_new(tracks, session, t_new, partner, params))
     t_second, t_partner = t_new[partner >= 0], partner[partner >= 0]
     t_new = t_new[partner < 0]
     numbers_new = state.next_number + np.arange(t_new.size, dtype=np.int64)

@@ -857,3 +857,60 @@ def test_a_lifted_session_glancing_at_a_place_may_find_its_object_moved(
     first = apply_session(MapState.empty(), lift(_observations(0, home)), params).state
     second = apply_session(first, lift(_observations(1, moved)), params).state
     assert {(c.type, c.label) for c in diff(first, second).changes} == changes
+
+
+def test_a_new_session_object_whose_images_show_a_stronger_new_one_is_that_one() -> None:
+    """The first session of a lifted home: a third of the cup's detections are lifted
+    0.5 m off and tracked apart. There is no map yet whose objects their 2D boxes could
+    show, but they show the cup's own session object (its box images over them better
+    than theirs): one cup, all its detections its sightings. Without 2D boxes, two."""
+    home = [*WORLD[:3], *WORLD[4:], ("cup", (5.8, 1.5, 0.8), (0.08, 0.08, 0.1))]
+
+    def first_session(images: bool) -> tuple[SessionObservations, SessionUpdate]:
+        session = (_with_images if images else _lifted)(_observations(0, home))
+        det = session.detections
+        rows = np.flatnonzero(det.label == "cup")
+        center = det.center.copy()
+        center[rows[: rows.size // 3], 1] -= 0.5
+        session = replace(session, detections=replace(det, center=center))
+        return session, apply_session(MapState.empty(), session, MapParams())
+
+    session, update = first_session(images=True)
+    cup = np.flatnonzero(session.detections.label == "cup")
+    assert len(np.unique(update.tracks.detection_track[cup])) == 2
+    assert int((update.state.label == "cup").sum()) == 1
+    assert len(set(update.detection_object[cup].tolist())) == 1
+    assert int(update.detection_object[cup][0]) > 0
+    _, plain = first_session(images=False)
+    assert int((plain.state.label == "cup").sum()) == 2
+
+
+def test_two_new_objects_seen_in_one_frame_stay_two_whatever_their_images_show() -> None:
+    """Two cups 0.4 m apart in the first session; the second's 2D boxes are the first's
+    (as if the detector had boxed its neighbour), and it is seen only where the first
+    is, so it has fewer detections. Its
+    images show the first cup's session object better than its own, but the two were
+    detected in the same frames: two cups."""
+    cup = (0.08, 0.08, 0.1)
+    home = [*WORLD[:3], *WORLD[4:], ("cup", (5.8, 1.5, 0.8), cup), ("cup", (5.8, 1.9, 0.8), cup)]
+    session = _with_images(_observations(0, home))
+    det = session.detections
+    assert det.bbox is not None
+    first = np.flatnonzero((det.label == "cup") & (det.center[:, 1] < 1.7))
+    second = np.flatnonzero((det.label == "cup") & (det.center[:, 1] >= 1.7))
+    by_frame = {int(f): int(r) for f, r in zip(det.frame[first], first, strict=True)}
+    pairs = [(r, by_frame[int(det.frame[r])]) for r in second if int(det.frame[r]) in by_frame]
+    assert len(pairs) >= 3
+    bbox = det.bbox.copy()
+    for r, f in pairs:
+        bbox[r] = det.bbox[f]
+    keep = np.ones(len(det), bool)  # the second only where the first is seen too
+    keep[[r for r in second if r not in {p[0] for p in pairs}]] = False
+    assert keep[first].sum() > len(pairs)
+    cut = replace(det, frame=det.frame[keep], label=det.label[keep],
+                  confidence=det.confidence[keep], center=det.center[keep],
+                  size=det.size[keep], yaw=det.yaw[keep], partial=det.is_partial[keep],
+                  bbox=bbox[keep])
+    state = apply_session(MapState.empty(), replace(session, detections=cut),
+                          MapParams()).state
+    assert int((state.label == "cup").sum()) == 2
