@@ -214,13 +214,15 @@ class MapParams:
     in the permanence filter (every session of the demo home rendered, seeds 1-4: 1.000
     / 0.839 / 0.623 / 0.739 → 1.000 / 0.903 / 0.623 / 0.806, seed 2's cup lifted once
     from six detections mapped; 0.3-0.37 give the same, 0.25 costs seed 1 a chair, 0.45
-    loses seed 2's cup; glimpses taken as sightings of map objects too changed none of
-    the four: not used). And a partial session object (cut by the border in every
-    frame) at least half of whose lifted boxes fit their own 2D boxes may be where a
-    gone object went (step 5; no larger than it, and at its old size): → 1.000 / 0.952
-    / 0.700 / 0.806, seed 3's chair and seed 2's phone seen at their new places only at
-    the image's edge; 0.3-0.45 give the same, 0.6 loses seed 2's phone, and without the
-    fit a gone chair of seed 1 "moved" onto a chair lifted below the floor (fit 0.2).
+    loses seed 2's cup; seeds 5-8, measured later: 0.833 / 0.923 / 0.489 / 0.696 →
+    0.833 / 0.882 / 0.556 / 0.696, seed 6's chair mapped twice; glimpses taken as
+    sightings of map objects too changed none of seeds 1-4: not used). And a partial
+    session object (cut by the border in every frame) at least half of whose lifted
+    boxes fit their own 2D boxes may be where a gone object went (step 5; no larger
+    than it, and at its old size): → 1.000 / 0.952 / 0.700 / 0.806, seeds 5-8
+    unchanged, seed 3's chair and seed 2's phone seen at their new places only at the
+    image's edge; 0.3-0.45 give the same, 0.6 loses seed 2's phone, and without the fit
+    a gone chair of seed 1 "moved" onto a chair lifted below the floor (fit 0.2).
     """
 
     alpha: float = ALPHA
