@@ -55,7 +55,8 @@ class SessionArrays:
         return int(self.det_frame.shape[0])
 
     def observations(self, depth: DepthGrids | None = None) -> SessionObservations:
-        """The pure core's view: poses as 4x4 camera2map, 3D detections only.
+        """The pure core's view: poses as 4x4 camera2map, 3D detections (and, of a lifted
+        session, the 2D boxes that gave none: ``Glimpses``).
 
         Frames whose detector did not run (no ``detections`` key) are poses of the graph
         but not observations: they are left out, and the detections renumbered. ``depth``

@@ -46,5 +46,10 @@ def test_a_lifted_sessions_2d_boxes_without_a_3d_box_are_its_glimpses() -> None:
     assert glimpses is not None
     assert glimpses.label.tolist() == ["book", "book"]
     assert glimpses.frame.tolist() == [1, 2]
+    # rows of a frame that is not kept (its detector did not run there) are no glimpses
+    dropped = arrays.frame_detected.copy()
+    dropped[2] = False
+    cut = replace(arrays, frame_detected=dropped).observations().glimpses
+    assert cut is not None and cut.frame.tolist() == [1]
     assert glimpses.bbox.tolist() == [[10.0, 20.0, 30.0, 40.0]] * 2
     assert observations.detections.label.tolist() == ["cup"] * 3

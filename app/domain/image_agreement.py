@@ -93,18 +93,57 @@ def glimpsed(glimpses: Glimpses, frames: Frames, cameras: tuple[Camera, ...],
     out = np.full(len(glimpses), -1, np.int64)
     if not len(glimpses) or not view_frame.size:
         return out
-    # the (glimpse, row) pairs of one frame and one label: a join on the frame
-    by_frame = np.argsort(view_frame, kind="stable")
-    vf = view_frame[by_frame]
-    lo = np.searchsorted(vf, glimpses.frame, side="left")
-    hi = np.searchsorted(vf, glimpses.frame, side="right")
-    counts = hi - lo
+    # the (glimpse, row) pairs of one frame and one label: a join on frame and label code
+    names, codes = np.unique(np.concatenate([glimpses.label, label[view_row]]),
+                             return_inverse=True)
+    g_key = glimpses.frame * names.size + codes[: len(glimpses)]
+    v_key = view_frame * names.size + codes[len(glimpses):]
+    by_key = np.argsort(v_key, kind="stable")
+    v_key = v_key[by_key]
+    lo = np.searchsorted(v_key, g_key, side="left")
+    counts = np.searchsorted(v_key, g_key, side="right") - lo
+    # a block of glimpses at a time, so that the pairs stay a few MB however many
+    ends = np.cumsum(counts)
+    start = 0
+    while start < len(glimpses):
+        stop = max(int(np.searchsorted(ends, ends[start] - counts[start] + _BLOCK * 8,
+                                       side="right")), start + 1)
+        n = counts[start:stop]
+        g = start + np.repeat(np.arange(stop - start), n)
+        first = np.repeat(lo[start:stop] - np.cumsum(n) + n, n)
+        m = view_row[by_key[first + np.arange(g.size)]] if g.size else np.zeros(0, np.int64)
+        best = _best_overlap(glimpses.bbox, glimpses.frame, g, m, center, size, yaw, frames,
+                             cameras, min_iou, len(glimpses))
+        out[start:stop] = best[start:stop]
+        start = stop
+    return out
+
+
+def another_labels(glimpses: Glimpses, det: Detections, min_iou: float = 0.7) -> BoolArray:
+    """(G,) the glimpses that are another label's box: in their frame a detection or
+    glimpse of another label, at least as confident, covers the same pixels (IoU of at
+    least ``min_iou``). A detector that confuses two classes (a chair also called a
+    couch) reports the weaker name on the stronger one's box frame after frame; such a
+    glimpse is no evidence of an object of its own label."""
+    out = np.zeros(len(glimpses), bool)
+    if not len(glimpses):
+        return out
+    pictured = np.zeros(len(det), bool) if det.bbox is None else np.isfinite(det.bbox[:, 0])
+    rows = np.flatnonzero(pictured)
+    frame = np.concatenate([det.frame[rows], glimpses.frame])
+    names = np.concatenate([det.label[rows], glimpses.label])
+    conf = np.concatenate([det.confidence[rows], glimpses.confidence])
+    boxes = np.concatenate([np.zeros((0, 4)) if det.bbox is None else det.bbox[rows],
+                            glimpses.bbox])
+    order = np.argsort(frame, kind="stable")
+    lo = np.searchsorted(frame[order], glimpses.frame, side="left")
+    counts = np.searchsorted(frame[order], glimpses.frame, side="right") - lo
     g = np.repeat(np.arange(len(glimpses)), counts)
-    starts = np.repeat(lo - np.cumsum(counts) + counts, counts)
-    m = view_row[by_frame[starts + np.arange(g.size)]] if g.size else np.zeros(0, np.int64)
-    same = glimpses.label[g] == label[m]
-    return _best_overlap(glimpses.bbox, glimpses.frame, g[same], m[same], center, size, yaw,
-                         frames, cameras, min_iou, len(glimpses))
+    o = order[np.repeat(lo - np.cumsum(counts) + counts, counts) + np.arange(g.size)]
+    rival = (names[o] != glimpses.label[g]) & (conf[o] >= glimpses.confidence[g])
+    g, o = g[rival], o[rival]
+    out[g[row_iou(glimpses.bbox[g], boxes[o]) >= min_iou]] = True
+    return out
 
 
 def _best_overlap(bbox: FloatArray, frame_of: IntArray, d: IntArray, m: IntArray,

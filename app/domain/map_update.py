@@ -87,6 +87,7 @@ from app.domain.geometric_objects import UNKNOWN_LABEL
 from app.domain.geometry import ball_pairs, extents_similar, extents_within, points_in_boxes
 from app.domain.image_agreement import (
     NO_IMAGE,
+    another_labels,
     glimpsed,
     most_shown,
     own_fit,
@@ -146,9 +147,10 @@ class MapParams:
     session's detection rates, that the detector missed it although it was there. In a
     lifted session, whose rates come from fewer detections, an object in view for that
     many frames but not observed may have gone where one of its kind turns up, as a
-    single object out of view may (step 5, tier 1; every session of the demo home
-    rendered, seeds 3 and 8: 0.733 → 0.800 and 0.696 → 0.725, a book seen in six frames
-    of its old place; seeds 1, 2, 4-7 unchanged; on the 43 generated box3d scenarios the
+    single object out of view may (step 5, tier 1; "that many" in weighted views, as
+    for ``observed``; every session of the demo home rendered, after the pieces' rule
+    below, seeds 3 and 8: 0.700 → 0.800 and 0.696 → 0.725, a book seen in six frames of
+    its old place; seeds 1, 2, 4-7 unchanged; on the 43 generated box3d scenarios the
     same rule gave 371 errors instead of 370, so it is kept to lifted sessions).
     Counting the glimpses of a found object as its detections in the session's
     detection rates cost seed 6 a false ``missing`` (0.882 → 0.870) and changed no
@@ -209,8 +211,9 @@ class MapParams:
     every session of the demo home rendered, seeds 2, 3 and 8: 0.952 → 0.984, 0.800 →
     0.857, 0.725 → 0.769, seeds 1 and 4-7 unchanged).
     ``image_fit`` is the intersection over union at which a box's image fits a 2D box.
-    A glimpse (a 2D box the lifting left out, at or below its confidence threshold)
-    whose box a session object's projected box fits counts as that object's detection
+    A glimpse (a 2D box that gave no 3D box: at or below the lifting's confidence
+    threshold, or without usable depth) whose box a session object's projected box fits,
+    and that no stronger box of another label covers, counts as that object's detection
     in the permanence filter (every session of the demo home rendered, seeds 1-4: 1.000
     / 0.839 / 0.623 / 0.739 → 1.000 / 0.903 / 0.623 / 0.806, seed 2's cup lifted once
     from six detections mapped; 0.3-0.37 give the same, 0.25 costs seed 1 a chair, 0.45
@@ -479,6 +482,7 @@ class _SessionView:
     track_observers: FloatArray
     rate: DetectionRate
     coverage: float
+    glanced: BoolArray
     shows: IntArray | None = None
 
 
@@ -642,11 +646,15 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
     # session objects at the place of a present map object of their label
     near_present = np.zeros(n_trk, bool)
     near_present[near_t[state.present[near_m]]] = True
+    # in view for as many (weighted) frames as an object must be to be expected there,
+    # yet not observed: too briefly, given the detector's rates, to tell
+    glanced = (views >= params.min_expected_frames - 1e-9) & (
+        state.label != UNKNOWN_LABEL) & (state.merged_into == 0)
     return _SessionView(
         session, tracks, alignment, accepted, t_match, m_match, t_other, m_other,
         expected, observed & ~sighted, sighted & observed, near_present, weak_seen_empty,
         track_observers, rate, _coverage(state, np.asarray(views, np.float64), params),
-        shows,
+        glanced, shows,
     )
 
 
@@ -666,14 +674,15 @@ def _glimpses_of(session: SessionObservations, view_frame: IntArray, view_row: I
                  label: NDArray[np.str_], center: FloatArray, size: FloatArray,
                  yaw: FloatArray, min_iou: float) -> tuple[IntArray, IntArray, FloatArray]:
     """The session's glimpses that show one of the boxes in view (the pairs
-    ``view_frame`` / ``view_row``; ``glimpsed``): their frames, the rows they show and
-    their confidences."""
+    ``view_frame`` / ``view_row``; ``glimpsed``), unless another label's box is theirs
+    (``another_labels``: a detector's class confusion): their frames, the rows they show
+    and their confidences."""
     glimpses = session.glimpses
     if glimpses is None or not len(glimpses):
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
     row = glimpsed(glimpses, session.frames, session.cameras, view_frame, view_row, label,
                    center, size, yaw, min_iou)
-    shows = row >= 0
+    shows = (row >= 0) & ~another_labels(glimpses, session.detections)
     return glimpses.frame[shows], row[shows], glimpses.confidence[shows]
 
 
@@ -949,8 +958,7 @@ def apply_session(
     lifted = det.partial is not None
     # or possibly gone: the only one of its kind, out of view; or, in a lifted session,
     # in view too briefly to tell (its detection rates come from fewer detections)
-    glanced = (view.expected >= params.min_expected_frames) & lifted
-    unseen = map_free & state.present & ~in_view & (single | glanced)
+    unseen = map_free & state.present & ~in_view & (single | (view.glanced & lifted))
     tier = np.select([gone, unseen], [0.0, 1.0], default=-1.0)
     placing = accepted & ~tracks.partial
     # a piece of an object (a partial session object: the border cut it in every frame)

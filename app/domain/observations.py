@@ -105,12 +105,13 @@ class Glimpses:
     """The 2D boxes of a lifted session that gave no 3D box, one row per detection.
 
     Seed 003 lifts only detections above a confidence of 0.7 (``lifting``): a fifth of a
-    simulated patrol's true detections, and most of its false ones, fall below it. Their
-    2D boxes still say that the image shows an object of their label there, which a
-    false detection (a random class somewhere) almost never agrees with: the map update
-    takes a glimpse as a sighting of a session object or map object whose box, projected
-    into the glimpse's frame, covers its 2D box (``image_agreement.glimpsed``), never as
-    a place.
+    simulated patrol's true detections, and most of its false ones, fall below it; a few
+    more find no usable depth in their box. Their 2D boxes still say that the image
+    shows an object of their label there, which a false detection (a random class
+    somewhere) almost never agrees with: the map update counts a glimpse as a detection
+    of the session object whose box, projected into the glimpse's frame, covers its 2D
+    box (``image_agreement.glimpsed``; not when another label's stronger box is there,
+    ``image_agreement.another_labels``), never as a place.
 
     ``frame`` (G,) indexes ``Frames``, ``label`` (G,) normalised names, ``confidence``
     (G,), ``bbox`` (G, 4) ``[u_min, v_min, u_max, v_max]`` pixels.

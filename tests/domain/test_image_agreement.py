@@ -200,3 +200,26 @@ def test_a_lifted_box_fits_its_own_2d_box_unless_it_was_lifted_off_it() -> None:
     assert fit[0] == pytest.approx(1.0)
     assert fit[1] < 0.35
     assert np.isnan(fit[2])
+
+
+def test_glimpses_joined_a_block_at_a_time_give_the_same_answer(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The glimpse-row pairs are built a block of glimpses at a time (bounded memory):
+    with a block of one pair, the same rows are shown."""
+    from app.domain import image_agreement
+
+    frames = Frames(np.zeros(2), np.zeros(2, np.int64), np.stack([EYE, EYE]))
+    images = project_boxes(BOWLS, BOWL_SIZE, np.zeros(2), CAMERA, EYE)
+    glimpses = Glimpses(frame=np.array([0, 0, 1, 1]), label=np.array(["bowl"] * 4),
+                        confidence=np.full(4, 0.6), bbox=np.array([*images, *images]))
+    view_frame, view_row = np.array([1, 0, 1, 0]), np.array([0, 0, 1, 1])
+
+    def shown() -> list[int]:
+        return glimpsed(glimpses, frames, (CAMERA,), view_frame, view_row,
+                        np.array(["bowl", "bowl"]), BOWLS, BOWL_SIZE, np.zeros(2),
+                        0.35).tolist()
+
+    whole = shown()
+    monkeypatch.setattr(image_agreement, "_BLOCK", 1)
+    assert shown() == whole == [0, 1, 0, 1]

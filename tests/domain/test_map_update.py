@@ -888,9 +888,8 @@ def test_a_new_session_object_whose_images_show_a_stronger_new_one_is_that_one()
 def test_two_new_objects_seen_in_one_frame_stay_two_whatever_their_images_show() -> None:
     """Two cups 0.4 m apart in the first session; the second's 2D boxes are the first's
     (as if the detector had boxed its neighbour), and it is seen only where the first
-    is, so it has fewer detections. Its
-    images show the first cup's session object better than its own, but the two were
-    detected in the same frames: two cups."""
+    is, so it has fewer detections. Its images show the first cup's session object
+    better than its own, but the two were detected in the same frames: two cups."""
     cup = (0.08, 0.08, 0.1)
     home = [*WORLD[:3], *WORLD[4:], ("cup", (5.8, 1.5, 0.8), cup), ("cup", (5.8, 1.9, 0.8), cup)]
     session = _with_images(_observations(0, home))
@@ -914,3 +913,52 @@ def test_two_new_objects_seen_in_one_frame_stay_two_whatever_their_images_show()
     state = apply_session(MapState.empty(), replace(session, detections=cut),
                           MapParams()).state
     assert int((state.label == "cup").sum()) == 2
+
+
+def test_glimpses_of_another_labels_box_are_no_object_of_their_own() -> None:
+    """The detector also calls the chair a couch: once at 0.75 (lifted, the chair's box)
+    and, in the chair's other frames, at 0.5 (glimpses on the chair's 2D boxes). The
+    "couch" glimpses cover a stronger detection of another label in their frames: they
+    do not make the one "couch" detection an object, and no second couch is mapped."""
+    session = _with_images(_observations(0, WORLD))
+    det = session.detections
+    assert det.bbox is not None
+    chairs = np.flatnonzero(det.label == "chair")
+    k = chairs[:1]
+
+    def add(a: np.ndarray, b: object) -> np.ndarray:
+        return np.concatenate([a, np.asarray(b, dtype=a.dtype)])
+
+    confused = replace(det, frame=add(det.frame, det.frame[k]),
+                       label=add(det.label.astype("U12"), ["couch"]),
+                       confidence=add(det.confidence, [0.75]),
+                       center=add(det.center, det.center[k]), size=add(det.size, det.size[k]),
+                       yaw=add(det.yaw, det.yaw[k]), partial=add(det.is_partial, [False]),
+                       bbox=add(det.bbox, det.bbox[k]))
+    rest = chairs[1:]
+    glimpses = Glimpses(frame=det.frame[rest], label=np.full(rest.size, "couch", dtype="U12"),
+                        confidence=np.full(rest.size, 0.5), bbox=det.bbox[rest])
+    state = apply_session(MapState.empty(),
+                          replace(session, detections=confused, glimpses=glimpses),
+                          MapParams()).state
+    assert int((state.label == "couch").sum()) == 1
+
+
+def test_a_piece_larger_than_a_gone_object_is_not_where_it_went() -> None:
+    """As in the test above, the chair is seen at its new place only in pieces, but these
+    are lifted (cut) near three times its length: no piece of that chair, which is
+    missing."""
+    chair = (0.45, 0.45, 0.9)
+    home = [o for o in WORLD if o[0] != "chair"]
+    first = apply_session(MapState.empty(),
+                          _with_images(_observations(0, [*home, ("chair", (5.0, 2.5, 0.45),
+                                                                  chair)])),
+                          MapParams()).state
+    moved = _lifted(_observations(1, [*home, ("chair", (6.6, 1.3, 0.45), chair)]))
+    det = moved.detections
+    size = det.size.copy()
+    size[det.label == "chair", 0] *= 4.0
+    session = _cut(replace(moved, detections=replace(det, size=size)), "chair")
+    update = apply_session(first, session, MapParams())
+    assert {(c.type, c.label) for c in diff(first, update.state).changes} == {
+        ("missing", "chair")}
