@@ -16,6 +16,7 @@ from app.domain.tracking import track
 from .factories import FloatArray, WorldObject, loop_poses, patrol
 
 ROOM = [(0.8, 0.6), (7.2, 0.6), (7.2, 3.4), (0.8, 3.4)]
+CHAIR = (0.45, 0.45, 0.9)
 WORLD: list[WorldObject] = [
     ("couch", (2.0, 1.5, 0.42), (1.9, 0.9, 0.85)),
     ("chair", (5.0, 2.5, 0.45), (0.45, 0.45, 0.9)),
@@ -793,6 +794,17 @@ def _cut(session: SessionObservations, label: str, stray: float = 0.0) -> Sessio
                                            center=center))
 
 
+def _chair_mapped() -> tuple[list[WorldObject], MapState]:
+    """``WORLD`` without its chair, and the map of a lifted first session with the chair
+    (0.45 x 0.45 x 0.9 m) at (5.0, 2.5)."""
+    home = [o for o in WORLD if o[0] != "chair"]
+    first = apply_session(MapState.empty(),
+                          _with_images(_observations(0, [*home, ("chair", (5.0, 2.5, 0.45),
+                                                                  CHAIR)])),
+                          MapParams()).state
+    return home, first
+
+
 @pytest.mark.parametrize(("stray", "changes"), [
     (0.0, {("moved", "chair")}),
     (1.0, {("missing", "chair")}),
@@ -804,13 +816,8 @@ def test_a_gone_object_seen_only_in_pieces_where_it_went_moved_if_their_images_f
     (partial boxes, which never place an object). Pieces whose lifted boxes project onto
     their 2D boxes say where the gone chair went: moved, at its old size. Pieces lifted
     1 m off their images (onto a wall behind) say nothing: missing."""
-    chair = (0.45, 0.45, 0.9)
-    home = [o for o in WORLD if o[0] != "chair"]
-    first = apply_session(MapState.empty(),
-                          _with_images(_observations(0, [*home, ("chair", (5.0, 2.5, 0.45),
-                                                                  chair)])),
-                          MapParams()).state
-    moved = [*home, ("chair", (6.6, 1.3, 0.45), chair)]
+    home, first = _chair_mapped()
+    moved = [*home, ("chair", (6.6, 1.3, 0.45), CHAIR)]
     session = _cut(_observations(1, moved), "chair", stray)
     update = apply_session(first, session, MapParams())
     assert {(c.type, c.label) for c in diff(first, update.state).changes} == changes
@@ -945,16 +952,11 @@ def test_glimpses_of_another_labels_box_are_no_object_of_their_own() -> None:
 
 
 def test_a_piece_larger_than_a_gone_object_is_not_where_it_went() -> None:
-    """As in the test above, the chair is seen at its new place only in pieces, but these
-    are lifted (cut) near three times its length: no piece of that chair, which is
-    missing."""
-    chair = (0.45, 0.45, 0.9)
-    home = [o for o in WORLD if o[0] != "chair"]
-    first = apply_session(MapState.empty(),
-                          _with_images(_observations(0, [*home, ("chair", (5.0, 2.5, 0.45),
-                                                                  chair)])),
-                          MapParams()).state
-    moved = _lifted(_observations(1, [*home, ("chair", (6.6, 1.3, 0.45), chair)]))
+    """As in ``test_a_gone_object_seen_only_in_pieces_where_it_went_moved_if_their_images_fit``
+    the chair is seen at its new place only in pieces, but these are lifted (cut) near
+    three times its length: no piece of that chair, which is missing."""
+    home, first = _chair_mapped()
+    moved = _lifted(_observations(1, [*home, ("chair", (6.6, 1.3, 0.45), CHAIR)]))
     det = moved.detections
     size = det.size.copy()
     size[det.label == "chair", 0] *= 4.0
