@@ -220,12 +220,13 @@ class MapParams:
     loses seed 2's cup; seeds 5-8, measured later: 0.833 / 0.923 / 0.489 / 0.696 →
     0.833 / 0.882 / 0.556 / 0.696, seed 6's chair mapped twice; glimpses taken as
     sightings of map objects too changed none of seeds 1-4: not used). And a partial
-    session object (cut by the border in every frame) at least half of whose lifted
-    boxes fit their own 2D boxes may be where a gone object went (step 5; no larger
-    than it, and at its old size): → 1.000 / 0.952 / 0.700 / 0.806, seeds 5-8
-    unchanged, seed 3's chair and seed 2's phone seen at their new places only at the
-    image's edge; 0.3-0.45 give the same, 0.6 loses seed 2's phone, and without the fit
-    a gone chair of seed 1 "moved" onto a chair lifted below the floor (fit 0.2).
+    session object (cut by the border, mostly hidden or implausible in every frame) at
+    least half of whose lifted boxes fit their own 2D boxes may be where a gone object
+    went (step 5; no larger than it, and at its old size, centred where the piece is):
+    → 1.000 / 0.952 / 0.700 / 0.806, seeds 5-8 unchanged, seed 3's chair and seed 2's
+    phone seen at their new places only at the image's edge; 0.3-0.45 give the same,
+    0.6 loses seed 2's phone, and without the fit a gone chair of seed 1 "moved" onto a
+    chair lifted below the floor (fit 0.2).
     """
 
     alpha: float = ALPHA
@@ -961,8 +962,9 @@ def apply_session(
     unseen = map_free & state.present & ~in_view & (single | (view.glanced & lifted))
     tier = np.select([gone, unseen], [0.0, 1.0], default=-1.0)
     placing = accepted & ~tracks.partial
-    # a piece of an object (a partial session object: the border cut it in every frame)
-    # may be where a gone object went, if its boxes' images fit its 2D boxes
+    # a piece of an object (a partial session object: cut by the border, mostly hidden or
+    # of an implausible size in every frame) may be where a gone object went, if its
+    # boxes' images fit its 2D boxes
     pieces = track_free & accepted & tracks.partial
     if lifted and pieces.any():
         pieces &= _fitting(tracks, session, params.image_fit)
@@ -987,8 +989,9 @@ def apply_session(
         # on a phone's 1 cm thickness as a factor of 3 and on a couch's length not at all
         similar, chi2 = _same_size(tracks.size[ti], tracks.hits[ti], state.size[mi],
                                    state.total_hits[mi], spread, lifted, params)
-        # a piece measures part of the object: no larger than it, and the last choice;
-        # and it is no evidence against an object at its place (only a gone one moved)
+        # a piece measures part of the object: of its size, or no larger than it and then
+        # ranked after whole session objects; and it is no evidence against an object at
+        # its place (only a gone one moved)
         piece = pieces[ti][:, None]
         if piece.any():
             within = extents_within(tracks.size[ti][:, None], state.size[mi][None],
@@ -1108,8 +1111,9 @@ def apply_session(
         similarity(tracks.center[t_new[i_weak]], state.weak.center[w_weak]), params.xi)
     # this session's weak sightings, but not those that confirm a present object (step 4);
     # in a lifted session its pieces too (a couch cut by the border in every frame)
-    track_free[t_move] = False  # the pieces that found a gone object too
-    weak_now = track_free & ~view.near_present & (
+    moved_t = np.zeros(n_trk, bool)
+    moved_t[t_move] = True  # the pieces that found a gone object are no weak sightings
+    weak_now = track_free & ~moved_t & ~view.near_present & (
         (~accepted & ~tracks.partial) if lifted_reach is None else ~placing)
     weak = state.weak.update(
         session_number, tracks.label[weak_now], tracks.center[weak_now],
