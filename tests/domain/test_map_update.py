@@ -870,15 +870,18 @@ def test_a_new_session_object_whose_images_show_a_stronger_new_one_is_that_one()
     """The first session of a lifted home: a third of the cup's detections are lifted
     0.5 m off and tracked apart. There is no map yet whose objects their 2D boxes could
     show, but they show the cup's own session object (its box images over them better
-    than theirs): one cup, all its detections its sightings. Without 2D boxes, two."""
+    than theirs): one cup, all its detections its sightings. Without 2D boxes, two. With
+    two thirds lifted off, the session object their images show is the weaker one: only
+    a weaker object joins a stronger, so two cups then too."""
     home = [*WORLD[:3], *WORLD[4:], ("cup", (5.8, 1.5, 0.8), (0.08, 0.08, 0.1))]
 
-    def first_session(images: bool) -> tuple[SessionObservations, SessionUpdate]:
+    def first_session(images: bool, off: float = 1 / 3
+                      ) -> tuple[SessionObservations, SessionUpdate]:
         session = (_with_images if images else _lifted)(_observations(0, home))
         det = session.detections
         rows = np.flatnonzero(det.label == "cup")
         center = det.center.copy()
-        center[rows[: rows.size // 3], 1] -= 0.5
+        center[rows[: round(rows.size * off)], 1] -= 0.5
         session = replace(session, detections=replace(det, center=center))
         return session, apply_session(MapState.empty(), session, MapParams())
 
@@ -890,6 +893,8 @@ def test_a_new_session_object_whose_images_show_a_stronger_new_one_is_that_one()
     assert int(update.detection_object[cup][0]) > 0
     _, plain = first_session(images=False)
     assert int((plain.state.label == "cup").sum()) == 2
+    _, most_off = first_session(images=True, off=2 / 3)
+    assert int((most_off.state.label == "cup").sum()) == 2
 
 
 def test_two_new_objects_seen_in_one_frame_stay_two_whatever_their_images_show() -> None:
@@ -964,3 +969,29 @@ def test_a_piece_larger_than_a_gone_object_is_not_where_it_went() -> None:
     update = apply_session(first, session, MapParams())
     assert {(c.type, c.label) for c in diff(first, update.state).changes} == {
         ("missing", "chair")}
+
+
+@pytest.mark.parametrize(("misfit", "changes"), [
+    (1 / 3, {("moved", "chair")}),
+    (2 / 3, {("missing", "chair")}),
+])
+def test_pieces_say_where_a_gone_object_went_only_if_most_of_them_fit(
+    misfit: float, changes: set[tuple[str, str]],
+) -> None:
+    """The pieces of the moved chair, one session object, with some of their 2D boxes a
+    box's width aside of where their lifted boxes image (the depth was of something
+    else): a third of them so, and the rest fit: moved; two thirds so: missing."""
+    home, first = _chair_mapped()
+    session = _cut(_observations(1, [*home, ("chair", (6.6, 1.3, 0.45), CHAIR)]), "chair")
+    det = session.detections
+    assert det.bbox is not None
+    rows = np.flatnonzero(det.label == "chair")
+    bbox = det.bbox.copy()
+    aside = rows[: round(rows.size * misfit)]
+    width = bbox[aside, 2] - bbox[aside, 0]
+    bbox[aside, 0] += 1.5 * width
+    bbox[aside, 2] += 1.5 * width
+    update = apply_session(first, replace(session, detections=replace(det, bbox=bbox)),
+                           MapParams())
+    assert len(np.unique(update.tracks.detection_track[rows])) == 1
+    assert {(c.type, c.label) for c in diff(first, update.state).changes} == changes
