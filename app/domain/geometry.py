@@ -145,8 +145,7 @@ def extents_similar(a: FloatArray, b: FloatArray, ratio: float) -> NDArray[np.bo
     """Whether boxes of extents ``a`` and ``b`` (..., 3) have all sorted extents within a
     factor ``ratio`` of each other; broadcasts over the leading axes (row-wise for (K, 3)
     and (K, 3), pairwise for (A, 1, 3) and (1, B, 3))."""
-    sa = np.sort(np.maximum(np.asarray(a, dtype=np.float64), 1e-3), axis=-1)
-    sb = np.sort(np.maximum(np.asarray(b, dtype=np.float64), 1e-3), axis=-1)
+    sa, sb = _sorted_extents(a), _sorted_extents(b)
     close: NDArray[np.bool_] = np.all(np.abs(np.log(sa / sb)) <= np.log(ratio), axis=-1)
     return close
 
@@ -155,10 +154,14 @@ def extents_within(a: FloatArray, b: FloatArray, ratio: float) -> NDArray[np.boo
     """Whether boxes of extents ``a`` are no larger than ``ratio`` times boxes ``b``,
     sorted extent by sorted extent (a piece of an object against the object; broadcasts
     as ``extents_similar``)."""
-    sa = np.sort(np.maximum(np.asarray(a, dtype=np.float64), 1e-3), axis=-1)
-    sb = np.sort(np.maximum(np.asarray(b, dtype=np.float64), 1e-3), axis=-1)
-    within: NDArray[np.bool_] = np.all(sa <= ratio * sb, axis=-1)
+    within: NDArray[np.bool_] = np.all(_sorted_extents(a) <= ratio * _sorted_extents(b),
+                                       axis=-1)
     return within
+
+
+def _sorted_extents(size: FloatArray) -> FloatArray:
+    """Box extents (..., 3) sorted along the last axis, floored at 1 mm."""
+    return np.sort(np.maximum(np.asarray(size, dtype=np.float64), 1e-3), axis=-1)
 
 
 def ball_pairs(

@@ -108,10 +108,9 @@ def glimpsed(glimpses: Glimpses, frames: Frames, cameras: tuple[Camera, ...],
     while start < len(glimpses):
         stop = max(int(np.searchsorted(ends, ends[start] - counts[start] + _BLOCK * 8,
                                        side="right")), start + 1)
-        n = counts[start:stop]
-        g = start + np.repeat(np.arange(stop - start), n)
-        first = np.repeat(lo[start:stop] - np.cumsum(n) + n, n)
-        m = view_row[by_key[first + np.arange(g.size)]] if g.size else np.zeros(0, np.int64)
+        g, at = _ranges(lo[start:stop], counts[start:stop])
+        g += start
+        m = view_row[by_key[at]]
         best = _best_overlap(glimpses.bbox, glimpses.frame, g, m, center, size, yaw, frames,
                              cameras, min_iou, len(glimpses))
         out[start:stop] = best[start:stop]
@@ -138,12 +137,20 @@ def another_labels(glimpses: Glimpses, det: Detections, min_iou: float = 0.7) ->
     order = np.argsort(frame, kind="stable")
     lo = np.searchsorted(frame[order], glimpses.frame, side="left")
     counts = np.searchsorted(frame[order], glimpses.frame, side="right") - lo
-    g = np.repeat(np.arange(len(glimpses)), counts)
-    o = order[np.repeat(lo - np.cumsum(counts) + counts, counts) + np.arange(g.size)]
+    g, at = _ranges(lo, counts)
+    o = order[at]
     rival = (names[o] != glimpses.label[g]) & (conf[o] >= glimpses.confidence[g])
     g, o = g[rival], o[rival]
     out[g[row_iou(glimpses.bbox[g], boxes[o]) >= min_iou]] = True
     return out
+
+
+def _ranges(lo: IntArray, counts: IntArray) -> tuple[IntArray, IntArray]:
+    """The ranges ``[lo[i], lo[i] + counts[i])`` laid end to end: for each element, the
+    range ``i`` it belongs to and its index (the pairs of a join on a sorted key)."""
+    owner = np.repeat(np.arange(lo.size, dtype=np.int64), counts)
+    start = np.repeat(lo - np.cumsum(counts) + counts, counts)
+    return owner, (start + np.arange(owner.size)).astype(np.int64)
 
 
 def _best_overlap(bbox: FloatArray, frame_of: IntArray, d: IntArray, m: IntArray,

@@ -580,10 +580,8 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
     # a partial track confirms the object it matched: it takes the object's box
     confirm = tracks.partial[t_match]
     if confirm.any():
-        center, size, yaw = tracks.center.copy(), tracks.size.copy(), tracks.yaw.copy()
-        ct, cm = t_match[confirm], m_match[confirm]
-        center[ct], size[ct], yaw[ct] = state.position[cm], state.size[cm], state.yaw[cm]
-        tracks = replace(tracks, center=center, size=size, yaw=yaw)
+        tracks = _with_object_boxes(tracks, state, t_match[confirm], m_match[confirm],
+                                    place=True)
     stayed = np.zeros(n_trk, bool)
     stayed[t_match] = state.present[m_match]
 
@@ -657,6 +655,18 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
         track_observers, rate, _coverage(state, np.asarray(views, np.float64), params),
         glanced, shows,
     )
+
+
+def _with_object_boxes(tracks: Tracks, state: MapState, t: IntArray, m: IntArray,
+                       place: bool) -> Tracks:
+    """``tracks`` with session objects ``t`` given the extents and yaw of map objects
+    ``m`` (and with ``place`` their centre too): a partial session object measured a
+    piece of the object, not its box."""
+    center, size, yaw = tracks.center.copy(), tracks.size.copy(), tracks.yaw.copy()
+    size[t], yaw[t] = state.size[m], state.yaw[m]
+    if place:
+        center[t] = state.position[m]
+    return replace(tracks, center=center, size=size, yaw=yaw)
 
 
 def _fitting(tracks: Tracks, session: SessionObservations, min_fit: float) -> BoolArray:
@@ -1009,10 +1019,8 @@ def apply_session(
     t_move, m_move = cand_t[r], cand_m[c]
     moved_piece = pieces[t_move]
     if moved_piece.any():  # a piece says where the object went, not how big it is
-        size, yaw = tracks.size.copy(), tracks.yaw.copy()
-        size[t_move[moved_piece]] = state.size[m_move[moved_piece]]
-        yaw[t_move[moved_piece]] = state.yaw[m_move[moved_piece]]
-        tracks = replace(tracks, size=size, yaw=yaw)
+        tracks = _with_object_boxes(tracks, state, t_move[moved_piece], m_move[moved_piece],
+                                    place=False)
 
     # 6. probabilities, states, places (seed 003 eqs. 3-5)
     t_seen = np.concatenate([t_match, t_move])
