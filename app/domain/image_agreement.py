@@ -187,6 +187,35 @@ def own_fit(det: Detections, frames: Frames, cameras: tuple[Camera, ...]) -> Flo
     return np.where(has_image, fit, np.nan)
 
 
+def best_fits(det: Detections, frames: Frames, cameras: tuple[Camera, ...],
+              detection_track: IntArray, t: IntArray, centers: FloatArray, size: FloatArray,
+              yaw: FloatArray) -> IntArray:
+    """(K,) for each session object ``t[k]``, the index of the candidate centre
+    ``centers[k]`` (K, C, 3) at which a box of extents ``size[k]`` and yaw ``yaw[k]``
+    images best onto the 2D boxes of its detections (their mean IoU); the first of the
+    best. 0 for one without 2D boxes."""
+    k_count, c_count = centers.shape[0], centers.shape[1]
+    out = np.zeros(k_count, np.int64)
+    if det.bbox is None or not k_count:
+        return out
+    slot = np.full(int(detection_track.max(initial=-1)) + 1, -1, np.int64)
+    slot[t] = np.arange(k_count)
+    tracked = detection_track >= 0
+    rows = np.flatnonzero(tracked & np.isfinite(det.bbox[:, 0]))
+    rows = rows[slot[detection_track[rows]] >= 0]
+    if not rows.size:
+        return out
+    k = slot[detection_track[rows]]
+    d = np.repeat(rows, c_count)
+    m = (np.repeat(k, c_count) * c_count + np.tile(np.arange(c_count), rows.size))
+    iou = _overlaps(det.bbox, det.frame, d, centers.reshape(-1, 3),
+                    np.repeat(size, c_count, axis=0), np.repeat(yaw, c_count), m, frames,
+                    cameras)
+    total = np.bincount(m, weights=iou, minlength=k_count * c_count).reshape(k_count, -1)
+    out[:] = np.argmax(total, axis=1)
+    return out
+
+
 def _overlaps(bbox: FloatArray, frame_of: IntArray, d: IntArray, center: FloatArray,
               size: FloatArray, yaw: FloatArray, m: IntArray, frames: Frames,
               cameras: tuple[Camera, ...]) -> FloatArray:

@@ -42,7 +42,10 @@
    in a session of lifted boxes both boxes get ``lifted_slack`` on every extent (and
    the wider ``lifted_size_ratio``), and a
    session object whose images mostly show another map object is that one seen again,
-   no move (``image_agreement.most_shown``).
+   no move (``image_agreement.most_shown``). There, a piece (a partial session object
+   whose lifted boxes image onto their 2D boxes) may be where a gone object went: the
+   object keeps its box, placed over the piece where it images best onto the piece's 2D
+   boxes (``_placed_over_pieces``).
    A gone object that a patrol of the whole home found nowhere (its place empty, and
    then or later the session object's place empty too; ``patrols``) had left: the
    session object is another one.
@@ -88,6 +91,7 @@ from app.domain.geometry import ball_pairs, extents_similar, extents_within, poi
 from app.domain.image_agreement import (
     NO_IMAGE,
     another_labels,
+    best_fits,
     glimpsed,
     most_shown,
     own_fit,
@@ -669,6 +673,33 @@ def _with_object_boxes(tracks: Tracks, state: MapState, t: IntArray, m: IntArray
     return replace(tracks, center=center, size=size, yaw=yaw)
 
 
+def _placed_over_pieces(tracks: Tracks, session: SessionObservations, state: MapState,
+                        t: IntArray, m: IntArray, steps: int = 5) -> FloatArray:
+    """(len(t), 3) where the box of map object ``m[k]`` (its extents and yaw) stands over
+    piece ``t[k]``: holding the piece and imaging best onto its 2D boxes
+    (``image_agreement.best_fits``). The piece is the part in view; the object's box
+    centred on it would reach as far into the image on the side where the object ends
+    as on the side that the border cut."""
+    size, yaw = state.size[m], state.yaw[m]
+    turn = tracks.yaw[t] - yaw
+    c, s = np.abs(np.cos(turn)), np.abs(np.sin(turn))
+    own = np.stack([c * tracks.size[t, 0] + s * tracks.size[t, 1],
+                    s * tracks.size[t, 0] + c * tracks.size[t, 1], tracks.size[t, 2]], axis=1)
+    slack = np.maximum(size - own, 0.0) / 2.0  # (K, 3) how far the box may shift
+    grid = np.linspace(-1.0, 1.0, steps)
+    grid = grid[np.argsort(np.abs(grid), kind="stable")]  # the piece's own centre first
+    ox, oy, oz = np.meshgrid(grid, grid, grid[:3], indexing="ij")
+    local = np.stack([ox.ravel(), oy.ravel(), oz.ravel()], axis=1)[None] * slack[:, None]
+    cos, sin = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    shift = np.stack([cos * local[..., 0] - sin * local[..., 1],
+                      sin * local[..., 0] + cos * local[..., 1], local[..., 2]], axis=2)
+    centers = tracks.center[t][:, None, :] + shift
+    best = best_fits(session.detections, session.frames, session.cameras,
+                     tracks.detection_track, t, centers, size, yaw)
+    out: FloatArray = centers[np.arange(t.size), best]
+    return out
+
+
 def _fitting(tracks: Tracks, session: SessionObservations, min_fit: float) -> BoolArray:
     """(T,) session objects at least half of whose lifted boxes project onto their 2D
     boxes with an IoU of ``min_fit`` or more (``image_agreement.own_fit``)."""
@@ -1019,8 +1050,12 @@ def apply_session(
     t_move, m_move = cand_t[r], cand_m[c]
     moved_piece = pieces[t_move]
     if moved_piece.any():  # a piece says where the object went, not how big it is
-        tracks = _with_object_boxes(tracks, state, t_move[moved_piece], m_move[moved_piece],
-                                    place=False)
+        t_piece, m_piece = t_move[moved_piece], m_move[moved_piece]
+        over = _placed_over_pieces(tracks, session, state, t_piece, m_piece)
+        tracks = _with_object_boxes(tracks, state, t_piece, m_piece, place=False)
+        center = tracks.center.copy()
+        center[t_piece] = over
+        tracks = replace(tracks, center=center)
 
     # 6. probabilities, states, places (seed 003 eqs. 3-5)
     t_seen = np.concatenate([t_match, t_move])

@@ -9,6 +9,7 @@ import pytest
 
 from app.domain.image_agreement import (
     NO_IMAGE,
+    best_fits,
     glimpsed,
     most_shown,
     own_fit,
@@ -200,6 +201,35 @@ def test_a_lifted_box_fits_its_own_2d_box_unless_it_was_lifted_off_it() -> None:
     assert fit[0] == pytest.approx(1.0)
     assert fit[1] < 0.35
     assert np.isnan(fit[2])
+
+
+def test_best_fits_picks_the_place_whose_image_is_the_2d_box_of_each_session_object(
+) -> None:
+    """A couch running out of the image on the left and a bowl, each with three
+    candidate centres: the couch's true centre, not the one 0.4 m into the image (its
+    inner end would image beyond the 2D box) nor 0.4 m out (its inner end short of it);
+    the bowl's own centre, not one aside."""
+    couch, couch_size = np.array([2.0, 1.2, 0.4]), np.array([0.9, 2.0, 0.8])
+    centers = np.array([BOWLS[0], couch])
+    sizes = np.stack([BOWL_SIZE[0], couch_size])
+    bbox, _ = project(centers, sizes, np.zeros(2), np.stack([EYE, EYE]),
+                      np.repeat(INTRINSICS, 2, axis=0), np.repeat(IMAGE, 2, axis=0))
+    assert bbox[1, 0] == 0.0 < bbox[1, 2] < CAMERA.width  # cut by the left border
+    det = Detections(frame=np.zeros(2, np.int64), label=np.array(["bowl", "couch"]),
+                     confidence=np.full(2, 0.8), center=centers, size=sizes,
+                     yaw=np.zeros(2), partial=np.array([False, True]), bbox=bbox)
+    frames = Frames(np.zeros(1), np.zeros(1, np.int64), EYE[None])
+    aside = np.array([0.0, 0.4, 0.0])
+    candidates = np.stack([[BOWLS[0] + aside, BOWLS[0], BOWLS[0] - aside],
+                           [couch - aside, couch, couch + aside]])
+    # session objects 3 (the bowl's detection) and 5 (the couch's), in the order 5, 3
+    track = np.array([3, 5])
+    best = best_fits(det, frames, (CAMERA,), track, np.array([5, 3]), candidates[::-1],
+                     sizes[::-1], np.zeros(2))
+    assert best.tolist() == [1, 1]
+    # without 2D boxes, the first candidate
+    assert best_fits(replace(det, bbox=None), frames, (CAMERA,), track, np.array([5, 3]),
+                     candidates[::-1], sizes[::-1], np.zeros(2)).tolist() == [0, 0]
 
 
 def test_glimpses_joined_a_block_at_a_time_give_the_same_answer(

@@ -779,19 +779,21 @@ def test_glimpses_of_an_object_lifted_once_count_as_its_detections() -> None:
 
 
 def _cut(session: SessionObservations, label: str, stray: float = 0.0) -> SessionObservations:
-    """``session`` lifted, with ``label``'s detections partial (cut by the image border:
-    the box and its image measure two thirds of the object), their lifted boxes then
-    moved ``stray`` metres along map x (off their images)."""
-    det = session.detections
+    """``session`` lifted, with ``label``'s detections partial: the 2D boxes are the
+    images of the whole objects, clipped to the frame, as a detector's are, but the lifted
+    boxes measure the two thirds in view (the far third along the object's x cut off by
+    the border, so their centres lie a sixth of its length off the object's), then moved
+    ``stray`` metres along map x (off their images)."""
+    whole = _with_images(session)
+    det = whole.detections
     rows = det.label == label
-    size = det.size.copy()
+    size, center = det.size.copy(), det.center.copy()
+    along = np.stack([np.cos(det.yaw), np.sin(det.yaw)], axis=1)
+    center[rows, :2] -= along[rows] * size[rows, :1] / 6.0
     size[rows, 0] *= 2 / 3
-    cut = _with_images(replace(session, detections=replace(det, size=size)))
-    det = cut.detections
-    center = det.center.copy()
     center[rows, 0] += stray
-    return replace(cut, detections=replace(det, partial=det.is_partial | rows,
-                                           center=center))
+    return replace(whole, detections=replace(det, partial=det.is_partial | rows, size=size,
+                                             center=center))
 
 
 def _chair_mapped() -> tuple[list[WorldObject], MapState]:
@@ -814,8 +816,10 @@ def test_a_gone_object_seen_only_in_pieces_where_it_went_moved_if_their_images_f
 ) -> None:
     """The chair moves 2 m and, at its new place, is seen only cut by the image border
     (partial boxes, which never place an object). Pieces whose lifted boxes project onto
-    their 2D boxes say where the gone chair went: moved, at its old size. Pieces lifted
-    1 m off their images (onto a wall behind) say nothing: missing."""
+    their 2D boxes say where the gone chair went: moved, at its old size, and where its
+    box holds the piece and images onto the 2D boxes (at the chair's centre, not the
+    piece's, 7.5 cm off). Pieces lifted 1 m off their images (onto a wall behind) say
+    nothing: missing."""
     home, first = _chair_mapped()
     moved = [*home, ("chair", (6.6, 1.3, 0.45), CHAIR)]
     session = _cut(_observations(1, moved), "chair", stray)
@@ -823,7 +827,7 @@ def test_a_gone_object_seen_only_in_pieces_where_it_went_moved_if_their_images_f
     assert {(c.type, c.label) for c in diff(first, update.state).changes} == changes
     row = int(np.flatnonzero(update.state.label == "chair")[0])
     if stray == 0.0:
-        np.testing.assert_allclose(update.state.position[row, :2], (6.6, 1.3), atol=0.05)
+        np.testing.assert_allclose(update.state.position[row, :2], (6.6, 1.3), atol=0.02)
         np.testing.assert_allclose(update.state.size[row], first.size[row])
 
 
