@@ -54,10 +54,12 @@
    session of lifted boxes, a piece inside a mapped object of its label, nor a second
    track of an object found, ``_second_track``, nor a session object whose detections'
    images mostly show an object found and that was never seen beside it,
-   ``image_agreement.most_shown``). An object a
+   ``image_agreement.most_shown``, nor one inside a stronger new one of its label seen
+   with it, ``_inside_a_stronger_new``). An object a
    session found at its place takes the session object's centre; in a session of lifted
    boxes, when it is within ``relocate_radius``, the mean of both weighted by their
-   detections (``_lifted_place``). A new object
+   detections (``_lifted_place``), and it keeps its place where the session object's 2D
+   boxes image it better there (``_images_keep_place``). A new object
    at the place of a sighting of an earlier session too weak to map (``weak_sightings``)
    was there then: it dates from that session (``first_seen``; a diff from it does not
    call the object new), and that sighting is its first (eq. 1) and this one its second
@@ -213,7 +215,17 @@ class MapParams:
     would-be new one whose images show a stronger new one better than its own box
     (``_shown_as_another_new``: in the first session there is no map for them to show;
     every session of the demo home rendered, seeds 2, 3 and 8: 0.952 → 0.984, 0.800 →
-    0.857, 0.725 → 0.769, seeds 1 and 4-7 unchanged).
+    0.857, 0.725 → 0.769, seeds 1 and 4-7 unchanged). Nor is one whose centre lies in
+    the box of a stronger new one of its label seen in a frame with it
+    (``_inside_a_stronger_new``: the box of a chair behind lifted onto the one in front);
+    the images' rule above leaves out, of the frames the two were seen in, those where
+    its detections show another object (``_showing``); and an object found more than
+    ``departure_radius`` off its place whose box images onto the session object's 2D
+    boxes better at its place stays there (``_images_keep_place``: a box lifted across two
+    chairs). Together, every session of the demo home rendered: seeds 6 and 8 0.882 →
+    0.923 and 0.769 → 0.758, the six others unchanged; the first rule alone cost seed 1
+    0.150 (a chair lifted under the table, no longer held by the duplicate, was mapped),
+    the last two without it seeds 6 and 8 0.057 and 0.012.
     ``image_fit`` is the intersection over union at which a box's image fits a 2D box.
     A glimpse (a 2D box that gave no 3D box: at or below the lifting's confidence
     threshold, or without usable depth) whose box a session object's projected box fits,
@@ -673,6 +685,25 @@ def _with_object_boxes(tracks: Tracks, state: MapState, t: IntArray, m: IntArray
     return replace(tracks, center=center, size=size, yaw=yaw)
 
 
+def _images_keep_place(tracks: Tracks, session: SessionObservations, state: MapState,
+                       t: IntArray, m: IntArray, far: BoolArray) -> BoolArray:
+    """(len(t),) of the session objects ``t`` that found map objects ``m`` away from
+    their places (``far``), those whose 2D boxes the object's box images onto better at
+    its place than at the session object's: the lifted boxes strayed (a box lifted
+    across two chairs, 0.3 m aside), the object did not move (``best_fits``; a tie goes
+    to the session object)."""
+    out = np.zeros(t.size, bool)
+    rows = np.flatnonzero(far)
+    if not rows.size or session.detections.bbox is None:
+        return out
+    ti, mi = t[rows], m[rows]
+    centers = np.stack([tracks.center[ti], state.position[mi]], axis=1)
+    best = best_fits(session.detections, session.frames, session.cameras,
+                     tracks.detection_track, ti, centers, state.size[mi], state.yaw[mi])
+    out[rows] = best == 1
+    return out
+
+
 def _placed_over_pieces(tracks: Tracks, session: SessionObservations, state: MapState,
                         t: IntArray, m: IntArray, steps: int = 5) -> FloatArray:
     """(len(t), 3) where the box of map object ``m[k]`` (its extents and yaw) stands over
@@ -866,6 +897,56 @@ def _shown_as_another_new(tracks: Tracks, session: SessionObservations, t_new: I
     out[ok] = other[ok]
     out[seen_together(tracks.detection_track, det.frame, t_new, out)] = -1
     out[np.isin(out, t_new[out >= 0])] = -1  # no chains: the partner stays new itself
+    return out
+
+
+def _showing(tracks: Tracks, shows: IntArray, shown: IntArray, rows: IntArray) -> IntArray:
+    """``tracks.detection_track`` without the detections of session objects ``rows`` that
+    do not show the map object their session object shows most (``shown``): a box
+    lifted onto the table in front of one chair, and the box of another chair behind it
+    lifted onto the same place, make one session object; seen in one frame with the
+    first chair's finder, it is the second chair that was seen beside it."""
+    track = tracks.detection_track.copy()
+    mine = np.zeros(len(tracks), bool)
+    mine[rows] = True
+    has = track >= 0
+    other = np.zeros(track.size, bool)
+    other[has] = mine[track[has]] & (shows[has] != shown[track[has]])
+    track[other] = -1
+    return track
+
+
+def _inside_a_stronger_new(tracks: Tracks, det: Detections, t_new: IntArray,
+                           partner: IntArray) -> IntArray:
+    """(len(t_new),) for each would-be new session object of a lifted session, the
+    stronger new one of its label (more detections, itself staying new) in whose box its
+    centre lies and with which it was seen in one frame, else -1: two objects of one kind
+    do not stand inside each other, but one detector box can be lifted onto the object in
+    front of its own (a chair behind a chair: the near depths of its box are the front
+    one's), and in the first session no map object holds that piece. (Never seen
+    together, it would be the same object lifted off: ``_shown_as_another_new``.)"""
+    out = np.full(t_new.size, -1, np.int64)
+    free = np.flatnonzero(partner < 0)
+    if free.size < 2:
+        return out
+    rows = t_new[free]
+    i, j = _near_candidates(tracks.center[rows], tracks.center[rows],
+                            0.5 * np.linalg.norm(tracks.size[rows], axis=1))
+    keep = (i != j) & (tracks.label[rows[i]] == tracks.label[rows[j]])
+    i, j = i[keep], j[keep]
+    inside = points_in_boxes(tracks.center[rows[i]], tracks.center[rows[j]],
+                             tracks.size[rows[j]], tracks.yaw[rows[j]])
+    i, j = i[inside], j[inside]
+    together = seen_together(tracks.detection_track, det.frame, rows[i], rows[j])
+    i, j = i[together], j[together]
+    strength = tracks.hits[rows]
+    # the strongest first: a session object inside one that stays new is a piece of it
+    stays = np.ones(rows.size, bool)
+    for k in np.lexsort((np.arange(rows.size), -strength)).tolist():
+        holders = j[(i == k) & stays[j] & (strength[j] > strength[k])]
+        if holders.size:
+            stays[k] = False
+            out[free[k]] = rows[holders[np.argmax(strength[holders])]]
     return out
 
 
@@ -1082,6 +1163,9 @@ def apply_session(
         steady = np.flatnonzero(shift[: t_match.size] <= params.relocate_radius)
         position[m_match[steady]] = _lifted_place(state, tracks, t_match[steady],
                                                   m_match[steady], params.size_memory)
+        stays = _images_keep_place(tracks, session, state, t_seen, m_seen,
+                                   shift > params.departure_radius)
+        position[m_seen[stays]] = state.position[m_seen[stays]]
     # departures: the object was found away from its place (by as much as its place
     # moved: a lifted session's average moves it part of the way, as the diff sees it)
     departures = state.departures.copy()
@@ -1134,10 +1218,14 @@ def apply_session(
         # were never seen together
         finder = _finders(n_map, t_seen, m_seen)
         by_image = finder[np.where(share[t_new] >= 0.5, shown[t_new], n_map)]
-        by_image[seen_together(tracks.detection_track, det.frame, t_new, by_image)] = -1
+        by_image[seen_together(_showing(tracks, view.shows, shown, t_new), det.frame,
+                               t_new, by_image)] = -1
         partner = np.where(partner >= 0, partner, by_image)
         partner = np.where(partner >= 0, partner,
                            _shown_as_another_new(tracks, session, t_new, partner, params))
+    if lifted:
+        partner = np.where(partner >= 0, partner,
+                           _inside_a_stronger_new(tracks, det, t_new, partner))
     t_second, t_partner = t_new[partner >= 0], partner[partner >= 0]
     t_new = t_new[partner < 0]
     numbers_new = state.next_number + np.arange(t_new.size, dtype=np.int64)

@@ -999,3 +999,115 @@ def test_pieces_say_where_a_gone_object_went_only_if_most_of_them_fit(
                            MapParams())
     assert len(np.unique(update.tracks.detection_track[rows])) == 1
     assert {(c.type, c.label) for c in diff(first, update.state).changes} == changes
+
+
+def test_a_new_session_object_inside_a_stronger_new_one_of_its_kind_is_a_piece_of_it(
+) -> None:
+    """``_inside_a_stronger_new``: of the would-be new session objects of a lifted
+    session, a weaker chair whose centre lies in a stronger chair's box and that was
+    detected in a frame with it is that chair (the box of a chair behind lifted onto the
+    one in front); a chair beside it, a cup inside it, a chair inside it never seen with
+    it, and one already given a partner are not."""
+    from app.domain.map_update import _inside_a_stronger_new
+    from app.domain.observations import Detections
+    from app.domain.tracking import Tracks
+
+    labels = np.array(["chair", "chair", "chair", "cup", "chair", "chair"])
+    centers = np.array([[5.0, 2.5, 0.45], [5.05, 2.5, 0.45], [5.6, 2.5, 0.45],
+                        [5.0, 2.5, 0.5], [4.95, 2.5, 0.45], [5.0, 2.55, 0.45]])
+    sizes = np.array([CHAIR, CHAIR, CHAIR, (0.08, 0.08, 0.1), CHAIR, CHAIR])
+    # the strong chair in frames 0-4; the weak one in 1-2 and its neighbour in 0-2 (with
+    # it); the cup in 3-4; a chair inside it in 5-6 (never with it); the last one in 3
+    det_track = np.array([0, 0, 0, 0, 0, 1, 1, 2, 2, 2, 3, 3, 4, 4, 5])
+    frame = np.array([0, 1, 2, 3, 4, 1, 2, 0, 1, 2, 3, 4, 5, 6, 3])
+    tracks = Tracks(label=labels, center=centers, size=sizes, yaw=np.zeros(6),
+                    confidence=np.full(6, 0.8),
+                    hits=np.bincount(det_track).astype(np.int64), detection_track=det_track,
+                    partial=np.zeros(6, bool))
+    n = det_track.size
+    det = Detections(frame=frame, label=labels[det_track], confidence=np.full(n, 0.8),
+                     center=centers[det_track], size=sizes[det_track], yaw=np.zeros(n),
+                     partial=np.zeros(n, bool))
+    rows = np.arange(6)
+    partner = np.array([-1, -1, -1, -1, -1, 7])
+    assert _inside_a_stronger_new(tracks, det, rows, partner).tolist() == [
+        -1, 0, -1, -1, -1, -1]
+    # nothing stronger to stand in: all stay
+    equal = replace(tracks, hits=np.full(6, 3, np.int64))
+    assert _inside_a_stronger_new(equal, det, rows, partner).tolist() == [-1] * 6
+
+
+def test_a_first_lifted_session_maps_a_chair_once_when_another_box_lands_on_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """End to end: in the first lifted session, in half the frames that see the chair, a
+    second chair box (of one behind it) is lifted onto it, 5 cm aside: two session
+    objects detected together, the second inside the first. One chair is mapped; without
+    the rule, two."""
+    import app.domain.map_update as map_update
+
+    session = _with_images(_observations(0, WORLD))
+    det = session.detections
+    chair = np.flatnonzero(det.label == "chair")
+    extra = chair[::2]
+    center = det.center[extra] + np.array([0.05, 0.0, 0.0])
+    more = replace(det, frame=np.concatenate([det.frame, det.frame[extra]]),
+                   label=np.concatenate([det.label, det.label[extra]]),
+                   confidence=np.concatenate([det.confidence, det.confidence[extra] - 0.05]),
+                   center=np.concatenate([det.center, center]),
+                   size=np.concatenate([det.size, det.size[extra]]),
+                   yaw=np.concatenate([det.yaw, det.yaw[extra]]),
+                   partial=np.concatenate([det.is_partial, np.zeros(extra.size, bool)]),
+                   bbox=None if det.bbox is None else np.concatenate([det.bbox,
+                                                                      det.bbox[extra]]))
+    session = replace(session, detections=more)
+    update = apply_session(MapState.empty(), session, MapParams())
+    chairs = np.flatnonzero(more.label == "chair")
+    assert np.unique(update.tracks.detection_track[chairs]).size == 2
+    assert int((update.state.label == "chair").sum()) == 1
+    monkeypatch.setattr(map_update, "_inside_a_stronger_new",
+                        lambda tracks, det, rows, partner: np.full(rows.size, -1))
+    plain = apply_session(MapState.empty(), session, MapParams())
+    assert int((plain.state.label == "chair").sum()) == 2
+
+
+def test_showing_leaves_out_detections_that_show_another_object() -> None:
+    """``_showing``: the detections of the session objects asked about that do not show
+    the map object their session object shows most are taken out (-1); the other session
+    objects keep all of theirs."""
+    from app.domain.map_update import _showing
+    from app.domain.tracking import Tracks
+
+    det_track = np.array([0, 0, 0, 1, 1, -1])
+    shows = np.array([4, 4, 2, 2, -1, 4])
+    tracks = Tracks(label=np.array(["chair", "chair"]), center=np.zeros((2, 3)),
+                    size=np.full((2, 3), 0.5), yaw=np.zeros(2), confidence=np.full(2, 0.8),
+                    hits=np.array([3, 2]), detection_track=det_track,
+                    partial=np.zeros(2, bool))
+    shown = np.array([4, 2])
+    assert _showing(tracks, shows, shown, np.array([0])).tolist() == [0, 0, -1, 1, 1, -1]
+    assert _showing(tracks, shows, shown, np.array([0, 1])).tolist() == [0, 0, -1, 1, -1, -1]
+
+
+@pytest.mark.parametrize(("images_follow", "moved"), [(False, False), (True, True)])
+def test_a_lifted_object_found_aside_of_its_place_stays_where_its_images_are(
+    images_follow: bool, moved: bool,
+) -> None:
+    """The chair's boxes of the second lifted session are 0.4 m off its place. Where their
+    2D boxes still image the chair at its place (the depth was of something beside it),
+    it stays there: no move. Where the 2D boxes moved with them, the chair moved."""
+    home, first = _chair_mapped()
+    there = [*home, ("chair", (5.0, 2.5, 0.45), CHAIR)]
+    aside = [*home, ("chair", (5.4, 2.5, 0.45), CHAIR)]
+    session = _with_images(_observations(1, aside if images_follow else there))
+    if not images_follow:
+        det = session.detections
+        center = det.center.copy()
+        center[det.label == "chair", 0] += 0.4
+        session = replace(session, detections=replace(det, center=center))
+    update = apply_session(first, session, MapParams())
+    row = int(np.flatnonzero(first.label == "chair")[0])
+    shift = float(np.linalg.norm(update.state.position[row, :2] - first.position[row, :2]))
+    assert (("moved", "chair") in {(c.type, c.label)
+                                   for c in diff(first, update.state).changes}) == moved
+    assert (shift > 0.3) == moved
