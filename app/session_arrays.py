@@ -24,7 +24,10 @@ class SessionArrays:
     ``det_partial`` (N,) marks lifted boxes that are not a measurement of the whole
     object (set by the worker's perceive step, ``Detections.partial``); None when no box
     was lifted (uploaded ``box3d``): a session of lifted boxes has it even when none of
-    them is partial, and the map update treats it as one.
+    them is partial. ``det_lifted`` (N,) marks the rows the perceive step lifted (None:
+    all of them when ``det_partial`` is set), so that a session of uploaded 3D boxes with
+    a few lifted ones keeps the map update's rules for 3D boxes
+    (``Detections.from_depth``).
     """
 
     camera_names: tuple[str, ...]
@@ -45,6 +48,7 @@ class SessionArrays:
     det_size: FloatArray
     det_yaw: FloatArray
     det_partial: NDArray[np.bool_] | None = None
+    det_lifted: NDArray[np.bool_] | None = None
 
     @property
     def n_frames(self) -> int:
@@ -81,6 +85,7 @@ class SessionArrays:
             yaw=self.det_yaw[has_box],
             partial=partial,
             bbox=None if partial is None else self.det_bbox[has_box],
+            lifted=None if self.det_lifted is None else self.det_lifted[has_box],
         )
         return SessionObservations(
             cameras=self.cameras,

@@ -52,7 +52,7 @@ def assert_same_arrays(fast: ManifestColumns, careful: ManifestColumns) -> None:
     assert dict(fast.unknown_cameras) == dict(careful.unknown_cameras)
     for f in fields(fast.arrays):
         a, b = getattr(fast.arrays, f.name), getattr(careful.arrays, f.name)
-        if b is None:  # columns only the worker fills (det_partial)
+        if b is None:  # columns only the worker fills (det_partial, det_lifted)
             assert a is None, f.name
         elif isinstance(b, np.ndarray):
             assert isinstance(a, np.ndarray), f.name

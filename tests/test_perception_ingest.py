@@ -73,9 +73,23 @@ def test_l2_bundle_is_lifted_once_and_processed(client: TestClient) -> None:
     det = observations.detections
     assert det.partial is not None and det.bbox is not None
     assert np.isfinite(det.bbox).all()
+    assert det.from_depth
     # and the 2D boxes the lifting left out (low confidence) as its glimpses
     assert observations.glimpses is not None
     assert len(observations.glimpses) == arrays.n_detections - len(det) > 0
+    # with most of its rows uploaded 3D boxes and only some lifted, it is no session of
+    # lifted boxes: the map update keeps the rules of 3D boxes (the partial flags stay)
+    with database.writing() as db:
+        db.execute(update(DetectionRecord).where(DetectionRecord.session_id == session_id,
+                                                 DetectionRecord.idx % 3 != 0)
+                   .values(lifted=False))
+    with database.reading() as db:
+        record = db.get(SessionRecord, session_id)
+        assert record is not None
+        mixed = session_repo.load_arrays(db, record)
+    assert mixed.det_lifted is not None and 0 < mixed.det_lifted.sum() < mixed.n_detections
+    det = mixed.observations().detections
+    assert det.lifted is not None and det.partial is not None and not det.from_depth
 
 
 @pytest.mark.slow

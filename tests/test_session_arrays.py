@@ -53,3 +53,22 @@ def test_a_lifted_sessions_2d_boxes_without_a_3d_box_are_its_glimpses() -> None:
     assert cut is not None and cut.frame.tolist() == [1]
     assert glimpses.bbox.tolist() == [[10.0, 20.0, 30.0, 40.0]] * 2
     assert observations.detections.label.tolist() == ["cup"] * 3
+
+
+def test_the_rows_lifted_follow_the_boxes_into_the_detections() -> None:
+    """``det_lifted`` is cut to the rows with a 3D box, as ``det_partial`` is; without it
+    a session with ``det_partial`` is one of lifted boxes, with it, one where most rows
+    were lifted (``Detections.from_depth``)."""
+    doc = manifest(objects=[("cup", [2.0, 0.0, 0.8]), ("book", [2.0, 0.5, 0.8])], frames=3)
+    plain = from_manifest(SessionManifest.model_validate(doc))
+    n = plain.n_detections
+    center = plain.det_center.copy()
+    book = np.asarray(plain.det_label) == "book"
+    center[np.flatnonzero(book)[0]] = np.nan  # the lifting left one book out
+    lifted = book.copy()
+    arrays = replace(plain, det_center=center, det_partial=np.zeros(n, bool))
+    assert arrays.observations().detections.from_depth
+    det = replace(arrays, det_lifted=lifted).observations().detections
+    assert det.lifted is not None
+    assert det.lifted.tolist() == [label == "book" for label in det.label.tolist()]
+    assert not det.from_depth  # two lifted books of five boxes

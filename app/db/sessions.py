@@ -193,8 +193,9 @@ def load_arrays(db: Session, record: SessionRecord) -> SessionArrays:
                  dtype=np.float64).reshape(-1, 8)
     d = np.array([r[3:15] for r in dets], dtype=np.float64).reshape(-1, 12)
     partial = np.array([bool(r[15]) for r in dets], dtype=np.bool_)
-    # a session with lifted boxes is one, even where none of them is partial
-    lifted = any(bool(r[16]) for r in dets)
+    lifted = np.array([bool(r[16]) for r in dets], dtype=np.bool_)
+    # a session with lifted boxes has the columns, even where none of them is partial
+    has_lifted = bool(lifted.any())
     return SessionArrays(
         camera_names=names,
         cameras=cameras,
@@ -213,5 +214,6 @@ def load_arrays(db: Session, record: SessionRecord) -> SessionArrays:
         det_center=d[:, 5:8].copy(),
         det_size=d[:, 8:11].copy(),
         det_yaw=d[:, 11].copy(),
-        det_partial=partial if lifted or partial.any() else None,
+        det_partial=partial if has_lifted or partial.any() else None,
+        det_lifted=lifted if has_lifted else None,
     )

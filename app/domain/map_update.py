@@ -506,7 +506,7 @@ class _SessionView:
 def _view(state: MapState, session: SessionObservations, params: MapParams) -> _SessionView:
     """Track, register, accept, match at the same place and find the expected objects."""
     tracks = track(session.detections, params.alpha)
-    partial = session.detections.partial
+    from_depth = session.detections.from_depth
     # partial tracks' boxes are no evidence of where the session's frame is
     alignment = estimate_alignment(
         replace(tracks, hits=np.where(tracks.partial, 0, tracks.hits)), state.position,
@@ -518,7 +518,7 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
     shows = shown_objects(
         det, frames, session.cameras, state.label, state.position, state.size, state.yaw,
         (state.merged_into == 0) & (state.label != UNKNOWN_LABEL), params.image_reach,
-        params.image_min_iou) if partial is not None and det.bbox is not None else None
+        params.image_min_iou) if from_depth and det.bbox is not None else None
     n_map, n_trk = len(state), len(tracks)
     track_owner = -np.arange(1, n_trk + 1, dtype=np.int64)
     weights = view_weights(frames.t, params.permanence.view_time)
@@ -835,7 +835,7 @@ def _inside_a_mapped_one(state: MapState, present: BoolArray, tracks: Tracks,
     the two pieces tracked apart), not a new one. Nothing new stands inside an object of
     its own kind."""
     out = np.zeros(rows.size, bool)
-    if det.partial is None or not rows.size or not len(state):
+    if not det.from_depth or not rows.size or not len(state):
         return out
     # grown by half its largest extent, at most ``lifted_margin``: a TV's box is a few
     # centimetres deep, and a cup next to a cup is still another cup
@@ -856,7 +856,7 @@ def _second_track(tracks: Tracks, det: Detections, rows: IntArray, found: IntArr
     left two tracks, and the second became a new phone). Two objects side by side are
     seen together. The nearest such one when there are several."""
     out = np.full(rows.size, -1, np.int64)
-    if det.partial is None or not rows.size or not found.size:
+    if not det.from_depth or not rows.size or not found.size:
         return out
     i, j = _near_candidates(tracks.center[rows], tracks.center[found],
                             np.full(found.size, reach))
@@ -973,7 +973,7 @@ def _lifted_sightings(state: MapState, det: Detections, shows: IntArray | None,
     that one of the two boxes holds the other's centre (a box lifted across two chairs):
     a neighbour's detection lifted towards an object that left is no sighting of it."""
     out = np.zeros(len(state), bool)
-    if det.partial is None or not len(state) or not len(det):
+    if not det.from_depth or not len(state) or not len(det):
         return out
     di, mi = _in_grown_boxes(det.center, det.label, ~det.is_partial, state,
                              state.size + 2.0 * params.lifted_margin,
@@ -1078,7 +1078,7 @@ def apply_session(
                           & (state.merged_into == 0)))
     labels_present, label_counts = np.unique(state.label[state.present], return_counts=True)
     single = np.isin(state.label, labels_present[label_counts == 1])
-    lifted = det.partial is not None
+    lifted = det.from_depth
     # or possibly gone: the only one of its kind, out of view; or, in a lifted session,
     # in view too briefly to tell (its detection rates come from fewer detections)
     unseen = map_free & state.present & ~in_view & (single | (view.glanced & lifted))
@@ -1159,7 +1159,7 @@ def apply_session(
     shift = np.linalg.norm(tracks.center[t_seen] - state.position[m_seen], axis=1)
     position = state.position.copy()
     position[m_seen] = tracks.center[t_seen]
-    if det.partial is not None:
+    if lifted:
         steady = np.flatnonzero(shift[: t_match.size] <= params.relocate_radius)
         position[m_match[steady]] = _lifted_place(state, tracks, t_match[steady],
                                                   m_match[steady], params.size_memory)

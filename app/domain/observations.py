@@ -67,6 +67,11 @@ class Detections:
     ``bbox`` (N, 4) is the 2D box ``[u_min, v_min, u_max, v_max]`` (pixels) that a lifted
     box came from (NaN where none), so that the map update can ask which map object the
     image shows (``image_agreement``); None in a session of 3D boxes.
+
+    ``lifted`` (N,) marks the boxes that the server lifted from depth, where a session
+    mixes them with uploaded 3D boxes; None: all of them when ``partial`` is set, none
+    otherwise. The map update's rules for lifted boxes hold in a session most of whose
+    boxes were lifted (``from_depth``).
     """
 
     frame: IntArray
@@ -77,9 +82,21 @@ class Detections:
     yaw: FloatArray
     partial: NDArray[np.bool_] | None = None
     bbox: FloatArray | None = None
+    lifted: NDArray[np.bool_] | None = None
 
     def __len__(self) -> int:
         return int(self.frame.shape[0])
+
+    @property
+    def from_depth(self) -> bool:
+        """Whether this is a session of lifted boxes: at least half of them were lifted
+        from depth (a session of uploaded 3D boxes with a few lifted ones keeps the rules
+        of 3D boxes; its partial boxes still only confirm)."""
+        if self.partial is None:
+            return False
+        if self.lifted is None:
+            return True
+        return 2 * int(np.count_nonzero(self.lifted)) >= len(self)
 
     @property
     def is_partial(self) -> NDArray[np.bool_]:

@@ -343,7 +343,7 @@ def _summarise(
     out[has] = inverse
     return Tracks(
         label=labels[alive] if n else np.zeros(0, dtype="U1"),
-        center=(mean if detections.partial is None else median)(
+        center=(median if detections.from_depth else mean)(
             detections.center[has]),
         size=mean(detections.size[has]),
         yaw=yaw,

@@ -542,6 +542,32 @@ def test_a_phone_tracked_twice_in_a_lifted_session_stays_one_phone(
     assert int((plain.state.label == "cell phone").sum()) == 2
 
 
+def test_a_session_of_3d_boxes_with_a_few_lifted_ones_keeps_the_rules_of_3d_boxes() -> None:
+    """``Detections.from_depth``: a session is one of lifted boxes when at least half of
+    its boxes were lifted. The phone's two tracks of the lifted session above, with only
+    the phone's rows lifted among uploaded 3D boxes: the second track is a new phone, as
+    in a session of 3D boxes (``_second_track`` is for lifted boxes that move with the
+    viewpoint); with half of the rows lifted, one phone."""
+    home = [*WORLD, ("cell phone", (6.0, 1.2, 0.5), (0.07, 0.15, 0.01))]
+    first = apply_session(MapState.empty(), _lifted(_observations(0, home)), MapParams()).state
+    session = _lifted(_observations(1, home))
+    det = session.detections
+    phone = np.flatnonzero(det.label == "cell phone")
+    later = phone[det.frame[phone] > np.median(det.frame[phone])]
+    center = det.center.copy()
+    center[later, 0] += 0.2
+    few = np.isin(np.arange(len(det)), phone)
+    half = few | (np.arange(len(det)) % 2 == 0)
+    assert replace(det, lifted=half).from_depth and not replace(det, lifted=few).from_depth
+    assert not replace(det, partial=None).from_depth
+    phones = []
+    for lifted in (few, half):
+        mixed = replace(session, detections=replace(det, center=center, lifted=lifted))
+        state = apply_session(first, mixed, MapParams()).state
+        phones.append(int((state.label == "cell phone").sum()))
+    assert phones == [2, 1]
+
+
 def _with_images(session: SessionObservations) -> SessionObservations:
     """``_lifted(session)`` with each detection's 2D box: the image of its own box."""
     from app.domain.image_agreement import project
