@@ -215,5 +215,5 @@ def load_arrays(db: Session, record: SessionRecord) -> SessionArrays:
         det_size=d[:, 8:11].copy(),
         det_yaw=d[:, 11].copy(),
         det_partial=partial if has_lifted or partial.any() else None,
-        det_lifted=lifted if has_lifted else None,
+        det_lifted=lifted if has_lifted or partial.any() else None,
     )

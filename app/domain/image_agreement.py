@@ -190,10 +190,11 @@ def own_fit(det: Detections, frames: Frames, cameras: tuple[Camera, ...]) -> Flo
 def best_fits(det: Detections, frames: Frames, cameras: tuple[Camera, ...],
               detection_track: IntArray, t: IntArray, centers: FloatArray, size: FloatArray,
               yaw: FloatArray) -> IntArray:
-    """(K,) for each session object ``t[k]``, the index of the candidate centre
-    ``centers[k]`` (K, C, 3) at which a box of extents ``size[k]`` and yaw ``yaw[k]``
-    images best onto the 2D boxes of its detections (their mean IoU); the first of the
-    best. 0 for one without 2D boxes."""
+    """(K,) for each session object ``t[k]`` (distinct tracks of ``detection_track``),
+    the index of the candidate centre ``centers[k]`` (K, C, 3) at which a box of extents
+    ``size[k]`` and yaw ``yaw[k]`` images best onto the 2D boxes of its detections (the
+    largest sum of their IoUs: every candidate is scored on the same boxes, so the
+    largest mean); the first of the best. 0 for one without 2D boxes."""
     k_count, c_count = centers.shape[0], centers.shape[1]
     out = np.zeros(k_count, np.int64)
     if det.bbox is None or not k_count:
@@ -239,8 +240,9 @@ def _shown_counts(detection_track: IntArray, shows: IntArray, n_tracks: int, wid
                   ) -> tuple[IntArray, IntArray, IntArray]:
     """The (session object, map object) keys ``track * width + object`` that detections
     show (sorted), how many detections show each, and per session object how many of its
-    detections have a 2D box: 0 when fewer than half of them have one (in a session of
-    uploaded 3D boxes and a few lifted ones, a single 2D box does not speak for all)."""
+    detections have a 2D box: 0 when fewer than half of them have one (a session object
+    of mostly uploaded 3D boxes without 2D boxes, in a session of mostly lifted ones: a
+    single 2D box does not speak for all)."""
     tracked = detection_track >= 0
     pictured = tracked & (shows != NO_IMAGE)
     with_image = np.bincount(detection_track[pictured], minlength=n_tracks)

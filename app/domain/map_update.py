@@ -58,8 +58,9 @@
    with it, ``_inside_a_stronger_new``). An object a
    session found at its place takes the session object's centre; in a session of lifted
    boxes, when it is within ``relocate_radius``, the mean of both weighted by their
-   detections (``_lifted_place``), and it keeps its place where the session object's 2D
-   boxes image it better there (``_images_keep_place``). A new object
+   detections (``_lifted_place``); and an object found or re-identified more than
+   ``departure_radius`` off its place keeps it where the session object's 2D boxes image
+   it better there (``_images_keep_place``: found there, not moved). A new object
    at the place of a sighting of an earlier session too weak to map (``weak_sightings``)
    was there then: it dates from that session (``first_seen``; a diff from it does not
    call the object new), and that sighting is its first (eq. 1) and this one its second
@@ -535,7 +536,7 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
         # detections: a cup lifted once from six detections of confidence <= 0.7
         g_frame, g_track, g_conf = _glimpses_of(session, track_view.frame, track_view.point,
                                                 tracks.label, tracks.center, tracks.size,
-                                                tracks.yaw, params.image_fit)
+                                                tracks.yaw, params.image_fit, from_depth)
         _, accepted = permanence(
             n_trk,
             np.concatenate([det.frame[has_track], g_frame]),
@@ -597,7 +598,7 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
     confirm = tracks.partial[t_match]
     if confirm.any():
         tracks = _with_object_boxes(tracks, state, t_match[confirm], m_match[confirm],
-                                    place=True)
+                                    state.position[m_match[confirm]])
     stayed = np.zeros(n_trk, bool)
     stayed[t_match] = state.present[m_match]
 
@@ -674,14 +675,12 @@ def _view(state: MapState, session: SessionObservations, params: MapParams) -> _
 
 
 def _with_object_boxes(tracks: Tracks, state: MapState, t: IntArray, m: IntArray,
-                       place: bool) -> Tracks:
+                       at: FloatArray) -> Tracks:
     """``tracks`` with session objects ``t`` given the extents and yaw of map objects
-    ``m`` (and with ``place`` their centre too): a partial session object measured a
-    piece of the object, not its box."""
+    ``m`` and the centres ``at`` (len(t), 3): a partial session object measured a piece
+    of the object, not its box."""
     center, size, yaw = tracks.center.copy(), tracks.size.copy(), tracks.yaw.copy()
-    size[t], yaw[t] = state.size[m], state.yaw[m]
-    if place:
-        center[t] = state.position[m]
+    size[t], yaw[t], center[t] = state.size[m], state.yaw[m], at
     return replace(tracks, center=center, size=size, yaw=yaw)
 
 
@@ -717,8 +716,12 @@ def _placed_over_pieces(tracks: Tracks, session: SessionObservations, state: Map
     own = np.stack([c * tracks.size[t, 0] + s * tracks.size[t, 1],
                     s * tracks.size[t, 0] + c * tracks.size[t, 1], tracks.size[t, 2]], axis=1)
     slack = np.maximum(size - own, 0.0) / 2.0  # (K, 3) how far the box may shift
+    if steps < 3 or steps % 2 == 0:
+        raise ValueError(f"steps must be odd and at least 3, got {steps}")
     grid = np.linspace(-1.0, 1.0, steps)
     grid = grid[np.argsort(np.abs(grid), kind="stable")]  # the piece's own centre first
+    # up and down only by half the slack either way: what cuts a piece is the image's
+    # side borders more than its top and bottom, and a box stands on what it stood on
     ox, oy, oz = np.meshgrid(grid, grid, grid[:3], indexing="ij")
     local = np.stack([ox.ravel(), oy.ravel(), oz.ravel()], axis=1)[None] * slack[:, None]
     cos, sin = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
@@ -745,13 +748,15 @@ def _fitting(tracks: Tracks, session: SessionObservations, min_fit: float) -> Bo
 
 def _glimpses_of(session: SessionObservations, view_frame: IntArray, view_row: IntArray,
                  label: NDArray[np.str_], center: FloatArray, size: FloatArray,
-                 yaw: FloatArray, min_iou: float) -> tuple[IntArray, IntArray, FloatArray]:
+                 yaw: FloatArray, min_iou: float, from_depth: bool
+                 ) -> tuple[IntArray, IntArray, FloatArray]:
     """The session's glimpses that show one of the boxes in view (the pairs
     ``view_frame`` / ``view_row``; ``glimpsed``), unless another label's box is theirs
     (``another_labels``: a detector's class confusion): their frames, the rows they show
-    and their confidences."""
+    and their confidences. None in a session of uploaded 3D boxes with a few lifted ones
+    (not ``from_depth``)."""
     glimpses = session.glimpses
-    if glimpses is None or not len(glimpses):
+    if glimpses is None or not len(glimpses) or not from_depth:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
     row = glimpsed(glimpses, session.frames, session.cameras, view_frame, view_row, label,
                    center, size, yaw, min_iou)
@@ -942,8 +947,14 @@ def _inside_a_stronger_new(tracks: Tracks, det: Detections, t_new: IntArray,
     strength = tracks.hits[rows]
     # the strongest first: a session object inside one that stays new is a piece of it
     stays = np.ones(rows.size, bool)
+    order = np.argsort(i, kind="stable")
+    i, j = i[order], j[order]
+    starts = np.searchsorted(i, np.arange(rows.size + 1))
     for k in np.lexsort((np.arange(rows.size), -strength)).tolist():
-        holders = j[(i == k) & stays[j] & (strength[j] > strength[k])]
+        if starts[k] == starts[k + 1]:
+            continue  # inside no other
+        around = j[starts[k]:starts[k + 1]]
+        holders = around[stays[around] & (strength[around] > strength[k])]
         if holders.size:
             stays[k] = False
             out[free[k]] = rows[holders[np.argmax(strength[holders])]]
@@ -1132,11 +1143,8 @@ def apply_session(
     moved_piece = pieces[t_move]
     if moved_piece.any():  # a piece says where the object went, not how big it is
         t_piece, m_piece = t_move[moved_piece], m_move[moved_piece]
-        over = _placed_over_pieces(tracks, session, state, t_piece, m_piece)
-        tracks = _with_object_boxes(tracks, state, t_piece, m_piece, place=False)
-        center = tracks.center.copy()
-        center[t_piece] = over
-        tracks = replace(tracks, center=center)
+        tracks = _with_object_boxes(tracks, state, t_piece, m_piece, _placed_over_pieces(
+            tracks, session, state, t_piece, m_piece))
 
     # 6. probabilities, states, places (seed 003 eqs. 3-5)
     t_seen = np.concatenate([t_match, t_move])
@@ -1152,20 +1160,26 @@ def apply_session(
     obj_state[inactive] = ObjectState.INACTIVE
     present[inactive] = False
 
-    s = similarity(tracks.center[t_seen], state.position[m_seen])
+    # where each object was found: in a lifted session, at its place when the session
+    # object's images put it there
+    found_at = tracks.center[t_seen]
+    stays = np.zeros(t_seen.size, bool)
+    if lifted:
+        stays = _images_keep_place(tracks, session, state, t_seen, m_seen, np.linalg.norm(
+            found_at - state.position[m_seen], axis=1) > params.departure_radius)
+        found_at = np.where(stays[:, None], state.position[m_seen], found_at)
+    s = similarity(found_at, state.position[m_seen])
     probability[m_seen] = seen_again(
         probability[m_seen], tracks.confidence[t_seen], s, params.xi
     )
-    shift = np.linalg.norm(tracks.center[t_seen] - state.position[m_seen], axis=1)
+    shift = np.linalg.norm(found_at - state.position[m_seen], axis=1)
     position = state.position.copy()
-    position[m_seen] = tracks.center[t_seen]
+    position[m_seen] = found_at
     if lifted:
-        steady = np.flatnonzero(shift[: t_match.size] <= params.relocate_radius)
+        steady = np.flatnonzero((shift[: t_match.size] <= params.relocate_radius)
+                                & ~stays[: t_match.size])
         position[m_match[steady]] = _lifted_place(state, tracks, t_match[steady],
                                                   m_match[steady], params.size_memory)
-        stays = _images_keep_place(tracks, session, state, t_seen, m_seen,
-                                   shift > params.departure_radius)
-        position[m_seen[stays]] = state.position[m_seen[stays]]
     # departures: the object was found away from its place (by as much as its place
     # moved: a lifted session's average moves it part of the way, as the diff sees it)
     departures = state.departures.copy()
@@ -1191,7 +1205,7 @@ def apply_session(
     hits = np.zeros(n_map, np.int64)
     hits[m_seen] = tracks.hits[t_seen]
     moved = np.zeros(n_map, bool)
-    moved[m_move] = True
+    moved[m_move[~stays[t_match.size:]]] = True
     total_hits = state.total_hits.copy()
     total_hits[m_seen] += tracks.hits[t_seen]
     # an object seen under another name: the name with more detections behind it wins

@@ -788,20 +788,25 @@ def test_glimpses_of_an_object_lifted_once_count_as_its_detections() -> None:
     """A cup whose detections but one fell below the lifting's confidence threshold:
     one lifted box is too little evidence for a new object, but the 2D boxes left out
     (glimpses) cover that box's image in their frames, and with them the cup is
-    mapped; glimpses of another label, or none, leave it unmapped."""
+    mapped; glimpses of another label, or none, leave it unmapped, as they do in a
+    session of mostly uploaded 3D boxes (only the cup's box lifted)."""
     session = _with_images(_observations(0, WORLD))
     assert int((session.detections.label == "cup").sum()) >= 4
 
-    def cups(glimpse_label: str | None) -> int:
+    def cups(glimpse_label: str | None, mixed: bool = False) -> int:
         glimpsed = _glimpsed(session, "cup", 1, glimpse_label)
         if glimpse_label is None:
             glimpsed = replace(glimpsed, glimpses=None)
+        if mixed:
+            det = glimpsed.detections
+            glimpsed = replace(glimpsed, detections=replace(det, lifted=det.label == "cup"))
         state = apply_session(MapState.empty(), glimpsed, MapParams()).state
         return int((state.label == "cup").sum())
 
     assert cups("cup") == 1
     assert cups(None) == 0
     assert cups("bowl") == 0
+    assert cups("cup", mixed=True) == 0
 
 
 def _cut(session: SessionObservations, label: str, stray: float = 0.0) -> SessionObservations:
@@ -1061,6 +1066,17 @@ def test_a_new_session_object_inside_a_stronger_new_one_of_its_kind_is_a_piece_o
     # nothing stronger to stand in: all stay
     equal = replace(tracks, hits=np.full(6, 3, np.int64))
     assert _inside_a_stronger_new(equal, det, rows, partner).tolist() == [-1] * 6
+    # no chains: a third chair inside only the weak one (itself a piece) stays new
+    chain = Tracks(label=labels[:3], center=np.array([[5.0, 2.5, 0.45], [5.2, 2.5, 0.45],
+                                                      [5.4, 2.5, 0.45]]),
+                   size=sizes[:3], yaw=np.zeros(3), confidence=np.full(3, 0.8),
+                   hits=np.array([4, 3, 2]), detection_track=np.array([0, 1, 2]),
+                   partial=np.zeros(3, bool))
+    seen = Detections(frame=np.zeros(3, np.int64), label=labels[:3],
+                      confidence=np.full(3, 0.8), center=chain.center, size=sizes[:3],
+                      yaw=np.zeros(3), partial=np.zeros(3, bool))
+    assert _inside_a_stronger_new(chain, seen, np.arange(3), np.full(3, -1)).tolist() == [
+        -1, 0, -1]
 
 
 def test_a_first_lifted_session_maps_a_chair_once_when_another_box_lands_on_it(
@@ -1091,6 +1107,12 @@ def test_a_first_lifted_session_maps_a_chair_once_when_another_box_lands_on_it(
     chairs = np.flatnonzero(more.label == "chair")
     assert np.unique(update.tracks.detection_track[chairs]).size == 2
     assert int((update.state.label == "chair").sum()) == 1
+    # a session of 3D boxes, or of mostly uploaded ones, keeps both (two 3D boxes)
+    for boxes in (replace(more, partial=None, bbox=None),
+                  replace(more, lifted=np.zeros(len(more), bool))):
+        kept = apply_session(MapState.empty(), replace(session, detections=boxes),
+                             MapParams()).state
+        assert int((kept.label == "chair").sum()) == 2
     monkeypatch.setattr(map_update, "_inside_a_stronger_new",
                         lambda tracks, det, rows, partner: np.full(rows.size, -1))
     plain = apply_session(MapState.empty(), session, MapParams())
@@ -1137,3 +1159,46 @@ def test_a_lifted_object_found_aside_of_its_place_stays_where_its_images_are(
     assert (("moved", "chair") in {(c.type, c.label)
                                    for c in diff(first, update.state).changes}) == moved
     assert (shift > 0.3) == moved
+    assert bool(update.state.moved[row]) == moved
+    if not moved:  # found at its place: as likely there as if seen there
+        at_place = apply_session(first, _with_images(_observations(1, there)), MapParams())
+        assert update.state.probability[row] == pytest.approx(
+            at_place.state.probability[row], abs=0.01)
+
+
+def test_a_ghost_seen_beside_the_finder_only_in_another_objects_box_is_no_new_object(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """End to end (``_showing``): in the second lifted session, the later half of the
+    chair's boxes are lifted 0.6 m off (their 2D boxes still image the chair at its
+    place), and so is one box of a second chair, in a frame where the first one was
+    found. The ghost shares that frame with the chair's finder, but there its detection
+    is the other chair's box, which does not show this chair: the ghost is the chair
+    seen again, no new chair. Counting that frame, the two were seen together: a new
+    chair."""
+    import app.domain.map_update as map_update
+
+    home = [*WORLD, ("chair", (2.8, 2.6, 0.45), CHAIR)]
+    first = apply_session(MapState.empty(), _with_images(_observations(0, home)),
+                          MapParams()).state
+    session = _with_images(_observations(1, home))
+    det = session.detections
+    chair = np.flatnonzero(det.label == "chair")
+    first_chair = chair[np.linalg.norm(det.center[chair, :2] - (5.0, 2.5), axis=1) < 0.3]
+    other = np.setdiff1d(chair, first_chair)
+    later = first_chair[det.frame[first_chair] > np.median(det.frame[first_chair])]
+    center = det.center.copy()
+    center[later, 0] += 0.6
+    found_in = set(det.frame[np.setdiff1d(first_chair, later)].tolist())
+    beside = other[np.isin(det.frame[other], list(found_in))][:1]
+    assert beside.size == 1
+    center[beside] = (5.6, 2.5, 0.45)
+    session = replace(session, detections=replace(det, center=center))
+    update = apply_session(first, session, MapParams())
+    tracks = update.tracks.detection_track
+    assert tracks[beside[0]] == tracks[later[0]]  # one ghost
+    assert int((update.state.label == "chair").sum()) == 2
+    monkeypatch.setattr(map_update, "_showing",
+                        lambda tracks, shows, shown, rows: tracks.detection_track)
+    plain = apply_session(first, session, MapParams()).state
+    assert int((plain.label == "chair").sum()) == 3
