@@ -511,14 +511,10 @@ def test_a_second_track_of_a_found_object_never_seen_beside_it_is_no_new_object(
     assert _second_track(tracks, box3d, rows, found, 0.3).tolist() == [-1] * 3
 
 
-def test_a_phone_tracked_twice_in_a_lifted_session_stays_one_phone(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
-    """End to end: in a lifted session the phone's boxes jump 0.2 m half way through the
-    patrol (the viewpoint changed), leaving two tracks; the second is the mapped phone
-    seen from elsewhere: no new phone, and its detections are the phone's."""
-    import app.domain.map_update as map_update
-
+def _phone_seen_twice() -> tuple[MapState, SessionObservations, np.ndarray]:
+    """The map of a lifted first session with a phone, and a lifted second session whose
+    phone boxes jump 0.2 m half way through the patrol (the viewpoint changed), with the
+    phone's detection rows."""
     home = [*WORLD, ("cell phone", (6.0, 1.2, 0.5), (0.07, 0.15, 0.01))]
     first = apply_session(MapState.empty(), _lifted(_observations(0, home)), MapParams()).state
     session = _lifted(_observations(1, home))
@@ -527,7 +523,18 @@ def test_a_phone_tracked_twice_in_a_lifted_session_stays_one_phone(
     later = phone[det.frame[phone] > np.median(det.frame[phone])]
     center = det.center.copy()
     center[later, 0] += 0.2
-    session = replace(session, detections=replace(det, center=center))
+    return first, replace(session, detections=replace(det, center=center)), phone
+
+
+def test_a_phone_tracked_twice_in_a_lifted_session_stays_one_phone(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """End to end: in a lifted session the phone's boxes jump 0.2 m half way through the
+    patrol (the viewpoint changed), leaving two tracks; the second is the mapped phone
+    seen from elsewhere: no new phone, and its detections are the phone's."""
+    import app.domain.map_update as map_update
+
+    first, session, phone = _phone_seen_twice()
     update = apply_session(first, session, MapParams())
     assert len(np.unique(update.tracks.detection_track[phone])) == 2
     number = int(first.number[np.flatnonzero(first.label == "cell phone")[0]])
@@ -548,21 +555,15 @@ def test_a_session_of_3d_boxes_with_a_few_lifted_ones_keeps_the_rules_of_3d_boxe
     the phone's rows lifted among uploaded 3D boxes: the second track is a new phone, as
     in a session of 3D boxes (``_second_track`` is for lifted boxes that move with the
     viewpoint); with half of the rows lifted, one phone."""
-    home = [*WORLD, ("cell phone", (6.0, 1.2, 0.5), (0.07, 0.15, 0.01))]
-    first = apply_session(MapState.empty(), _lifted(_observations(0, home)), MapParams()).state
-    session = _lifted(_observations(1, home))
+    first, session, phone = _phone_seen_twice()
     det = session.detections
-    phone = np.flatnonzero(det.label == "cell phone")
-    later = phone[det.frame[phone] > np.median(det.frame[phone])]
-    center = det.center.copy()
-    center[later, 0] += 0.2
     few = np.isin(np.arange(len(det)), phone)
     half = few | (np.arange(len(det)) % 2 == 0)
     assert replace(det, lifted=half).from_depth and not replace(det, lifted=few).from_depth
     assert not replace(det, partial=None).from_depth
     phones = []
     for lifted in (few, half):
-        mixed = replace(session, detections=replace(det, center=center, lifted=lifted))
+        mixed = replace(session, detections=replace(det, lifted=lifted))
         state = apply_session(first, mixed, MapParams()).state
         phones.append(int((state.label == "cell phone").sum()))
     assert phones == [2, 1]
