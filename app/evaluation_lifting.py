@@ -1,5 +1,6 @@
 """Lifted boxes against the simulator's truth: how near each lifted box of a rendered
-scenario is to the object its 2D box shows (issue 3, "report centroid and size errors").
+scenario is to the object its 2D box shows (issue 3 asks for centroid and size errors;
+this is the centroid's, where a ghost comes from).
 
 Each bundle's frames (every ``frame_step``-th) are lifted as the worker lifts them
 (``lifting.lift_frame``); a 2D box is the detection of the present instance of its label

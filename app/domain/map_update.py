@@ -710,14 +710,14 @@ def _placed_over_pieces(tracks: Tracks, session: SessionObservations, state: Map
     (``image_agreement.best_fits``). The piece is the part in view; the object's box
     centred on it would reach as far into the image on the side where the object ends
     as on the side that the border cut."""
+    if steps < 3 or steps % 2 == 0:
+        raise ValueError(f"steps must be odd and at least 3, got {steps}")
     size, yaw = state.size[m], state.yaw[m]
     turn = tracks.yaw[t] - yaw
     c, s = np.abs(np.cos(turn)), np.abs(np.sin(turn))
     own = np.stack([c * tracks.size[t, 0] + s * tracks.size[t, 1],
                     s * tracks.size[t, 0] + c * tracks.size[t, 1], tracks.size[t, 2]], axis=1)
     slack = np.maximum(size - own, 0.0) / 2.0  # (K, 3) how far the box may shift
-    if steps < 3 or steps % 2 == 0:
-        raise ValueError(f"steps must be odd and at least 3, got {steps}")
     grid = np.linspace(-1.0, 1.0, steps)
     grid = grid[np.argsort(np.abs(grid), kind="stable")]  # the piece's own centre first
     # up and down only by half the slack either way: what cuts a piece is the image's
