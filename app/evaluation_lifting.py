@@ -30,11 +30,12 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from app.domain.geometry import rotations_from_quaternions, row_iou
+from app.domain.geometry import row_iou
 from app.domain.image_agreement import project
 from app.domain.lifting import PRIOR, LiftParams, lift_frame
-from app.domain.observations import Camera
+from app.manifest import SessionManifest
 from app.services.perceive import read_depth
+from app.session_arrays import from_manifest
 
 
 @dataclass
@@ -86,28 +87,23 @@ def _session_accuracy(archive: zipfile.ZipFile, present: list[dict[str, Any]],
                       frame_step: int, near: float, min_iou: float, params: LiftParams,
                       out: dict[str, LabelAccuracy]) -> None:
     name = next(n for n in archive.namelist() if n.endswith(".json"))
-    manifest = json.loads(archive.read(name))
-    cameras = {key: Camera(**{k: c[k] for k in ("width", "height", "fx", "fy", "cx", "cy",
-                                                 "depth_scale", "min_range", "max_range")})
-               for key, c in manifest["cameras"].items()}
+    arrays = from_manifest(SessionManifest.model_validate_json(archive.read(name)))
     labels = np.array([g["label"] for g in present])
     center = np.array([g["position"] for g in present]).reshape(-1, 3)
     size = np.array([g["size"] for g in present]).reshape(-1, 3)
     yaw = np.array([g["yaw"] for g in present])
-    for frame in manifest["frames"][::frame_step]:
-        dets = frame.get("detections") or []
-        if not dets or not frame.get("depth") or not present:
+    for i in range(0, arrays.n_frames, frame_step):
+        rows = np.flatnonzero(arrays.det_frame == i)
+        depth = arrays.frame_depth[i]
+        if not rows.size or depth is None or not present:
             continue
-        camera = cameras[frame["camera"]]
-        camera2map = np.eye(4)
-        camera2map[:3, :3] = rotations_from_quaternions(
-            np.array([frame["pose"]["orientation"]]))[0]
-        camera2map[:3, 3] = frame["pose"]["position"]
-        bbox = np.array([d["bbox"] for d in dets], np.float64)
-        label = [d["label"] for d in dets]
-        lifted = lift_frame(bbox, np.array([d["confidence"] for d in dets]),
-                            read_depth(archive.read(frame["depth"])), camera, camera2map,
-                            params, labels=label)
+        camera = arrays.cameras[int(arrays.frame_camera[i])]
+        camera2map = arrays.camera2map(i)
+        bbox = arrays.det_bbox[rows]
+        label = [arrays.det_label[r] for r in rows.tolist()]
+        lifted = lift_frame(bbox, arrays.det_confidence[rows],
+                            read_depth(archive.read(depth)), camera, camera2map, params,
+                            labels=label)
         n = len(present)
         images, ahead = project(center, size, yaw, np.repeat(camera2map[None], n, axis=0),
                                 np.tile([camera.fx, camera.fy, camera.cx, camera.cy], (n, 1)),

@@ -58,6 +58,13 @@ class SessionArrays:
     def n_detections(self) -> int:
         return int(self.det_frame.shape[0])
 
+    def camera2map(self, i: int) -> FloatArray:
+        """Frame ``i``'s pose as a 4x4 transform from its camera to the map frame."""
+        m = np.eye(4)
+        m[:3, :3] = rotations_from_quaternions(self.frame_orientation[i:i + 1])[0]
+        m[:3, 3] = self.frame_position[i]
+        return m
+
     def observations(self, depth: DepthGrids | None = None) -> SessionObservations:
         """The pure core's view: poses as 4x4 camera2map, 3D detections (and, of a lifted
         session, the 2D boxes that gave none: ``Glimpses``).

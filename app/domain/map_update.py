@@ -935,15 +935,12 @@ def _inside_a_stronger_new(tracks: Tracks, det: Detections, t_new: IntArray,
     if free.size < 2:
         return out
     rows = t_new[free]
-    i, j = _near_candidates(tracks.center[rows], tracks.center[rows],
-                            0.5 * np.linalg.norm(tracks.size[rows], axis=1))
-    keep = (i != j) & (tracks.label[rows[i]] == tracks.label[rows[j]])
+    everyone = np.ones(rows.size, bool)
+    center, label = tracks.center[rows], tracks.label[rows]
+    i, j = _in_boxes(center, label, everyone, center, label, tracks.size[rows],
+                     tracks.yaw[rows], everyone)
+    keep = (i != j) & seen_together(tracks.detection_track, det.frame, rows[i], rows[j])
     i, j = i[keep], j[keep]
-    inside = points_in_boxes(tracks.center[rows[i]], tracks.center[rows[j]],
-                             tracks.size[rows[j]], tracks.yaw[rows[j]])
-    i, j = i[inside], j[inside]
-    together = seen_together(tracks.detection_track, det.frame, rows[i], rows[j])
-    i, j = i[together], j[together]
     strength = tracks.hits[rows]
     # the strongest first: a session object inside one that stays new is a piece of it
     stays = np.ones(rows.size, bool)
@@ -966,11 +963,20 @@ def _in_grown_boxes(points: FloatArray, labels: NDArray[np.str_], use_point: Boo
                     ) -> tuple[IntArray, IntArray]:
     """Pairs (point, map object) of one label, the point inside the object's box grown
     to extents ``grown`` (N, 3), among the points and objects picked by ``use_*``."""
-    pi, mi = _near_candidates(points, state.position, 0.5 * np.linalg.norm(grown, axis=1))
-    keep = (labels[pi] == state.label[mi]) & use_point[pi] & use_object[mi]
-    pi, mi = pi[keep], mi[keep]
-    inside = points_in_boxes(points[pi], state.position[mi], grown[mi], state.yaw[mi])
-    return pi[inside], mi[inside]
+    return _in_boxes(points, labels, use_point, state.position, state.label, grown,
+                     state.yaw, use_object)
+
+
+def _in_boxes(points: FloatArray, labels: NDArray[np.str_], use_point: BoolArray,
+              centers: FloatArray, box_labels: NDArray[np.str_], sizes: FloatArray,
+              yaws: FloatArray, use_box: BoolArray) -> tuple[IntArray, IntArray]:
+    """Pairs (point, box) of one label, the point inside the box (``centers``, extents
+    ``sizes``, ``yaws``), among the points and boxes picked by ``use_*``."""
+    pi, bi = _near_candidates(points, centers, 0.5 * np.linalg.norm(sizes, axis=1))
+    keep = (labels[pi] == box_labels[bi]) & use_point[pi] & use_box[bi]
+    pi, bi = pi[keep], bi[keep]
+    inside = points_in_boxes(points[pi], centers[bi], sizes[bi], yaws[bi])
+    return pi[inside], bi[inside]
 
 
 def _lifted_sightings(state: MapState, det: Detections, shows: IntArray | None,

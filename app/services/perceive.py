@@ -47,7 +47,6 @@ from app.db.database import Database
 from app.db.ids import utcnow
 from app.db.models import DetectionRecord, FrameRecord, SessionRecord
 from app.domain.depth_visibility import DepthGrid, DepthGrids, DepthVisibilityParams, grid_cell
-from app.domain.geometry import rotations_from_quaternions
 from app.domain.labels import normalise_label
 from app.domain.lifting import LiftParams, lift_frame
 from app.perception.detector import Detection2D, Detector
@@ -99,13 +98,6 @@ def read_depth(data: bytes) -> np.ndarray:
     with Image.open(io.BytesIO(data)) as image:
         out = np.asarray(image)
     return out.astype(np.float32) if out.dtype.kind == "f" else out.astype(np.uint16)
-
-
-def _camera2map(arrays: SessionArrays, i: int) -> np.ndarray:
-    m = np.eye(4)
-    m[:3, :3] = rotations_from_quaternions(arrays.frame_orientation[i:i + 1])[0]
-    m[:3, 3] = arrays.frame_position[i]
-    return m
 
 
 def perceive_session(
@@ -173,7 +165,7 @@ def perceive_session(
                      + [normalise_label(d.label) for d in frame.new])
             out = lift_frame(np.array(boxes, dtype=np.float64).reshape(-1, 4),
                              np.array(conf, dtype=np.float64), depth, camera,
-                             _camera2map(arrays, i), params, labels=names) if boxes else None
+                             arrays.camera2map(i), params, labels=names) if boxes else None
             del depth
         else:
             out = None
